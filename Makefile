@@ -1,0 +1,34 @@
+# hrl: the two commands a user needs are `make demo` and `make test`.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+PY := .venv/bin/python
+
+.PHONY: help setup test test-rust test-envs task-pictures bench-envvec demo
+
+help:
+	@echo "make setup          idempotent: Debian packages, venv (~/.cache/hrl), build env"
+	@echo "make test           setup, then cargo nextest (workspace) and pytest envs/"
+	@echo "make task-pictures  redraw docs/tasks/*.png (top views and 64x64 views)"
+	@echo "make bench-envvec   env steps/s: Rust EnvVec vs a bare Python loop"
+	@echo "make demo           not available yet (comes with the orchestrator issue)"
+
+setup:
+	@bash scripts/setup.sh
+
+test: setup
+	cargo nextest run --workspace --no-fail-fast
+	MUJOCO_GL=egl $(PY) -m pytest -q envs/
+
+test-envs: setup
+	MUJOCO_GL=egl $(PY) -m pytest -q envs/
+
+task-pictures: setup
+	MUJOCO_GL=egl PYTHONPATH=envs $(PY) -m hrl_envs.pictures docs/tasks
+
+bench-envvec: setup
+	cargo bench -p hrl-actor --bench envvec
+
+demo:
+	@echo "make demo is not implemented yet: it arrives with the orchestrator (issue 6)." >&2
+	@echo "What works today: make test, make task-pictures, make bench-envvec." >&2
+	@exit 2

@@ -1,0 +1,53 @@
+//! Link flags for binaries (and test/bench executables) that load libtorch or libpython.
+//!
+//! Why this exists (DESIGN.md section 3): the linker's as-needed default drops
+//! `libtorch_cuda.so`, so CUDA is silently unavailable on a GPU machine unless it is linked
+//! with `--no-as-needed`; binaries find libtorch at run time only through an rpath (or
+//! `LD_LIBRARY_PATH`); and without pyo3's rpath args a binary loads Debian's libpython
+//! instead of the venv's. These flags must never go into global RUSTFLAGS (rustc itself
+//! crashed loading a proc-macro linked that way), so each crate's `build.rs` calls these,
+//! which emit `cargo:rustc-link-arg` for that crate's own executables only.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+/// The Python interpreter of the project venv, as set by `make setup` in `.cargo/config.toml`.
+fn python() -> String {
+    println!("cargo:rerun-if-env-changed=PYO3_PYTHON");
+    std::env::var("PYO3_PYTHON").unwrap_or_else(|_| "python3".to_string())
+}
+
+/// The directory holding `libtorch*.so` of the venv's `torch` wheel.
+pub fn torch_lib_dir() -> PathBuf {
+    let out = Command::new(python())
+        .args([
+            "-c",
+            "import os, torch; print(os.path.realpath(os.path.join(os.path.dirname(torch.__file__), 'lib')))",
+        ])
+        .output()
+        .expect("hrl-build: could not run the venv python; run `make setup` first");
+    assert!(
+        out.status.success(),
+        "hrl-build: `import torch` failed in the venv python ({}); run `make setup` first",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+}
+
+/// Rpath to the venv's libtorch, and libtorch_cuda kept even though no symbol of it is used
+/// directly, so that a binary built here finds CUDA on a GPU machine.
+pub fn link_libtorch() {
+    let dir = torch_lib_dir();
+    println!("cargo:rustc-link-arg=-Wl,-rpath,{}", dir.display());
+    if dir.join("libtorch_cuda.so").exists() {
+        println!(
+            "cargo:rustc-link-arg=-Wl,-L{},--no-as-needed,-ltorch_cuda,--as-needed",
+            dir.display()
+        );
+    }
+}
+
+/// Rpath to the venv's libpython, so that the venv interpreter is the one embedded.
+pub fn link_libpython() {
+    pyo3_build_config::add_libpython_rpath_link_args();
+}
