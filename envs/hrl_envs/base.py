@@ -1,0 +1,151 @@
+"""The Env protocol shared by all tasks (the Rust actor calls exactly this)."""
+
+from __future__ import annotations
+
+from typing import Dict
+
+import numpy as np
+
+from . import specs
+
+IMAGE_SIZE = 64
+
+
+def fast_render_settings(physics, size: int = IMAGE_SIZE) -> None:
+    """Cheap visuals; must run before the physics' first render.
+
+    No shadows, no multisampling, and an offscreen buffer of the image size.
+    `size` larger than 64 is for the pictures tool only.
+    """
+    physics.model.vis.quality.shadowsize = 0
+    physics.model.vis.quality.offsamples = 0
+    physics.model.vis.global_.offwidth = size
+    physics.model.vis.global_.offheight = size
+
+
+def to_image(pixels) -> np.ndarray:
+    """A fresh, C-contiguous uint8 (64, 64, 3) copy of a render."""
+    return np.array(pixels, dtype=np.uint8, order="C", copy=True)
+
+
+class Env:
+    """One task instance. See `hrl_envs.make`.
+
+    Attributes: name, mode, action_size, proprio_size, image_shape,
+    episode_length (agent steps), action_repeat, seed, physics.
+    """
+
+    def __init__(self, spec: specs.TaskSpec, mode: str, seed: int,
+                 action_repeat: int, params: Dict[str, float]):
+        self.spec = spec
+        self.name = spec.name
+        self.mode = mode
+        self.seed = seed
+        self.action_repeat = action_repeat
+        self.action_size = spec.action_size
+        self.proprio_size = spec.proprio_size
+        self.image_shape = specs.IMAGE_SHAPE
+        self.episode_env_steps = spec.episode_env_steps[mode]
+        self.episode_length = specs.episode_length(spec, mode, action_repeat)
+        self.params = dict(params)
+        # One generator per env for everything the task samples (targets,
+        # start heading); the physics' own initial-state noise gets a seed
+        # drawn from it once.
+        self._rng = np.random.RandomState(seed)
+        self._started = False
+        self._done = False
+        self._closed = False
+        self._env_steps = 0
+        self._agent_steps = 0
+
+    # -- subclass hooks ----------------------------------------------------
+    def _reset_episode(self) -> None:
+        raise NotImplementedError
+
+    def _env_step(self, action: np.ndarray) -> float:
+        """Advance one env (control) step; return its reward."""
+        raise NotImplementedError
+
+    def _render(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _proprio(self) -> np.ndarray:
+        return np.zeros((0,), np.float32)
+
+    def _task_params(self) -> Dict[str, float]:
+        raise NotImplementedError
+
+    def _metrics(self) -> Dict[str, float]:
+        raise NotImplementedError
+
+    @property
+    def physics(self):
+        raise NotImplementedError
+
+    # -- protocol ------------------------------------------------------------
+    def reset(self) -> dict:
+        if self._closed:
+            raise RuntimeError(f"{self.name}: the env is closed")
+        self._reset_episode()
+        self._started = True
+        self._done = False
+        self._env_steps = 0
+        self._agent_steps = 0
+        return self._obs(0.0, is_first=True, is_last=False, is_terminal=False)
+
+    def step(self, action) -> dict:
+        if self._closed:
+            raise RuntimeError(f"{self.name}: the env is closed")
+        if not self._started:
+            raise RuntimeError(f"{self.name}: step() called before reset(); call reset() first")
+        if self._done:
+            raise RuntimeError(
+                f"{self.name}: the episode is over (the last step had is_last=True); "
+                "call reset() before step()")
+        a = np.asarray(action)
+        if a.shape != (self.action_size,):
+            raise ValueError(
+                f"{self.name}: action must be a 1-D array of length {self.action_size}, "
+                f"got shape {a.shape}")
+        if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+            raise ValueError(f"{self.name}: action must be real numbers, got dtype {a.dtype}")
+        a = a.astype(np.float32)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{self.name}: action contains NaN or infinity: {a}")
+        a = np.clip(a, -1.0, 1.0)
+        reward = 0.0
+        n = min(self.action_repeat, self.episode_env_steps - self._env_steps)
+        for _ in range(n):
+            reward += float(self._env_step(a))
+            self._env_steps += 1
+        self._agent_steps += 1
+        is_last = self._env_steps >= self.episode_env_steps
+        self._done = is_last
+        return self._obs(reward, is_first=False, is_last=is_last, is_terminal=False)
+
+    def _obs(self, reward, is_first, is_last, is_terminal) -> dict:
+        image = to_image(self._render())
+        assert image.shape == self.image_shape, image.shape
+        proprio = np.ascontiguousarray(self._proprio(), dtype=np.float32)
+        return {
+            "image": image,
+            "proprio": proprio,
+            "reward": float(reward),
+            "is_first": bool(is_first),
+            "is_last": bool(is_last),
+            "is_terminal": bool(is_terminal),
+            "task": {"name": self.name, "params": dict(self._task_params())},
+            "metrics": {k: float(v) for k, v in self._metrics().items()},
+        }
+
+    def close(self) -> None:
+        """Free the physics and its rendering context; the env is unusable after."""
+        if not self._closed:
+            self._closed = True
+            free = getattr(self.physics, "free", None)
+            if free is not None:
+                free()
+
+    def __repr__(self) -> str:
+        return (f"<hrl_envs.Env {self.name} mode={self.mode} seed={self.seed} "
+                f"action_repeat={self.action_repeat} params={self.params}>")

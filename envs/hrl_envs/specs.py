@@ -1,0 +1,253 @@
+"""Task table: names, modes, parameters, sizes, episode lengths, eval suites.
+
+Pure Python, no physics: `describe`, `eval_suite` and argument checks use only
+this module, so they are cheap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from typing import Dict, Mapping, Optional, Tuple
+
+MODES = ("train", "eval")
+IMAGE_SHAPE = (64, 64, 3)
+
+# Navigation constants (world units = metres; a grid cell is 1.2).
+TARGET_RADIUS = 0.6  # green sphere, resting on the floor (centre at z = radius)
+# "Touching": the torso centre's xy within TARGET_EPSILON of the sphere centre's
+# xy. 0.9 = sphere radius 0.6 + ant torso radius 0.25 + 0.05 slack, so the
+# torso itself reaches the sphere (the legs, about 1 unit long, overlap it).
+TARGET_EPSILON = 0.9
+NAV_EVAL_FAR_REWARD = -8.0
+NAV_EVAL_NEAR_REWARD = -0.5
+NAV_PHYSICS_TIMESTEP = 0.005
+NAV_CONTROL_TIMESTEP = 0.02  # 50 Hz; 3000 env steps = 60 s
+
+# Ant proprio: the walker's proprioception + kinematic + dynamic sensor
+# observables, concatenated in this order (what dm_control's maze tasks enable):
+ANT_PROPRIO_LAYOUT = (
+    ("joints_pos", 8), ("joints_vel", 8), ("body_height", 1),
+    ("end_effectors_pos", 12), ("appendages_pos", 12), ("world_zaxis", 3),
+    ("bodies_quats", 52), ("bodies_pos", 39),
+    ("sensors_gyro", 3), ("sensors_velocimeter", 3),
+    ("sensors_accelerometer", 3), ("sensors_touch", 9),
+)
+ANT_PROPRIO_SIZE = sum(n for _, n in ANT_PROPRIO_LAYOUT)
+
+
+@dataclasses.dataclass(frozen=True)
+class Param:
+    lo: float
+    hi: float
+    required: bool
+    default: str = ""  # what happens when it is not given (optional params)
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+    name: str
+    kind: str  # "speed" or "nav"
+    modes: Tuple[str, ...]
+    params: Mapping[str, Mapping[str, Param]]  # mode -> name -> Param
+    action_size: int
+    proprio_size: int
+    episode_env_steps: Mapping[str, int]  # mode -> env steps per episode
+    control_timestep: float
+    eval_suite: Tuple[Mapping[str, float], ...]
+    reward: Mapping[str, str]  # mode -> description
+    observation: str
+    notes: str = ""
+    layout: Optional[str] = None  # nav: layout file name
+    respawn: bool = False  # nav: target re-spawns when touched
+
+
+def _speed_spec(name, body, camera_desc, v_expr, train, evalr, step, suite,
+                action_size, control_timestep):
+    reward = (f"1 - abs(v - v_target) per env step, v = {v_expr} after the "
+              f"physics step; summed over action_repeat")
+    return TaskSpec(
+        name=name, kind="speed", modes=("train", "eval"),
+        params={
+            "train": {"v_target": Param(train[0], train[1], False,
+                                        f"sampled per episode from U[{train[0]}, {train[1]}] "
+                                        "with the env's RNG; if given, fixed for all episodes")},
+            "eval": {"v_target": Param(evalr[0], evalr[1], True)},
+        },
+        action_size=action_size, proprio_size=0,
+        episode_env_steps={"train": 1000, "eval": 1000},
+        control_timestep=control_timestep,
+        eval_suite=tuple({"v_target": float(round(i * step, 10))} for i in range(suite)),
+        reward={"train": reward, "eval": reward},
+        observation=f"64x64 RGB from {camera_desc}; no proprio",
+        notes=(f"dm_control suite {body}; actions in [-1, 1] are mapped affinely "
+               "onto the actuators' control ranges; never terminates "
+               "(episodes end on the time limit). Metrics: mean_reward, "
+               "mean_abs_speed_error, return."),
+    )
+
+
+def _nav_spec(name, layout, modes, respawn, desc):
+    far, near, eps = NAV_EVAL_FAR_REWARD, NAV_EVAL_NEAR_REWARD, TARGET_EPSILON
+    eval_reward = (f"{far} per env step unless touching the target "
+                   f"(torso xy within {eps} of the target xy), then {near}")
+    rewards = {"eval": eval_reward}
+    steps = {"eval": 3000}
+    notes = ("dm_control.locomotion Ant in a walled arena built from "
+             f"layouts/{layout}.txt (cell {1.2} units); 50 Hz control "
+             f"(physics {NAV_PHYSICS_TIMESTEP} s x 4); never terminates. "
+             "Start heading is random (uniform yaw) every episode. "
+             "Metrics: return, targets_reached, success, steps_to_first_reach "
+             "(env steps; -1 while not reached). task['params'] carries the "
+             "current target's target_x, target_y (not settable).")
+    if "train" in modes:
+        if respawn:
+            rewards["train"] = "-||xy - xy_target|| per env step (torso xy)"
+            steps["train"] = 1000
+        else:
+            rewards["train"] = eval_reward + " (train mode is for fine-tuning: it uses the eval reward)"
+            steps["train"] = 3000
+            notes += (" Train mode exists for fine-tuning and uses the eval reward "
+                      f"({far} / {near}) and 3000-step episodes.")
+    return TaskSpec(
+        name=name, kind="nav", modes=modes,
+        params={m: {} for m in modes},
+        action_size=8, proprio_size=ANT_PROPRIO_SIZE,
+        episode_env_steps=steps, control_timestep=NAV_CONTROL_TIMESTEP,
+        eval_suite=({},), reward=rewards,
+        observation=("64x64 RGB from the ant's egocentric camera + proprio "
+                     f"float32[{ANT_PROPRIO_SIZE}]: " +
+                     ", ".join(f"{k}[{n}]" for k, n in ANT_PROPRIO_LAYOUT)),
+        notes=desc + " " + notes, layout=layout, respawn=respawn,
+    )
+
+
+_SPECS = (
+    _speed_spec("walker_speed", "walker (walker-walk physics)", "camera 0 ('side')",
+                "physics.horizontal_velocity()", (1.0, 3.0), (0.0, 8.0), 1.0, 9,
+                action_size=6, control_timestep=0.025),
+    _speed_spec("quadruped_speed", "quadruped (quadruped-run physics)",
+                "camera 2 ('y', the zoomed DMC pixel camera)",
+                "physics.torso_velocity()[0]", (0.5, 1.5), (0.0, 5.0), 0.5, 11,
+                action_size=12, control_timestep=0.02),
+    _nav_spec("ant_box5", "box5", ("train", "eval"), True,
+              "5x5 open box, four wall colours; start at the centre; a green "
+              "sphere target at a random free position re-spawns elsewhere "
+              "when touched."),
+    _nav_spec("ant_box9", "box9", ("eval",), True,
+              "9x9 open box, the same four wall colours; start at the centre; "
+              "the target re-spawns when touched."),
+    _nav_spec("ant_lmaze", "lmaze", ("eval",), False,
+              "L maze (one corner, six wall colours); fixed start at one end, "
+              "fixed target at the corridor-centre cell furthest by path; the "
+              "target does not re-spawn."),
+    _nav_spec("ant_smaze", "smaze", ("eval", "train"), False,
+              "S maze (two corners, eight wall colours); fixed start at one end, "
+              "fixed target at the corridor-centre cell furthest by path; the "
+              "target does not re-spawn."),
+)
+
+SPECS: Dict[str, TaskSpec] = {s.name: s for s in _SPECS}
+TASK_NAMES: Tuple[str, ...] = tuple(SPECS)
+
+
+def get_spec(name) -> TaskSpec:
+    if not isinstance(name, str) or name not in SPECS:
+        raise ValueError(f"unknown task {name!r}; known: {', '.join(TASK_NAMES)}")
+    return SPECS[name]
+
+
+def check_mode(spec: TaskSpec, mode) -> str:
+    if mode not in spec.modes:
+        what = "mode" if mode in MODES else "unknown mode"
+        raise ValueError(
+            f"{what} {mode!r} is not allowed for task {spec.name!r}; "
+            f"allowed modes: {', '.join(spec.modes)}")
+    return mode
+
+
+def _range(p: Param) -> str:
+    return f"[{p.lo:g}, {p.hi:g}]"
+
+
+def check_params(spec: TaskSpec, mode: str, params: Mapping) -> Dict[str, float]:
+    allowed = spec.params[mode]
+    names = ", ".join(allowed) if allowed else "none"
+    out = {}
+    for key, value in params.items():
+        if key not in allowed:
+            raise ValueError(
+                f"unknown parameter {key!r} for task {spec.name!r} in {mode} mode; "
+                f"allowed parameters: {names}")
+        p = allowed[key]
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise ValueError(
+                f"parameter {key!r} must be a number in {_range(p)}, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v) or not (p.lo <= v <= p.hi):
+            raise ValueError(
+                f"{key}={value!r} is outside the allowed range {_range(p)} "
+                f"for task {spec.name!r} in {mode} mode")
+        out[key] = v
+    for key, p in allowed.items():
+        if p.required and key not in out:
+            raise ValueError(
+                f"task {spec.name!r} in {mode} mode requires parameter {key!r} "
+                f"(allowed range {_range(p)})")
+    return out
+
+
+def check_action_repeat(action_repeat) -> int:
+    if (isinstance(action_repeat, bool) or not isinstance(action_repeat, numbers.Integral)
+            or action_repeat < 1):
+        raise ValueError(f"action_repeat must be an integer >= 1, got {action_repeat!r}")
+    return int(action_repeat)
+
+
+def check_seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
+def episode_length(spec: TaskSpec, mode: str, action_repeat: int) -> int:
+    """Agent steps per episode: ceil(env steps / action_repeat)."""
+    n = spec.episode_env_steps[mode]
+    return -(-n // action_repeat)
+
+
+def eval_suite(name) -> list:
+    spec = get_spec(name)
+    return [dict(p) for p in spec.eval_suite]
+
+
+def describe(name) -> dict:
+    spec = get_spec(name)
+    params = {}
+    for mode in spec.modes:
+        params[mode] = {
+            k: {"range": [p.lo, p.hi], "required": p.required,
+                **({"default": p.default} if p.default else {})}
+            for k, p in spec.params[mode].items()}
+    out = {
+        "name": spec.name,
+        "modes": list(spec.modes),
+        "params": params,
+        "action_size": spec.action_size,
+        "proprio_size": spec.proprio_size,
+        "image_shape": IMAGE_SHAPE,
+        "episode_env_steps": dict(spec.episode_env_steps),
+        "episode_length": {m: episode_length(spec, m, 1) for m in spec.modes},
+        "control_timestep": spec.control_timestep,
+        "reward": dict(spec.reward),
+        "observation": spec.observation,
+        "eval_suite": eval_suite(name),
+        "notes": spec.notes,
+    }
+    if spec.kind == "nav":
+        out["target_epsilon"] = TARGET_EPSILON
+        out["target_radius"] = TARGET_RADIUS
+        out["layout"] = spec.layout
+        out["target_respawns"] = spec.respawn
+    return out
