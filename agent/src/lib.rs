@@ -3,3 +3,32 @@
 //!
 //! This crate never does I/O beyond reading and writing checkpoint files, never opens a
 //! socket and never starts a process.
+
+pub mod actor_critic;
+pub mod agent;
+pub mod batch;
+pub mod categorical;
+pub mod checkpoint;
+pub mod config;
+pub mod dreamer;
+pub mod error;
+pub mod freeze;
+pub mod metrics;
+pub mod nets;
+pub mod noise;
+pub mod optim;
+pub mod params;
+pub mod returns;
+pub mod rssm;
+pub mod twohot;
+pub mod world_model;
+
+pub use batch::{Batch, BatchTensors, Obs, IMAGE_CHANNELS, IMAGE_SIZE};
+pub use config::{AgentConfig, AgentKind, TaskConditioning};
+pub use error::{AgentError, BatchError, CheckpointError, ConfigError};
+pub use freeze::FreezeMask;
+pub use metrics::Metrics;
+pub use rssm::Latent;
+pub use world_model::{Trajectory, WorldModel, WorldModelLoss};
+pub use agent::{build, read_checkpoint_config, Agent, PolicyMode, PolicyState};
+pub use dreamer::DreamerV3;

@@ -1,0 +1,233 @@
+//! The flat actor-critic of DreamerV3, trained in imagination (reference `agent.py:
+//! ImagActorCritic`, `VFunction`; `configs.yaml`: `actor_grad_cont: backprop`).
+//!
+//! - Actor: `a ~ Normal(tanh(mean), std)`, `std = (max - min) sigmoid(raw + 2) + min`, on
+//!   `sg([deter, stoch])`. Continuous actions learn by backpropagating the normalised
+//!   lambda-returns through the (reparameterised) actions and the world model's dynamics:
+//!   `loss = -(R - V) / max(1, P95 - P5) - eta H[pi]`, weighted by the continue weights.
+//! - Critic: two-hot symlog value on imagined states, regressed on the lambda-returns,
+//!   plus a regulariser toward the mean of its slow EMA copy.
+
+use tch::{Kind, Tensor};
+
+use crate::config::{ActorConfig, AgentConfig, CriticConfig, ImaginationConfig};
+use crate::metrics::ScalarLog;
+use crate::nets::{Dense, Mlp, Post};
+use crate::noise::Noise;
+use crate::optim::Adam;
+use crate::params::{Init, ParamSet, WeightInit};
+use crate::returns::{lambda_returns, ReturnNorm};
+use crate::rssm::Latent;
+use crate::twohot::TwoHot;
+use crate::world_model::{Head, WorldModel};
+
+/// `0.5 ln(2 pi e)`: the entropy of a unit normal.
+const UNIT_NORMAL_ENTROPY: f64 = 1.418_938_533_204_672_7;
+
+/// The policy: features -> bounded Gaussian over actions.
+pub struct Actor {
+    config: ActorConfig,
+    mlp: Mlp,
+    mean: Dense,
+    std: Dense,
+    pub params: ParamSet,
+}
+
+impl Actor {
+    pub fn new(config: &ActorConfig, feat_size: i64, action_size: i64, noise: &mut Noise, device: tch::Device) -> Actor {
+        let mut params = ParamSet::default();
+        let mut init = Init::new(&mut params, noise, device);
+        let mlp = Mlp::new(&mut init, feat_size, config.layers, config.units as i64);
+        let hidden = mlp.outputs(feat_size);
+        let mean = Dense::new(&mut init, "mean", hidden, action_size, Post::Linear, WeightInit::Uniform, 1.0);
+        let std = Dense::new(&mut init, "std", hidden, action_size, Post::Linear, WeightInit::Uniform, 1.0);
+        Actor {
+            config: config.clone(),
+            mlp,
+            mean,
+            std,
+            params,
+        }
+    }
+
+    /// `(mean, std)` of the action distribution for features `[.., F]`.
+    pub fn dist(&self, feat: &Tensor) -> (Tensor, Tensor) {
+        let hidden = self.mlp.forward(feat);
+        let (lo, hi) = (self.config.min_std, self.config.max_std);
+        let std = (self.std.forward(&hidden) + 2.0).sigmoid() * (hi - lo) + lo;
+        (self.mean.forward(&hidden).tanh(), std)
+    }
+
+    /// Entropy of the diagonal Gaussian, summed over action dimensions.
+    pub fn entropy(std: &Tensor) -> Tensor {
+        (std.log() + UNIT_NORMAL_ENTROPY).sum_dim_intlist(-1, false, Kind::Float)
+    }
+}
+
+/// A two-hot value function on features.
+pub struct Critic {
+    head: Head,
+    bins: TwoHot,
+    pub params: ParamSet,
+}
+
+impl Critic {
+    pub fn new(config: &CriticConfig, feat_size: i64, noise: &mut Noise, device: tch::Device) -> Critic {
+        let mut params = ParamSet::default();
+        let mut init = Init::new(&mut params, noise, device);
+        let head = Head::new(&mut init, feat_size, config.layers, config.units, config.bins as i64, WeightInit::Zeros);
+        Critic {
+            head,
+            bins: TwoHot::new(config.bins, device),
+            params,
+        }
+    }
+
+    pub fn logits(&self, feat: &Tensor) -> Tensor {
+        self.head.forward(feat)
+    }
+
+    pub fn value(&self, feat: &Tensor) -> Tensor {
+        self.bins.decode(&self.logits(feat))
+    }
+}
+
+/// Actor, critic, slow critic and return normaliser of the flat agent.
+pub struct ActorCritic {
+    imagination: ImaginationConfig,
+    critic_config: CriticConfig,
+    entropy_scale: f64,
+    pub actor: Actor,
+    pub critic: Critic,
+    /// EMA of the critic (not trained by gradients).
+    pub slow_critic: Critic,
+    pub return_norm: ReturnNorm,
+    /// Critic updates so far (drives the slow critic's schedule).
+    pub critic_updates: u64,
+}
+
+/// Which parts of the actor-critic an update trains (absent: frozen).
+pub struct ActorCriticOptimizers<'a> {
+    pub actor: Option<&'a mut Adam>,
+    pub critic: Option<&'a mut Adam>,
+}
+
+impl ActorCritic {
+    pub fn new(config: &AgentConfig, feat_size: i64, noise: &mut Noise) -> ActorCritic {
+        let device = config.tch_device().expect("device checked by AgentConfig::validate");
+        let a = config.action_size as i64;
+        let actor = Actor::new(&config.actor, feat_size, a, noise, device);
+        let critic = Critic::new(&config.critic, feat_size, noise, device);
+        let slow_critic = Critic::new(&config.critic, feat_size, noise, device);
+        slow_critic.params.copy_from(&critic.params);
+        for t in slow_critic.params.tensors() {
+            let _ = t.shallow_clone().set_requires_grad(false);
+        }
+        ActorCritic {
+            imagination: config.imagination.clone(),
+            critic_config: config.critic.clone(),
+            entropy_scale: config.actor.entropy,
+            actor,
+            critic,
+            slow_critic,
+            return_norm: ReturnNorm::new(config.return_norm.clone(), device),
+            critic_updates: 0,
+        }
+    }
+
+    /// The action for acting: a sample, or the mode (`tanh(mean)`) when `greedy`; clipped to
+    /// [-1, 1]. `normal` is standard normal noise of the action's shape.
+    pub fn act(&self, latent: &Latent, normal: &Tensor, greedy: bool) -> Tensor {
+        let (mean, std) = self.actor.dist(&latent.feat());
+        let action = if greedy { mean } else { mean + std * normal };
+        action.clamp(-1.0, 1.0)
+    }
+
+    /// One actor and one critic update on imagined rollouts from `start` (`[N, ..]`,
+    /// detached posterior states) with continue flags `start_cont` (`[N]`).
+    pub fn train(
+        &mut self,
+        wm: &WorldModel,
+        start: &Latent,
+        start_cont: &Tensor,
+        noise: &mut Noise,
+        optimizers: ActorCriticOptimizers,
+        log: &mut ScalarLog,
+        grad_norms: &mut Vec<(&'static str, f64)>,
+    ) {
+        let horizon = self.imagination.horizon;
+        let discount = self.imagination.discount;
+        let n = start.deter.size()[0];
+        let a = self.actor.mean.outputs();
+        let device = start.deter.device();
+        let normal = noise.normal(&[horizon as i64 + 1, n, a], device);
+        let train_actor = optimizers.actor.is_some();
+        // Without an actor update nothing needs the graph through the rollout.
+        let grad_guard = (!train_actor).then(tch::no_grad_guard);
+
+        let mut stds = Vec::with_capacity(horizon + 1);
+        let actor = &self.actor;
+        let mut policy = |s: &Latent| {
+            let (mean, std) = actor.dist(&s.feat().detach());
+            let action = &mean + &std * normal.get(stds.len() as i64);
+            stds.push(std);
+            action
+        };
+        let traj = wm.imagine(&mut policy, start, start_cont, horizon, discount, noise);
+        let h = horizon as i64;
+        let feat = traj.feat();
+        let reward = wm.reward(&feat.narrow(0, 1, h));
+        let value = self.critic.value(&feat);
+        let disc = traj.cont.narrow(0, 1, h) * discount;
+        let ret = lambda_returns(&reward, &value, &disc, self.imagination.lambda);
+        let (_, scale) = self.return_norm.update(&ret);
+        let weight = traj.weight.narrow(0, 0, h);
+        log.mean("imag_reward", &reward);
+        log.mean("imag_return", &ret);
+        log.mean("imag_value", &value);
+        log.mean("return_scale", &scale);
+        log.mean("imag_weight", &weight);
+
+        if let Some(opt) = optimizers.actor {
+            let advantage = (&ret - value.narrow(0, 0, h)) / &scale;
+            let entropy = Actor::entropy(&Tensor::stack(&stds[..horizon], 0));
+            let actor_loss = ((-&advantage - &entropy * self.entropy_scale) * &weight).mean(Kind::Float);
+            log.mean("actor_loss", &actor_loss);
+            log.mean("policy_entropy", &entropy);
+            log.mean("advantage", &advantage);
+            let step = opt.minimize(&actor_loss);
+            grad_norms.push(("actor_grad_norm", step.grad_norm));
+        } else {
+            let entropy = Actor::entropy(&Tensor::stack(&stds[..horizon], 0));
+            log.mean("policy_entropy", &entropy);
+        }
+        drop(grad_guard);
+
+        if let Some(opt) = optimizers.critic {
+            let target = ret.detach();
+            let states = feat.narrow(0, 0, h).detach();
+            let weight = weight.detach();
+            let logits = self.critic.logits(&states);
+            let slow_mean = tch::no_grad(|| self.slow_critic.value(&states));
+            let bins = &self.critic.bins;
+            let per_state = bins.loss(&logits, &target) + bins.loss(&logits, &slow_mean) * self.critic_config.slow_regularizer;
+            let critic_loss = (per_state * &weight).mean(Kind::Float);
+            log.mean("critic_loss", &critic_loss);
+            let step = opt.minimize(&critic_loss);
+            grad_norms.push(("critic_grad_norm", step.grad_norm));
+            self.update_slow_critic();
+        }
+    }
+
+    /// The reference's `SlowUpdater`: a full copy on the first critic update, then
+    /// `slow += fraction * (critic - slow)` every `slow_period` updates.
+    fn update_slow_critic(&mut self) {
+        let c = &self.critic_config;
+        if self.critic_updates == 0 {
+            self.slow_critic.params.copy_from(&self.critic.params);
+        } else if self.critic_updates % c.slow_period == 0 {
+            self.slow_critic.params.lerp_toward(&self.critic.params, c.slow_fraction);
+        }
+        self.critic_updates += 1;
+    }
+}

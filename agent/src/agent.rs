@@ -1,0 +1,132 @@
+//! The one interface the learner and actors use: `Agent`, held as `Box<dyn Agent>` and built
+//! by `build` from a config, so that no caller branches on the agent kind.
+
+use std::path::Path;
+
+use tch::Tensor;
+
+use crate::batch::{Batch, Obs};
+use crate::config::{AgentConfig, AgentKind};
+use crate::dreamer::DreamerV3;
+use crate::error::{AgentError, BatchError, ConfigError};
+use crate::metrics::Metrics;
+
+/// How `Agent::policy` picks actions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PolicyMode {
+    /// Sample from the policy (training data, and evaluation as in the reference).
+    Sample,
+    /// The policy's mode.
+    Greedy,
+}
+
+/// Per-environment recurrent state of acting: named tensors whose first axis is the env
+/// (the flat agent: `deter`, `stoch`, `action`; Director adds its goal and the step within
+/// the goal block). Built by `Agent::initial_state`; `policy` updates it in place.
+pub struct PolicyState {
+    n: usize,
+    tensors: Vec<(String, Tensor)>,
+}
+
+impl PolicyState {
+    pub fn new(n: usize) -> PolicyState {
+        PolicyState { n, tensors: Vec::new() }
+    }
+
+    /// Number of environments.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    /// Sets (or adds) the tensor `name`.
+    pub fn set(&mut self, name: &str, tensor: Tensor) {
+        match self.tensors.iter_mut().find(|(n, _)| n == name) {
+            Some((_, slot)) => *slot = tensor,
+            None => self.tensors.push((name.to_string(), tensor)),
+        }
+    }
+
+    pub fn get(&self, name: &str) -> Option<&Tensor> {
+        self.tensors.iter().find(|(n, _)| n == name).map(|(_, t)| t)
+    }
+
+    /// The tensor `name`, which must have shape `[n, rest..]`.
+    pub fn expect(&self, name: &str, rest: &[i64]) -> Result<&Tensor, BatchError> {
+        let mut expected = vec![self.n as i64];
+        expected.extend_from_slice(rest);
+        match self.get(name) {
+            Some(t) if t.size() == expected => Ok(t),
+            other => Err(BatchError::PolicyState {
+                name: name.to_string(),
+                expected,
+                found: other.map(Tensor::size),
+            }),
+        }
+    }
+
+    pub fn names(&self) -> Vec<&str> {
+        self.tensors.iter().map(|(n, _)| n.as_str()).collect()
+    }
+}
+
+/// A trainable agent. Every method that takes `&mut self` leaves the agent unchanged when it
+/// returns an error.
+pub trait Agent: Send {
+    /// One update of every component that is not frozen, on a batch of sequences.
+    /// Frozen components get no gradient and no update; with every policy component frozen
+    /// (e.g. `actor` and `critic` of the flat agent) this is a world-model-only update.
+    fn train(&mut self, batch: &Batch) -> Result<Metrics, AgentError>;
+
+    /// Policy state for `n` environments; their first observation must have `is_first = 1`.
+    fn initial_state(&self, n: usize) -> PolicyState;
+
+    /// Actions `[N, A]` (row-major, in [-1, 1]) for one step of N environments; resets the
+    /// state of environments whose `is_first` is set and advances `state`.
+    fn policy(&self, obs: &Obs, state: &mut PolicyState, mode: PolicyMode) -> Result<Vec<f32>, AgentError>;
+
+    /// Writes a checkpoint: weights, optimizer state, counters, config and RNG state.
+    fn save(&self, path: &Path) -> Result<(), AgentError>;
+
+    /// Restores a checkpoint written by `save` of an agent with the same kind and shapes.
+    /// Weights, optimizer state, counters and RNG state are restored; the config stays this
+    /// agent's (read the stored one with `read_checkpoint_config`).
+    fn load(&mut self, path: &Path) -> Result<(), AgentError>;
+
+    /// The weights actors need, as a safetensors blob.
+    fn params(&self) -> Result<Vec<u8>, AgentError>;
+
+    /// Replaces the acting weights by a blob from `params` of a same-shaped agent.
+    fn load_params(&mut self, blob: &[u8]) -> Result<(), AgentError>;
+
+    fn config(&self) -> &AgentConfig;
+
+    /// Updates done (restored by `load`).
+    fn step(&self) -> u64;
+
+    /// Replaces the freeze mask by exactly these components (see `FreezeMask`).
+    fn set_freeze_mask(&mut self, components: &[&str]) -> Result<(), AgentError>;
+}
+
+/// Builds the agent a config names (validating the config first).
+pub fn build(config: AgentConfig) -> Result<Box<dyn Agent>, AgentError> {
+    match config.agent {
+        AgentKind::Dreamerv3 => Ok(Box::new(DreamerV3::new(config)?)),
+        AgentKind::Director => Err(ConfigError::AgentNotImplemented { agent: "director" }.into()),
+    }
+}
+
+/// The config stored in a checkpoint, to rebuild the agent that wrote it.
+pub fn read_checkpoint_config(path: &Path) -> Result<AgentConfig, AgentError> {
+    let bytes = crate::checkpoint::read_file(path)?;
+    let what = path.display().to_string();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| crate::error::CheckpointError::Corrupt {
+        what: what.clone(),
+        reason: format!("{e:?}"),
+    })?;
+    let text = header
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("config"))
+        .ok_or(crate::error::CheckpointError::Metadata { what, key: "config" })?;
+    Ok(AgentConfig::from_toml_str(text)?)
+}

@@ -1,0 +1,645 @@
+//! Agent configuration: one serde struct per module, presets as TOML data, dotted overrides.
+//!
+//! Every default is written once, in the `Default` impls below (the DreamerV3 values of the
+//! 2023 reference, with the DMC sizes of the `small` preset). A preset file
+//! (`agent/presets/*.toml`) and a user's TOML only list what differs. Parsing always starts
+//! from `AgentConfig::default()` serialised to a TOML table and merges the given text into it,
+//! so a partial table such as `[actor_opt] lr = 1e-4` keeps the other `actor_opt` defaults
+//! (not those of some other optimizer), and a name that is not a field is an error naming it.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ConfigError;
+
+/// Which agent a config builds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AgentKind {
+    /// Flat DreamerV3: world model + actor + critic.
+    Dreamerv3,
+    /// Hierarchical Director: world model + goal VAE + manager + worker (issue 4).
+    Director,
+}
+
+impl AgentKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            AgentKind::Dreamerv3 => "dreamerv3",
+            AgentKind::Director => "director",
+        }
+    }
+
+    /// The component names a freeze mask of this agent may hold.
+    pub fn components(self) -> &'static [&'static str] {
+        match self {
+            AgentKind::Dreamerv3 => &["wm", "actor", "critic"],
+            AgentKind::Director => &["wm", "manager", "vae", "worker"],
+        }
+    }
+}
+
+/// Whether the reward received on arriving at a step is an input of the posterior (MELD).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TaskConditioning {
+    /// `symlog(reward)` tiled `encoder.reward_repeats` times joins the image embedding.
+    Reward,
+    /// The world model sees only images (and proprio).
+    None,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentConfig {
+    pub agent: AgentKind,
+    /// `"cpu"`, `"cuda"` or `"cuda:N"`.
+    pub device: String,
+    pub seed: u64,
+    pub task_conditioning: TaskConditioning,
+    /// Length of the proprio vector (0: images only).
+    pub proprio_size: usize,
+    /// Length of the continuous action vector in [-1, 1]; must be set from the environment.
+    pub action_size: usize,
+    /// Components whose parameters are excluded from every optimizer (see `FreezeMask`).
+    pub freeze: Vec<String>,
+    pub encoder: EncoderConfig,
+    pub rssm: RssmConfig,
+    pub decoder: DecoderConfig,
+    pub reward_head: TwoHotHeadConfig,
+    pub cont_head: MlpConfig,
+    pub loss_scales: LossScales,
+    pub kl: KlConfig,
+    pub model_opt: OptimizerConfig,
+    pub actor: ActorConfig,
+    pub critic: CriticConfig,
+    pub actor_opt: OptimizerConfig,
+    pub critic_opt: OptimizerConfig,
+    pub imagination: ImaginationConfig,
+    pub return_norm: ReturnNormConfig,
+}
+
+/// CNN image encoder (4 stride-2 convs for 64x64) and MLP for symlog'd proprio.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderConfig {
+    /// Channels of the first conv; stage i has `cnn_depth * 2^i`.
+    pub cnn_depth: usize,
+    pub mlp_layers: usize,
+    pub mlp_units: usize,
+    /// How many times `symlog(reward)` is tiled into the embedding (task conditioning).
+    pub reward_repeats: usize,
+}
+
+/// Recurrent state-space model with a categorical stochastic state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RssmConfig {
+    /// Size of the deterministic (GRU) state.
+    pub deter: usize,
+    /// Width of the hidden layers around the GRU.
+    pub units: usize,
+    /// Number of categorical latents.
+    pub stoch: usize,
+    /// Classes per categorical latent.
+    pub classes: usize,
+    /// Mixture weight of the uniform distribution in every categorical.
+    pub unimix: f64,
+    /// Actions are scaled so that no element exceeds this magnitude (0: off).
+    pub action_clip: f64,
+}
+
+/// Transposed-CNN image decoder and MLP proprio decoder.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DecoderConfig {
+    pub cnn_depth: usize,
+    pub mlp_layers: usize,
+    pub mlp_units: usize,
+}
+
+/// An MLP head: `layers` hidden layers of `units` (LayerNorm + SiLU).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MlpConfig {
+    pub layers: usize,
+    pub units: usize,
+}
+
+/// An MLP head with a two-hot symlog output over `bins` bins in [-20, 20].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TwoHotHeadConfig {
+    pub layers: usize,
+    pub units: usize,
+    pub bins: usize,
+}
+
+/// Weights of the world-model loss terms.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossScales {
+    pub image: f64,
+    pub proprio: f64,
+    pub reward: f64,
+    pub cont: f64,
+    /// `dyn = max(free_nats, KL(sg(post) || prior))`.
+    pub dynamics: f64,
+    /// `rep = max(free_nats, KL(post || sg(prior)))`.
+    pub representation: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KlConfig {
+    /// Free bits, applied to each KL term after summing over the latents.
+    pub free_nats: f64,
+}
+
+/// Adam with global-norm gradient clipping (applied before Adam, as in the reference).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimizerConfig {
+    pub lr: f64,
+    pub eps: f64,
+    /// Global gradient norm above which gradients are rescaled (0: off).
+    pub clip: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+}
+
+/// The flat policy: bounded continuous actions from `Normal(tanh(mean), std)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActorConfig {
+    pub layers: usize,
+    pub units: usize,
+    /// `std = (max_std - min_std) * sigmoid(raw + 2) + min_std`.
+    pub min_std: f64,
+    pub max_std: f64,
+    /// Entropy bonus (on normalised returns).
+    pub entropy: f64,
+}
+
+/// The two-hot critic and its slow EMA copy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CriticConfig {
+    pub layers: usize,
+    pub units: usize,
+    pub bins: usize,
+    /// EMA fraction of the slow critic per update.
+    pub slow_fraction: f64,
+    /// The slow critic moves every `slow_period` updates.
+    pub slow_period: u64,
+    /// Weight of the regulariser pulling the critic toward the slow critic's mean.
+    pub slow_regularizer: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImaginationConfig {
+    /// Imagined steps after each start state.
+    pub horizon: usize,
+    /// Per-step discount (the reference's `1 - 1/333`, rounded).
+    pub discount: f64,
+    /// Lambda of the lambda-returns.
+    pub lambda: f64,
+}
+
+/// Return normalisation by an EMA of the percentile range.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReturnNormConfig {
+    pub decay: f64,
+    pub low_percentile: f64,
+    pub high_percentile: f64,
+    /// Returns are divided by `max(min_range, high - low)`.
+    pub min_range: f64,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        AgentConfig {
+            agent: AgentKind::Dreamerv3,
+            device: "cpu".to_string(),
+            seed: 0,
+            task_conditioning: TaskConditioning::Reward,
+            proprio_size: 0,
+            action_size: 0,
+            freeze: Vec::new(),
+            encoder: EncoderConfig {
+                cnn_depth: 32,
+                mlp_layers: 2,
+                mlp_units: 512,
+                reward_repeats: 32,
+            },
+            rssm: RssmConfig {
+                deter: 512,
+                units: 512,
+                stoch: 32,
+                classes: 32,
+                unimix: 0.01,
+                action_clip: 1.0,
+            },
+            decoder: DecoderConfig {
+                cnn_depth: 32,
+                mlp_layers: 2,
+                mlp_units: 512,
+            },
+            reward_head: TwoHotHeadConfig {
+                layers: 2,
+                units: 512,
+                bins: 255,
+            },
+            cont_head: MlpConfig {
+                layers: 2,
+                units: 512,
+            },
+            loss_scales: LossScales {
+                image: 1.0,
+                proprio: 1.0,
+                reward: 1.0,
+                cont: 1.0,
+                dynamics: 0.5,
+                representation: 0.1,
+            },
+            kl: KlConfig { free_nats: 1.0 },
+            model_opt: OptimizerConfig {
+                lr: 1e-4,
+                eps: 1e-8,
+                clip: 1000.0,
+                beta1: 0.9,
+                beta2: 0.999,
+            },
+            actor: ActorConfig {
+                layers: 2,
+                units: 512,
+                min_std: 0.1,
+                max_std: 1.0,
+                entropy: 3e-4,
+            },
+            critic: CriticConfig {
+                layers: 2,
+                units: 512,
+                bins: 255,
+                slow_fraction: 0.02,
+                slow_period: 1,
+                slow_regularizer: 1.0,
+            },
+            actor_opt: OptimizerConfig {
+                lr: 3e-5,
+                eps: 1e-5,
+                clip: 100.0,
+                beta1: 0.9,
+                beta2: 0.999,
+            },
+            critic_opt: OptimizerConfig {
+                lr: 3e-5,
+                eps: 1e-5,
+                clip: 100.0,
+                beta1: 0.9,
+                beta2: 0.999,
+            },
+            imagination: ImaginationConfig {
+                horizon: 15,
+                discount: 0.997,
+                lambda: 0.95,
+            },
+            return_norm: ReturnNormConfig {
+                decay: 0.99,
+                low_percentile: 5.0,
+                high_percentile: 95.0,
+                min_range: 1.0,
+            },
+        }
+    }
+}
+
+/// The presets shipped with the crate, as TOML data (differences from the defaults).
+const PRESETS: &[(&str, &str)] = &[
+    ("tiny", include_str!("../presets/tiny.toml")),
+    ("small", include_str!("../presets/small.toml")),
+    ("medium", include_str!("../presets/medium.toml")),
+];
+
+impl AgentConfig {
+    /// Names of the presets `preset` accepts.
+    pub fn preset_names() -> Vec<String> {
+        PRESETS.iter().map(|(n, _)| n.to_string()).collect()
+    }
+
+    /// A preset with overrides `"dotted.name=value"` applied in order. Values are TOML
+    /// (`rssm.deter=128`, `freeze=["wm"]`); one that does not parse as TOML is a string
+    /// (`device=cuda:0`).
+    pub fn preset<S: AsRef<str>>(name: &str, overrides: &[S]) -> Result<AgentConfig, ConfigError> {
+        let text = PRESETS
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, t)| *t)
+            .ok_or_else(|| ConfigError::UnknownPreset {
+                name: name.to_string(),
+                known: Self::preset_names(),
+            })?;
+        let mut table = default_table();
+        merge(&mut table, &parse_table(text)?, "")?;
+        for text in overrides {
+            apply_override(&mut table, text.as_ref())?;
+        }
+        from_table(table)
+    }
+
+    /// A config from TOML text, completed from the defaults.
+    pub fn from_toml_str(text: &str) -> Result<AgentConfig, ConfigError> {
+        let mut table = default_table();
+        merge(&mut table, &parse_table(text)?, "")?;
+        from_table(table)
+    }
+
+    /// The full config as TOML text (every field written).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).expect("an AgentConfig always serialises")
+    }
+
+    /// Applies overrides `"dotted.name=value"` to this config.
+    pub fn with_overrides<S: AsRef<str>>(&self, overrides: &[S]) -> Result<AgentConfig, ConfigError> {
+        let mut table = to_table(self);
+        for text in overrides {
+            apply_override(&mut table, text.as_ref())?;
+        }
+        from_table(table)
+    }
+
+    /// The torch device this config names.
+    pub fn tch_device(&self) -> Result<tch::Device, ConfigError> {
+        let bad = |reason: &str| ConfigError::BadValue {
+            field: "device",
+            value: format!("'{}'", self.device),
+            reason: reason.to_string(),
+        };
+        match self.device.as_str() {
+            "cpu" => Ok(tch::Device::Cpu),
+            "cuda" => Ok(tch::Device::Cuda(0)),
+            other => match other.strip_prefix("cuda:").map(str::parse::<usize>) {
+                Some(Ok(index)) => Ok(tch::Device::Cuda(index)),
+                _ => Err(bad("expected \"cpu\", \"cuda\" or \"cuda:N\"")),
+            },
+        }
+    }
+
+    /// Checks the values that the types alone do not (sizes set, ranges, device present).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        fn check(ok: bool, field: &'static str, value: String, reason: &str) -> Result<(), ConfigError> {
+            if ok {
+                Ok(())
+            } else {
+                Err(ConfigError::BadValue {
+                    field,
+                    value,
+                    reason: reason.to_string(),
+                })
+            }
+        }
+        let device = self.tch_device()?;
+        if let tch::Device::Cuda(index) = device {
+            let count = tch::Cuda::device_count();
+            check(
+                (index as i64) < count,
+                "device",
+                format!("'{}'", self.device),
+                &format!("this machine has {count} CUDA device(s); use \"cpu\" or an index below {count}"),
+            )?;
+        }
+        check(
+            self.action_size > 0,
+            "action_size",
+            "0".into(),
+            "must be set to the environment's action size (e.g. override \"action_size=6\")",
+        )?;
+        for (field, v) in [
+            ("encoder.cnn_depth", self.encoder.cnn_depth),
+            ("decoder.cnn_depth", self.decoder.cnn_depth),
+            ("rssm.deter", self.rssm.deter),
+            ("rssm.units", self.rssm.units),
+            ("rssm.stoch", self.rssm.stoch),
+            ("reward_head.units", self.reward_head.units),
+            ("cont_head.units", self.cont_head.units),
+            ("actor.units", self.actor.units),
+            ("critic.units", self.critic.units),
+            ("imagination.horizon", self.imagination.horizon),
+            ("critic.slow_period", self.critic.slow_period as usize),
+        ] {
+            check(v > 0, field, v.to_string(), "must be > 0")?;
+        }
+        if self.proprio_size > 0 {
+            check(self.encoder.mlp_units > 0, "encoder.mlp_units", "0".into(), "must be > 0 when proprio_size > 0")?;
+            check(self.decoder.mlp_units > 0, "decoder.mlp_units", "0".into(), "must be > 0 when proprio_size > 0")?;
+        }
+        check(self.rssm.classes >= 2, "rssm.classes", self.rssm.classes.to_string(), "must be >= 2")?;
+        check((0.0..1.0).contains(&self.rssm.unimix), "rssm.unimix", self.rssm.unimix.to_string(), "must be in [0, 1)")?;
+        check(self.reward_head.bins >= 2, "reward_head.bins", self.reward_head.bins.to_string(), "must be >= 2")?;
+        check(self.critic.bins >= 2, "critic.bins", self.critic.bins.to_string(), "must be >= 2")?;
+        let d = self.imagination.discount;
+        check(d > 0.0 && d <= 1.0, "imagination.discount", d.to_string(), "must be in (0, 1]")?;
+        let l = self.imagination.lambda;
+        check((0.0..=1.0).contains(&l), "imagination.lambda", l.to_string(), "must be in [0, 1]")?;
+        let (lo, hi) = (self.return_norm.low_percentile, self.return_norm.high_percentile);
+        check(
+            (0.0..=100.0).contains(&lo) && (0.0..=100.0).contains(&hi) && lo < hi,
+            "return_norm.low_percentile",
+            format!("{lo} (high {hi})"),
+            "percentiles must satisfy 0 <= low < high <= 100",
+        )?;
+        check(
+            self.return_norm.min_range > 0.0,
+            "return_norm.min_range",
+            self.return_norm.min_range.to_string(),
+            "must be > 0",
+        )?;
+        check(
+            0.0 < self.actor.min_std && self.actor.min_std <= self.actor.max_std,
+            "actor.min_std",
+            format!("{} (max_std {})", self.actor.min_std, self.actor.max_std),
+            "must satisfy 0 < min_std <= max_std",
+        )?;
+        for (field, opt) in [
+            ("model_opt.lr", &self.model_opt),
+            ("actor_opt.lr", &self.actor_opt),
+            ("critic_opt.lr", &self.critic_opt),
+        ] {
+            check(opt.lr > 0.0 && opt.eps > 0.0, field, format!("{} (eps {})", opt.lr, opt.eps), "lr and eps must be > 0")?;
+        }
+        crate::freeze::FreezeMask::new(self.agent, &self.freeze)?;
+        Ok(())
+    }
+}
+
+fn parse_table(text: &str) -> Result<toml::Table, ConfigError> {
+    text.parse::<toml::Table>().map_err(|e| ConfigError::Toml {
+        message: e.to_string(),
+    })
+}
+
+fn to_table(config: &AgentConfig) -> toml::Table {
+    toml::Table::try_from(config).expect("an AgentConfig always serialises to a table")
+}
+
+fn default_table() -> toml::Table {
+    to_table(&AgentConfig::default())
+}
+
+fn from_table(table: toml::Table) -> Result<AgentConfig, ConfigError> {
+    // Through text, so that a type error names the line and the key.
+    let text = toml::to_string(&table).expect("a TOML table always serialises");
+    toml::from_str(&text).map_err(|e| ConfigError::Toml {
+        message: e.to_string(),
+    })
+}
+
+fn known_keys(table: &toml::Table) -> Vec<String> {
+    table.keys().cloned().collect()
+}
+
+fn join(prefix: &str, key: &str) -> String {
+    if prefix.is_empty() {
+        key.to_string()
+    } else {
+        format!("{prefix}.{key}")
+    }
+}
+
+/// Merges `over` into `base`; every key of `over` must already exist in `base`.
+fn merge(base: &mut toml::Table, over: &toml::Table, prefix: &str) -> Result<(), ConfigError> {
+    for (key, value) in over {
+        let field = join(prefix, key);
+        let known = known_keys(base);
+        let slot = base.get_mut(key).ok_or_else(|| ConfigError::UnknownField {
+            field: field.clone(),
+            known,
+        })?;
+        match (slot, value) {
+            (toml::Value::Table(inner), toml::Value::Table(v)) => merge(inner, v, &field)?,
+            (toml::Value::Table(inner), _) => {
+                return Err(ConfigError::NotALeaf {
+                    field,
+                    known: known_keys(inner),
+                })
+            }
+            (slot, _) => *slot = value.clone(),
+        }
+    }
+    Ok(())
+}
+
+fn apply_override(table: &mut toml::Table, text: &str) -> Result<(), ConfigError> {
+    let (name, raw) = text
+        .split_once('=')
+        .map(|(n, v)| (n.trim(), v.trim()))
+        .filter(|(n, _)| !n.is_empty())
+        .ok_or_else(|| ConfigError::BadOverride { text: text.to_string() })?;
+    let value = format!("v = {raw}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    let mut path: Vec<&str> = name.split('.').collect();
+    let leaf = path.pop().expect("split yields at least one part");
+    let mut nested = toml::Table::new();
+    nested.insert(leaf.to_string(), value);
+    for part in path.iter().rev() {
+        let mut outer = toml::Table::new();
+        outer.insert(part.to_string(), toml::Value::Table(nested));
+        nested = outer;
+    }
+    merge(table, &nested, "")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tiny_preset_has_the_documented_sizes() {
+        let c = AgentConfig::preset::<&str>("tiny", &[]).unwrap();
+        assert_eq!(c.encoder.cnn_depth, 8);
+        assert_eq!(c.decoder.cnn_depth, 8);
+        assert_eq!((c.rssm.deter, c.rssm.units, c.rssm.stoch, c.rssm.classes), (64, 64, 8, 8));
+        assert_eq!(c.actor.units, 64);
+        assert_eq!(c.critic.units, 64);
+        // Untouched fields keep their one default.
+        assert_eq!(c.actor_opt.lr, 3e-5);
+        assert_eq!(c.model_opt.eps, 1e-8);
+    }
+
+    #[test]
+    fn small_and_medium_follow_the_reference_sizes() {
+        let s = AgentConfig::preset::<&str>("small", &[]).unwrap();
+        assert_eq!((s.encoder.cnn_depth, s.rssm.deter, s.rssm.units, s.actor.layers), (32, 512, 512, 2));
+        assert_eq!((s.rssm.stoch, s.rssm.classes), (32, 32));
+        let m = AgentConfig::preset::<&str>("medium", &[]).unwrap();
+        assert_eq!((m.encoder.cnn_depth, m.rssm.deter, m.rssm.units, m.critic.layers), (48, 1024, 640, 3));
+    }
+
+    #[test]
+    fn overrides_set_nested_fields_lists_and_strings() {
+        let c = AgentConfig::preset("tiny", &["rssm.deter=128", "freeze=[\"wm\"]", "device=cuda:1", "actor_opt.lr=1e-3"])
+            .unwrap();
+        assert_eq!(c.rssm.deter, 128);
+        assert_eq!(c.freeze, vec!["wm".to_string()]);
+        assert_eq!(c.device, "cuda:1");
+        assert_eq!(c.actor_opt.lr, 1e-3);
+        assert_eq!(c.critic_opt.lr, 3e-5);
+    }
+
+    #[test]
+    fn unknown_override_field_is_an_error_naming_it() {
+        let err = AgentConfig::preset("tiny", &["rssm.detr=128"]).unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, ConfigError::UnknownField { ref field, .. } if field == "rssm.detr"), "{msg}");
+        assert!(msg.contains("deter"), "lists known fields: {msg}");
+    }
+
+    #[test]
+    fn unknown_field_in_toml_text_is_an_error_naming_it() {
+        let err = AgentConfig::from_toml_str("[critic]\nslow_frac = 0.1\n").unwrap_err();
+        assert!(matches!(err, ConfigError::UnknownField { ref field, .. } if field == "critic.slow_frac"), "{err}");
+    }
+
+    #[test]
+    fn unknown_preset_lists_the_known_ones() {
+        let err = AgentConfig::preset::<&str>("huge", &[]).unwrap_err();
+        assert_eq!(err.to_string(), "unknown preset 'huge'; known presets: tiny, small, medium");
+    }
+
+    #[test]
+    fn wrongly_typed_override_names_the_key() {
+        let err = AgentConfig::preset("tiny", &["rssm.deter=abc"]).unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, ConfigError::Toml { .. }), "{msg}");
+        assert!(msg.contains("deter"), "{msg}");
+    }
+
+    #[test]
+    fn partial_table_keeps_that_tables_own_defaults() {
+        let c = AgentConfig::from_toml_str("[actor_opt]\nlr = 1e-4\n").unwrap();
+        assert_eq!(c.actor_opt.lr, 1e-4);
+        assert_eq!(c.actor_opt.eps, 1e-5);
+        assert_eq!(c.actor_opt.clip, 100.0);
+    }
+
+    #[test]
+    fn config_round_trips_through_toml() {
+        let c = AgentConfig::preset("tiny", &["action_size=3", "proprio_size=5"]).unwrap();
+        assert_eq!(AgentConfig::from_toml_str(&c.to_toml_string()).unwrap(), c);
+    }
+
+    #[test]
+    fn validate_requires_an_action_size_and_a_known_freeze_component() {
+        let c = AgentConfig::preset::<&str>("tiny", &[]).unwrap();
+        assert!(matches!(c.validate(), Err(ConfigError::BadValue { field: "action_size", .. })));
+        let c = AgentConfig::preset("tiny", &["action_size=2", "freeze=[\"worker\"]"]).unwrap();
+        let msg = c.validate().unwrap_err().to_string();
+        assert_eq!(msg, "unknown component 'worker' in freeze mask; a dreamerv3 agent has: wm, actor, critic");
+        let c = AgentConfig::preset("tiny", &["action_size=2", "device=gpu"]).unwrap();
+        assert!(matches!(c.validate(), Err(ConfigError::BadValue { field: "device", .. })));
+    }
+}

@@ -1,0 +1,376 @@
+//! The DreamerV3 world model shared by both agents, with its three verbs:
+//! `observe` (posterior over sequences), `imagine` (prior rollout under a policy) and `loss`.
+//!
+//! Encoder: CNN on the image (+ MLP on symlog'd proprio) (+ `symlog(reward)` tiled, under
+//! task conditioning: the posterior sees the reward, the prior never does). Heads on
+//! `[deter, stoch]`: CNN image decoder (MSE summed over pixels), MLP proprio decoder (symlog
+//! MSE), two-hot symlog reward head (zero-initialised output), continue head (Bernoulli).
+//! Loss per step: `image + proprio + reward + cont + 0.5 dyn + 0.1 rep` (scales configurable).
+
+use tch::{Kind, Reduction, Tensor};
+
+use crate::batch::{BatchTensors, IMAGE_CHANNELS, IMAGE_SIZE};
+use crate::categorical::{entropy, kl_balance};
+use crate::config::{AgentConfig, TaskConditioning};
+use crate::metrics::ScalarLog;
+use crate::nets::{ConvDecoder, ConvEncoder, Dense, Mlp, Post};
+use crate::noise::Noise;
+use crate::params::{Init, ParamSet, WeightInit};
+use crate::rssm::{Latent, Rssm};
+use crate::twohot::{symlog, TwoHot};
+
+/// An MLP followed by an output layer.
+pub struct Head {
+    mlp: Mlp,
+    out: Dense,
+}
+
+impl Head {
+    pub fn new(init: &mut Init, inputs: i64, layers: usize, units: usize, outputs: i64, out_init: WeightInit) -> Head {
+        let mlp = Mlp::new(init, inputs, layers, units as i64);
+        let hidden = mlp.outputs(inputs);
+        let out = Dense::new(init, "out", hidden, outputs, Post::Linear, out_init, 1.0);
+        Head { mlp, out }
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        self.out.forward(&self.mlp.forward(x))
+    }
+}
+
+/// An imagined rollout of `H + 1` states (the start and H prior steps), time-major.
+pub struct Trajectory {
+    /// `[H+1, N, D]`.
+    pub deter: Tensor,
+    /// `[H+1, N, S*C]`.
+    pub stoch: Tensor,
+    /// `[H+1, N, A]`: the action taken in each state.
+    pub action: Tensor,
+    /// `[H+1, N]`: 1 - terminal of the start, then the continue head's mode.
+    pub cont: Tensor,
+    /// `[H+1, N]`: `cumprod(discount * cont) / discount`, the weight of each state's loss.
+    pub weight: Tensor,
+}
+
+impl Trajectory {
+    /// `[H+1, N, D + S*C]`.
+    pub fn feat(&self) -> Tensor {
+        Tensor::cat(&[&self.deter, &self.stoch], -1)
+    }
+
+    pub fn horizon(&self) -> i64 {
+        self.deter.size()[0] - 1
+    }
+}
+
+/// What `WorldModel::loss` returns.
+pub struct WorldModelLoss {
+    /// Scalar: the mean over steps of the weighted sum of the terms.
+    pub loss: Tensor,
+    /// Means of every term (`image_loss`, `reward_loss`, ...), read at the end of the update.
+    pub metrics: ScalarLog,
+    /// Posterior states `[B, T, ..]` (with gradient).
+    pub post: Latent,
+}
+
+pub struct WorldModel {
+    config: AgentConfig,
+    encoder: ConvEncoder,
+    proprio_encoder: Option<Mlp>,
+    pub rssm: Rssm,
+    image_decoder: ConvDecoder,
+    proprio_decoder: Option<Head>,
+    reward_head: Head,
+    cont_head: Head,
+    reward_bins: TwoHot,
+    /// All trainable tensors of the world model (the `wm` component).
+    pub params: ParamSet,
+}
+
+impl WorldModel {
+    pub fn new(config: &AgentConfig, noise: &mut Noise) -> WorldModel {
+        let device = config.tch_device().expect("device checked by AgentConfig::validate");
+        let mut params = ParamSet::default();
+        let mut init = Init::new(&mut params, noise, device);
+        let (enc, dec) = (&config.encoder, &config.decoder);
+        let p = config.proprio_size as i64;
+        let a = config.action_size as i64;
+        let encoder = ConvEncoder::new(&mut init.sub("enc"), IMAGE_SIZE, IMAGE_CHANNELS as i64, enc.cnn_depth as i64);
+        let proprio_encoder = (p > 0).then(|| Mlp::new(&mut init.sub("enc_proprio"), p, enc.mlp_layers, enc.mlp_units as i64));
+        let mut embed_size = encoder.outputs();
+        if let Some(mlp) = &proprio_encoder {
+            embed_size += mlp.outputs(p);
+        }
+        if config.task_conditioning == TaskConditioning::Reward {
+            embed_size += enc.reward_repeats as i64;
+        }
+        let rssm = Rssm::new(&mut init.sub("rssm"), &config.rssm, a, embed_size);
+        let feat = rssm.feat_size();
+        let image_decoder = ConvDecoder::new(&mut init.sub("dec"), feat, IMAGE_SIZE, IMAGE_CHANNELS as i64, dec.cnn_depth as i64);
+        let proprio_decoder = (p > 0).then(|| {
+            Head::new(&mut init.sub("dec_proprio"), feat, dec.mlp_layers, dec.mlp_units, p, WeightInit::Uniform)
+        });
+        let rh = &config.reward_head;
+        let reward_head = Head::new(&mut init.sub("reward"), feat, rh.layers, rh.units, rh.bins as i64, WeightInit::Zeros);
+        let ch = &config.cont_head;
+        let cont_head = Head::new(&mut init.sub("cont"), feat, ch.layers, ch.units, 1, WeightInit::Uniform);
+        WorldModel {
+            config: config.clone(),
+            encoder,
+            proprio_encoder,
+            rssm,
+            image_decoder,
+            proprio_decoder,
+            reward_head,
+            cont_head,
+            reward_bins: TwoHot::new(rh.bins, device),
+            params,
+        }
+    }
+
+    /// The embedding `[.., E]` of images `[.., H, W, C]` (u8), proprio `[.., P]` and the
+    /// reward received on arriving `[..]` (used only under task conditioning).
+    pub fn embed(&self, image: &Tensor, proprio: &Tensor, reward: &Tensor) -> Tensor {
+        let lead: Vec<i64> = reward.size();
+        let image = image.flatten(0, lead.len() as i64 - 1).to_kind(Kind::Float) / 255.0 - 0.5;
+        let mut parts = vec![self.encoder.forward(&image)];
+        if let Some(mlp) = &self.proprio_encoder {
+            parts.push(mlp.forward(&symlog(&proprio.flatten(0, lead.len() as i64 - 1))));
+        }
+        if self.config.task_conditioning == TaskConditioning::Reward {
+            let repeats = self.config.encoder.reward_repeats as i64;
+            let r = symlog(&reward.flatten(0, -1)).unsqueeze(-1);
+            parts.push(r.expand([-1, repeats], false));
+        }
+        let embed = Tensor::cat(&parts, -1);
+        let mut shape = lead;
+        shape.push(embed.size()[1]);
+        embed.view(shape.as_slice())
+    }
+
+    /// Posterior states over sequences and the prior log-probabilities; see `Rssm::observe`.
+    /// `action [B, T, A]` is the action that led to each step.
+    pub fn observe(&self, embed: &Tensor, action: &Tensor, is_first: &Tensor, start: Option<&Latent>, noise: &mut Noise) -> (Latent, Tensor) {
+        let size = embed.size();
+        let uniform = noise.uniform(&[size[1], size[0], self.config.rssm.stoch as i64], embed.device());
+        self.rssm.observe(embed, action, is_first, start, &uniform)
+    }
+
+    /// Rolls the prior forward `horizon` steps from `start` (`[N, ..]`, e.g. detached
+    /// posterior states), taking in every state the action `policy` returns (`[N, A]`, with
+    /// gradient if the caller wants to backpropagate through the dynamics). `start_cont`
+    /// (`[N]`) is 1 - terminal of the start states; later continue flags are the continue
+    /// head's mode, and the weights `cumprod(discount * cont) / discount`.
+    pub fn imagine(
+        &self,
+        policy: &mut dyn FnMut(&Latent) -> Tensor,
+        start: &Latent,
+        start_cont: &Tensor,
+        horizon: usize,
+        discount: f64,
+        noise: &mut Noise,
+    ) -> Trajectory {
+        let n = start.deter.size()[0];
+        let uniform = noise.uniform(&[horizon as i64, n, self.config.rssm.stoch as i64], start.deter.device());
+        let mut deters = vec![start.deter.shallow_clone()];
+        let mut stochs = vec![start.stoch.shallow_clone()];
+        let mut actions = vec![policy(start)];
+        let mut state = Latent {
+            deter: start.deter.shallow_clone(),
+            stoch: start.stoch.shallow_clone(),
+            log_probs: start.log_probs.shallow_clone(),
+        };
+        for h in 0..horizon {
+            state = self.rssm.img_step(&state, &actions[h], &uniform.get(h as i64));
+            deters.push(state.deter.shallow_clone());
+            stochs.push(state.stoch.shallow_clone());
+            actions.push(policy(&state));
+        }
+        let deter = Tensor::stack(&deters, 0);
+        let stoch = Tensor::stack(&stochs, 0);
+        let action = Tensor::stack(&actions, 0);
+        let later = Tensor::cat(&[&deter.narrow(0, 1, horizon as i64), &stoch.narrow(0, 1, horizon as i64)], -1);
+        let later_cont = self.cont_logit(&later).gt(0.0).to_kind(Kind::Float).detach();
+        let cont = Tensor::cat(&[&start_cont.unsqueeze(0), &later_cont], 0);
+        let weight = ((cont.detach() * discount).cumprod(0, Kind::Float) / discount).detach();
+        Trajectory {
+            deter,
+            stoch,
+            action,
+            cont,
+            weight,
+        }
+    }
+
+    /// The reward head's prediction (two-hot mean) for features `[.., F]`.
+    pub fn reward(&self, feat: &Tensor) -> Tensor {
+        self.reward_bins.decode(&self.reward_head.forward(feat))
+    }
+
+    /// The continue head's logit for features `[.., F]`.
+    pub fn cont_logit(&self, feat: &Tensor) -> Tensor {
+        self.cont_head.forward(feat).squeeze_dim(-1)
+    }
+
+    /// Decoded image means `[.., H, W, C]` in about [0, 1] for features `[.., F]`.
+    pub fn decode_image(&self, feat: &Tensor) -> Tensor {
+        let lead = &feat.size()[..feat.dim() - 1];
+        let image = self.image_decoder.forward(&feat.flatten(0, lead.len() as i64 - 1));
+        let mut shape = lead.to_vec();
+        shape.extend([IMAGE_SIZE as i64, IMAGE_SIZE as i64, IMAGE_CHANNELS as i64]);
+        image.view(shape.as_slice())
+    }
+
+    /// The world-model loss of a batch: terms per step `[B, T]`, weighted and averaged.
+    pub fn loss(&self, batch: &BatchTensors, noise: &mut Noise) -> WorldModelLoss {
+        let scales = &self.config.loss_scales;
+        let embed = self.embed(&batch.image, &batch.proprio, &batch.reward);
+        let (post, prior) = self.observe(&embed, &batch.action, &batch.is_first, None, noise);
+        let feat = post.feat();
+        let mut metrics = ScalarLog::default();
+
+        let target = batch.image.to_kind(Kind::Float) / 255.0;
+        let image_loss = (self.decode_image(&feat) - target)
+            .square()
+            .sum_dim_intlist([-3, -2, -1].as_slice(), false, Kind::Float);
+        let mut loss = &image_loss * scales.image;
+        metrics.mean("image_loss", &image_loss);
+        if let Some(head) = &self.proprio_decoder {
+            let proprio_loss = (head.forward(&feat) - symlog(&batch.proprio))
+                .square()
+                .sum_dim_intlist(-1, false, Kind::Float);
+            loss = loss + &proprio_loss * scales.proprio;
+            metrics.mean("proprio_loss", &proprio_loss);
+        }
+        let reward_loss = self.reward_bins.loss(&self.reward_head.forward(&feat), &batch.reward);
+        let cont_target = 1.0 - &batch.is_terminal;
+        let cont_loss = self
+            .cont_logit(&feat)
+            .binary_cross_entropy_with_logits::<Tensor>(&cont_target, None, None, Reduction::None);
+        let (dyn_loss, rep_loss) = kl_balance(&post.log_probs, &prior, self.config.kl.free_nats);
+        loss = loss
+            + &reward_loss * scales.reward
+            + &cont_loss * scales.cont
+            + &dyn_loss * scales.dynamics
+            + &rep_loss * scales.representation;
+        let loss = loss.mean(Kind::Float);
+        metrics.mean("reward_loss", &reward_loss);
+        metrics.mean("cont_loss", &cont_loss);
+        metrics.mean("dyn_loss", &dyn_loss);
+        metrics.mean("rep_loss", &rep_loss);
+        metrics.mean("model_loss", &loss);
+        metrics.mean("prior_entropy", &entropy(&prior));
+        metrics.mean("post_entropy", &entropy(&post.log_probs));
+        WorldModelLoss { loss, metrics, post }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::batch::Batch;
+    use tch::Device;
+
+    fn model(overrides: &[&str]) -> (AgentConfig, WorldModel) {
+        let mut all = vec!["action_size=2"];
+        all.extend_from_slice(overrides);
+        let config = AgentConfig::preset("tiny", &all).unwrap();
+        let wm = WorldModel::new(&config, &mut Noise::for_init(0));
+        (config, wm)
+    }
+
+    #[test]
+    fn observe_and_loss_have_the_documented_shapes() {
+        let (config, wm) = model(&["proprio_size=3"]);
+        let batch = Batch::zeros(2, 5, 3, 2).to_tensors(Device::Cpu);
+        let out = wm.loss(&batch, &mut Noise::for_update(0, 0));
+        assert_eq!(out.loss.size(), Vec::<i64>::new());
+        assert_eq!(out.post.deter.size(), [2, 5, config.rssm.deter as i64]);
+        assert_eq!(out.post.stoch.size(), [2, 5, 64]);
+        assert_eq!(out.post.log_probs.size(), [2, 5, 8, 8]);
+        let mut metrics = Default::default();
+        out.metrics.write_into(&mut metrics);
+        for key in ["image_loss", "proprio_loss", "reward_loss", "cont_loss", "dyn_loss", "rep_loss", "model_loss"] {
+            assert!(metrics.get(key).is_some_and(|v: &f64| v.is_finite()), "{key}: {metrics:?}");
+        }
+        // The reward head starts at zero output: two-hot loss of reward 0 is -ln(1/255)... of
+        // a uniform distribution over bins.
+        assert!((metrics["reward_loss"] - (255f64).ln()).abs() < 1e-3);
+        // Free nats: both KL terms are at least 1.
+        assert!(metrics["dyn_loss"] >= 1.0 && metrics["rep_loss"] >= 1.0);
+    }
+
+    #[test]
+    fn imagine_rolls_out_horizon_plus_one_states_with_weights() {
+        let (_, wm) = model(&[]);
+        let batch = Batch::zeros(2, 3, 0, 2).to_tensors(Device::Cpu);
+        let mut noise = Noise::for_update(0, 0);
+        let post = wm.loss(&batch, &mut noise).post.flatten_batch().detach();
+        let mut calls = 0;
+        let mut policy = |s: &Latent| {
+            calls += 1;
+            Tensor::zeros([s.deter.size()[0], 2], (Kind::Float, Device::Cpu))
+        };
+        let start_cont = Tensor::ones([6], (Kind::Float, Device::Cpu));
+        let traj = wm.imagine(&mut policy, &post, &start_cont, 4, 0.9, &mut noise);
+        assert_eq!(calls, 5);
+        assert_eq!(traj.feat().size(), [5, 6, 64 + 64]);
+        assert_eq!(traj.action.size(), [5, 6, 2]);
+        // weight[0] = cont[0] = 1; weight[t] = prod cont[1..=t] * 0.9^t.
+        let w = traj.weight.get(0);
+        assert!((w - 1.0).abs().max().double_value(&[]) < 1e-6);
+        let expected = (traj.cont.narrow(0, 1, 2).prod_dim_int(0, false, Kind::Float)) * 0.81;
+        assert!((traj.weight.get(2) - expected).abs().max().double_value(&[]) < 1e-6);
+    }
+
+    #[test]
+    fn task_conditioning_feeds_the_reward_to_the_posterior_only() {
+        let (_, wm) = model(&[]);
+        let mut batch = Batch::zeros(1, 2, 0, 2);
+        let base = wm.embed(
+            &batch.to_tensors(Device::Cpu).image,
+            &batch.to_tensors(Device::Cpu).proprio,
+            &batch.to_tensors(Device::Cpu).reward,
+        );
+        batch.reward = vec![0.0, 3.0];
+        let t = batch.to_tensors(Device::Cpu);
+        let embed = wm.embed(&t.image, &t.proprio, &t.reward);
+        let diff = (&embed - &base).abs().sum_dim_intlist(-1, false, Kind::Float);
+        assert_eq!(diff.double_value(&[0, 0]), 0.0);
+        // symlog(3) tiled 32 times.
+        assert!((diff.double_value(&[0, 1]) - 32.0 * (4f64).ln()).abs() < 1e-3);
+        let (_, wm_none) = model(&["task_conditioning=\"none\""]);
+        let e_none = wm_none.embed(&t.image, &t.proprio, &t.reward);
+        assert_eq!(embed.size()[2] - e_none.size()[2], 32);
+    }
+
+    #[test]
+    fn split_observe_loop_equals_stepwise_obs_step() {
+        let (_, wm) = model(&[]);
+        let mut batch = Batch::zeros(2, 4, 0, 2);
+        for (i, a) in batch.action.iter_mut().enumerate() {
+            *a = ((i as f32) * 0.37).sin() * 1.5;
+        }
+        batch.is_first[2] = 1;
+        batch.image.iter_mut().enumerate().for_each(|(i, p)| *p = (i % 251) as u8);
+        let t = batch.to_tensors(Device::Cpu);
+        let embed = wm.embed(&t.image, &t.proprio, &t.reward);
+        let uniform = Noise::for_update(0, 0).uniform(&[4, 2, 8], Device::Cpu);
+        let (post, _) = wm.rssm.observe(&embed, &t.action, &t.is_first, None, &uniform);
+        let mut state = wm.rssm.initial(2);
+        for step in 0..4 {
+            state = wm.rssm.obs_step(
+                &state.deter,
+                &state.stoch,
+                &t.action.select(1, step),
+                &embed.select(1, step),
+                &t.is_first.select(1, step),
+                &uniform.get(step),
+            );
+            let diff = (&state.deter - post.deter.select(1, step)).abs().max().double_value(&[]);
+            assert!(diff < 1e-5, "step {step}: {diff}");
+            let diff = (&state.stoch - post.stoch.select(1, step)).abs().max().double_value(&[]);
+            assert!(diff < 1e-5, "step {step}: stoch {diff}");
+        }
+    }
+}

@@ -1,0 +1,595 @@
+//! Replay: the named tables and their durable logs, and the one insert path every front end
+//! (shm, gRPC) will call.
+//!
+//! Why this exists: the acknowledgement rule lives here. `insert` is
+//! decode -> validate -> dedupe -> append to the table's log -> store in the table -> ack;
+//! a chunk is acknowledged (the call returns `Ok`) only once its bytes are in the log, and
+//! on [`Replay::open`] every table is rebuilt from its log, so an acknowledged chunk survives
+//! a crash. Each table logs to its own directory `<log.dir>/<table name>/`; when FIFO
+//! eviction has emptied a table's oldest log segment of live chunks, that whole segment is
+//! deleted.
+//!
+//! Bad input (undecodable bytes, a wrong shape, an unknown table) gets an error naming the
+//! problem, is counted in [`ReplayStats`], and changes nothing stored.
+//!
+//! Lock order: a table's log mutex, then the table's own mutex. Inserts into one table are
+//! serialised by its log (an insert waiting for the rate limiter holds up the inserts behind
+//! it, which are waiting for the same thing); samples take only the table mutex.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Mutex, MutexGuard};
+use std::time::Duration;
+
+use hrl_agent::Batch;
+use rand::RngCore;
+use thiserror::Error;
+
+use crate::chunk::{Chunk, ChunkError};
+use crate::config::{ConfigError, ReplayConfig};
+use crate::log::{LogError, LogOptions, RecordId, Recovery, SegmentLog};
+use crate::stats::TableStats;
+use crate::table::{InsertOutcome, Table, TableError};
+
+/// Why replay refused a call or could not start. Messages name the table and the problem.
+#[derive(Debug, Error)]
+pub enum ReplayError {
+    #[error("unknown table '{name}'; known tables: {}", known.join(", "))]
+    UnknownTable { name: String, known: Vec<String> },
+    #[error("table '{table}': chunk rejected: {source}")]
+    Chunk { table: String, source: ChunkError },
+    #[error(transparent)]
+    Table(#[from] TableError),
+    #[error("table '{table}': {source}")]
+    Log { table: String, source: LogError },
+    #[error(
+        "table '{table}': log record {record} in {dir} cannot be restored: {detail}; \
+         fix the table's config to match the log, or move the log directory aside to start empty"
+    )]
+    Recovery {
+        table: String,
+        dir: String,
+        record: u64,
+        detail: String,
+    },
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+}
+
+/// Size of one table's log.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LogStats {
+    pub segments: usize,
+    pub records: u64,
+    pub bytes: u64,
+}
+
+/// Everything replay reports (the data plane's `Stats` call).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplayStats {
+    pub tables: BTreeMap<String, TableStats>,
+    pub logs: BTreeMap<String, LogStats>,
+    /// Inserts naming a table that does not exist.
+    pub unknown_table: u64,
+    /// Old log segments that could not be deleted after eviction (retried on later inserts;
+    /// the chunks themselves were stored and acknowledged). The last error is kept.
+    pub segment_drop_failures: u64,
+    pub last_segment_drop_error: Option<String>,
+}
+
+/// The replay service's state (see the module doc).
+#[derive(Debug)]
+pub struct Replay {
+    config: ReplayConfig,
+    tables: BTreeMap<String, LoggedTable>,
+    recovery: BTreeMap<String, Recovery>,
+    unknown_table: AtomicU64,
+    segment_drops: Mutex<(u64, Option<String>)>,
+}
+
+#[derive(Debug)]
+struct LoggedTable {
+    table: Table,
+    log: Mutex<SegmentLog>,
+}
+
+/// Why a log record could not be restored, before the table name is attached.
+enum RestoreError {
+    Log(LogError),
+    Record(RecordId, String),
+}
+
+impl From<LogError> for RestoreError {
+    fn from(e: LogError) -> Self {
+        RestoreError::Log(e)
+    }
+}
+
+impl Replay {
+    /// Validates the config, opens every table's log and restores the table from it (a torn
+    /// tail is cut; see [`Replay::recovery`]), then drops log segments that hold only
+    /// chunks FIFO has already evicted.
+    pub fn open(config: ReplayConfig) -> Result<Replay, ReplayError> {
+        config.validate()?;
+        let options = LogOptions {
+            segment_bytes: config.log.segment_bytes,
+            fsync: config.log.fsync,
+        };
+        let mut tables = BTreeMap::new();
+        let mut recovery = BTreeMap::new();
+        for (name, table_config) in &config.tables {
+            let table = Table::from_config(name, table_config);
+            let dir = config.log.dir.join(name);
+            let opened = SegmentLog::open(&dir, options, |id, payload| {
+                let chunk =
+                    Chunk::decode(payload).map_err(|e| RestoreError::Record(id, e.to_string()))?;
+                match table.restore(chunk) {
+                    Ok(InsertOutcome::Inserted { .. }) => Ok(()),
+                    Ok(InsertOutcome::Duplicate) => Err(RestoreError::Record(
+                        id,
+                        "its (actor id, sequence number) is already in the log; the log was written by \
+                         something other than this replay"
+                            .into(),
+                    )),
+                    Err(e) => Err(RestoreError::Record(id, e.to_string())),
+                }
+            });
+            let (mut log, found) = opened.map_err(|e| match e {
+                RestoreError::Log(source) => ReplayError::Log {
+                    table: name.clone(),
+                    source,
+                },
+                RestoreError::Record(record, detail) => ReplayError::Recovery {
+                    table: name.clone(),
+                    dir: dir.display().to_string(),
+                    record: record.0,
+                    detail,
+                },
+            })?;
+            drop_evicted_segments(&table, &mut log).map_err(|source| ReplayError::Log {
+                table: name.clone(),
+                source,
+            })?;
+            recovery.insert(name.clone(), found);
+            tables.insert(
+                name.clone(),
+                LoggedTable {
+                    table,
+                    log: Mutex::new(log),
+                },
+            );
+        }
+        Ok(Replay {
+            config,
+            tables,
+            recovery,
+            unknown_table: AtomicU64::new(0),
+            segment_drops: Mutex::new((0, None)),
+        })
+    }
+
+    /// Inserts encoded chunk bytes without waiting for the rate limiter.
+    /// `Ok` is the acknowledgement: the chunk is in the log and the table (or was already).
+    pub fn insert(&self, table: &str, chunk_bytes: &[u8]) -> Result<InsertOutcome, ReplayError> {
+        self.insert_timeout(table, chunk_bytes, Duration::ZERO)
+    }
+
+    /// Inserts, waiting up to `timeout` for the rate limiter to admit the chunk.
+    pub fn insert_timeout(
+        &self,
+        table: &str,
+        chunk_bytes: &[u8],
+        timeout: Duration,
+    ) -> Result<InsertOutcome, ReplayError> {
+        let logged = self.logged(table)?;
+        let chunk = Chunk::decode(chunk_bytes).map_err(|source| {
+            logged.table.count_malformed();
+            ReplayError::Chunk {
+                table: table.to_string(),
+                source,
+            }
+        })?;
+        let mut log = lock(&logged.log);
+        let outcome = logged.table.insert_with(chunk, timeout, |_| {
+            log.append(chunk_bytes)
+                .map(|_| ())
+                .map_err(|source| ReplayError::Log {
+                    table: table.to_string(),
+                    source,
+                })
+        })?;
+        if let InsertOutcome::Inserted { evicted_chunks } = outcome {
+            if evicted_chunks > 0 {
+                if let Err(e) = drop_evicted_segments(&logged.table, &mut log) {
+                    let mut drops = lock(&self.segment_drops);
+                    drops.0 += 1;
+                    drops.1 = Some(format!("table '{table}': {e}"));
+                }
+            }
+        }
+        Ok(outcome)
+    }
+
+    /// Samples a batch of the table's configured `batch_size` x `seq_len`, waiting up to
+    /// `timeout` for the rate limiter. For other shapes use [`Replay::table`].
+    pub fn sample(
+        &self,
+        table: &str,
+        rng: &mut dyn RngCore,
+        timeout: Duration,
+    ) -> Result<Batch, ReplayError> {
+        let logged = self.logged(table)?;
+        let config = &self.config.tables[table];
+        Ok(logged
+            .table
+            .sample_timeout(config.batch_size, config.seq_len, rng, timeout)?)
+    }
+
+    /// The table itself, for sampling with other shapes, stats or rate-limiter checks.
+    pub fn table(&self, name: &str) -> Result<&Table, ReplayError> {
+        Ok(&self.logged(name)?.table)
+    }
+
+    /// The highest sequence number replay holds from `actor_id` in `table`; an actor that
+    /// restarts resumes after it, so it never sends a duplicate it does not know about.
+    pub fn max_sequence(&self, table: &str, actor_id: u64) -> Result<Option<u64>, ReplayError> {
+        Ok(self.logged(table)?.table.max_sequence(actor_id))
+    }
+
+    /// What each table's log held on open (records read, torn tail cut).
+    pub fn recovery(&self) -> &BTreeMap<String, Recovery> {
+        &self.recovery
+    }
+
+    /// Forces every log to stable storage (graceful shutdown).
+    pub fn flush(&self) -> Result<(), ReplayError> {
+        for (name, logged) in &self.tables {
+            lock(&logged.log)
+                .sync()
+                .map_err(|source| ReplayError::Log {
+                    table: name.clone(),
+                    source,
+                })?;
+        }
+        Ok(())
+    }
+
+    pub fn config(&self) -> &ReplayConfig {
+        &self.config
+    }
+
+    pub fn stats(&self) -> ReplayStats {
+        let mut tables = BTreeMap::new();
+        let mut logs = BTreeMap::new();
+        for (name, logged) in &self.tables {
+            tables.insert(name.clone(), logged.table.stats());
+            let log = lock(&logged.log);
+            logs.insert(
+                name.clone(),
+                LogStats {
+                    segments: log.segments().len(),
+                    records: log.records(),
+                    bytes: log.bytes(),
+                },
+            );
+        }
+        let drops = lock(&self.segment_drops);
+        ReplayStats {
+            tables,
+            logs,
+            unknown_table: self.unknown_table.load(Ordering::Relaxed),
+            segment_drop_failures: drops.0,
+            last_segment_drop_error: drops.1.clone(),
+        }
+    }
+
+    fn logged(&self, name: &str) -> Result<&LoggedTable, ReplayError> {
+        self.tables.get(name).ok_or_else(|| {
+            self.unknown_table.fetch_add(1, Ordering::Relaxed);
+            ReplayError::UnknownTable {
+                name: name.to_string(),
+                known: self.tables.keys().cloned().collect(),
+            }
+        })
+    }
+}
+
+/// Deletes oldest log segments while the newer ones still hold every chunk the table keeps.
+///
+/// Every record in a table's log was stored in the table in log order (inserts log first
+/// under the log lock; open restores every record), and the table evicts oldest first, so
+/// the table holds exactly the newest `table.chunks()` records of its log.
+fn drop_evicted_segments(table: &Table, log: &mut SegmentLog) -> Result<(), LogError> {
+    let live = table.chunks() as u64;
+    loop {
+        let Some(oldest) = log.segments().next().map(|s| s.records) else {
+            return Ok(());
+        };
+        if log.segments().len() < 2 || log.records() - oldest < live {
+            return Ok(());
+        }
+        log.drop_oldest_segment()?;
+    }
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::fs::{self, OpenOptions};
+    use std::io::Write;
+    use std::path::Path;
+
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::chunk::tests::test_chunk;
+    use crate::config::TableConfig;
+    use crate::log::FsyncPolicy;
+    use crate::table::tests::timeless;
+
+    /// One table "train" with a rate limiter that never gets in the way.
+    fn config(dir: &Path, max_steps: u64, segment_bytes: u64) -> ReplayConfig {
+        let mut config = ReplayConfig::default();
+        config.log.dir = dir.to_path_buf();
+        config.log.segment_bytes = segment_bytes;
+        config.log.fsync = FsyncPolicy::Never;
+        config.tables = BTreeMap::from([(
+            "train".to_string(),
+            TableConfig {
+                max_steps,
+                samples_per_insert: 1.0,
+                min_size: 0,
+                tolerance: 1e15,
+                seq_len: 4,
+                batch_size: 8,
+                ..TableConfig::default()
+            },
+        )]);
+        config
+    }
+
+    fn sample(replay: &Replay, seed: u64) -> Batch {
+        replay
+            .sample(
+                "train",
+                &mut ChaCha8Rng::seed_from_u64(seed),
+                Duration::ZERO,
+            )
+            .unwrap()
+    }
+
+    #[test]
+    fn acknowledged_chunks_survive_reopen_with_identical_content() {
+        let dir = tempfile::tempdir().unwrap();
+        let replay = Replay::open(config(dir.path(), 10_000, 1 << 20)).unwrap();
+        for s in 0..10 {
+            let outcome = replay
+                .insert("train", &test_chunk(7, s, 8, 2, 1).encode())
+                .unwrap();
+            assert_eq!(outcome, InsertOutcome::Inserted { evicted_chunks: 0 });
+        }
+        let before = sample(&replay, 42);
+        drop(replay); // as after kill -9: nothing flushed beyond what append wrote
+
+        let replay = Replay::open(config(dir.path(), 10_000, 1 << 20)).unwrap();
+        assert_eq!(replay.recovery()["train"].records, 10);
+        assert_eq!(replay.recovery()["train"].truncated_bytes, 0);
+        let stats = replay.stats().tables["train"].clone();
+        assert_eq!(
+            (
+                stats.recovered_chunks,
+                stats.recovered_steps,
+                stats.inserted_chunks,
+                stats.steps
+            ),
+            (10, 80, 0, 80)
+        );
+        assert_eq!(replay.max_sequence("train", 7).unwrap(), Some(9));
+        assert_eq!(sample(&replay, 42), before, "same content, same order");
+        // An actor retrying its last chunk after the restart gets Duplicate, and the log does not grow.
+        let records = replay.stats().logs["train"].records;
+        assert_eq!(
+            replay
+                .insert("train", &test_chunk(7, 9, 8, 2, 1).encode())
+                .unwrap(),
+            InsertOutcome::Duplicate
+        );
+        assert_eq!(replay.stats().logs["train"].records, records);
+    }
+
+    #[test]
+    fn torn_tail_after_a_crash_is_cut_and_every_acknowledged_chunk_is_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let replay = Replay::open(config(dir.path(), 10_000, 1 << 20)).unwrap();
+        for s in 0..5 {
+            replay
+                .insert("train", &test_chunk(7, s, 8, 0, 1).encode())
+                .unwrap();
+        }
+        drop(replay);
+        // A crash in the middle of appending chunk 5: its header and part of its bytes made it.
+        let segment = fs::read_dir(dir.path().join("train"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| p.extension().is_some_and(|e| e == "log"))
+            .unwrap();
+        let partial = test_chunk(7, 5, 8, 0, 1).encode();
+        let mut file = OpenOptions::new().append(true).open(&segment).unwrap();
+        file.write_all(&(partial.len() as u32).to_le_bytes())
+            .unwrap();
+        file.write_all(&crc32c::crc32c(&partial).to_le_bytes())
+            .unwrap();
+        file.write_all(&partial[..1000]).unwrap();
+        drop(file);
+
+        let replay = Replay::open(config(dir.path(), 10_000, 1 << 20)).unwrap();
+        let recovery = &replay.recovery()["train"];
+        assert_eq!((recovery.records, recovery.truncated_bytes), (5, 1008));
+        assert_eq!(recovery.truncated_at.as_ref().unwrap().0, segment);
+        assert_eq!(
+            replay.max_sequence("train", 7).unwrap(),
+            Some(4),
+            "the torn chunk was never acknowledged"
+        );
+        // The actor resends chunk 5 and it is accepted this time.
+        assert!(matches!(
+            replay.insert("train", &partial).unwrap(),
+            InsertOutcome::Inserted { .. }
+        ));
+        assert_eq!(replay.stats().tables["train"].steps, 48);
+    }
+
+    #[test]
+    fn bad_crc_wrong_shape_and_unknown_table_are_rejected_counted_and_change_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let replay = Replay::open(config(dir.path(), 10_000, 1 << 20)).unwrap();
+        for s in 0..4 {
+            replay
+                .insert("train", &test_chunk(7, s, 8, 2, 1).encode())
+                .unwrap();
+        }
+        let batch_before = sample(&replay, 1);
+        let stats_before = replay.stats();
+
+        let mut corrupt = test_chunk(7, 4, 8, 2, 1).encode();
+        corrupt[500] ^= 0x04;
+        let err = replay.insert("train", &corrupt).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                ReplayError::Chunk {
+                    source: ChunkError::CrcMismatch { .. },
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        assert!(
+            err.to_string()
+                .starts_with("table 'train': chunk rejected: chunk CRC32C mismatch"),
+            "{err}"
+        );
+
+        let err = replay
+            .insert("train", &test_chunk(7, 4, 8, 3, 1).encode())
+            .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                ReplayError::Table(TableError::WrongShape {
+                    field: "proprio_size",
+                    ..
+                })
+            ),
+            "{err}"
+        );
+
+        let err = replay
+            .insert("trian", &test_chunk(7, 4, 8, 2, 1).encode())
+            .unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "unknown table 'trian'; known tables: train"
+        );
+
+        let stats_after = replay.stats();
+        assert_eq!(stats_after.unknown_table, stats_before.unknown_table + 1);
+        let (mut t_after, t_before) = (
+            timeless(stats_after.tables["train"].clone()),
+            timeless(stats_before.tables["train"].clone()),
+        );
+        assert_eq!(
+            (t_after.rejected.malformed, t_after.rejected.wrong_shape),
+            (1, 1)
+        );
+        t_after.rejected.malformed = 0;
+        t_after.rejected.wrong_shape = 0;
+        assert_eq!(t_after, t_before, "nothing stored changed");
+        assert_eq!(stats_after.logs, stats_before.logs, "nothing was logged");
+        assert_eq!(replay.max_sequence("train", 7).unwrap(), Some(3));
+        assert_eq!(sample(&replay, 1), batch_before);
+    }
+
+    #[test]
+    fn log_segments_are_dropped_whole_once_fifo_evicted_all_their_chunks() {
+        let dir = tempfile::tempdir().unwrap();
+        let chunk_bytes = test_chunk(7, 0, 8, 0, 1).encode().len() as u64 + 8;
+        // Three records per segment; the table keeps 5 chunks of 8 steps.
+        let cfg = config(dir.path(), 40, 3 * chunk_bytes);
+        let replay = Replay::open(cfg.clone()).unwrap();
+        for s in 0..20 {
+            replay
+                .insert("train", &test_chunk(7, s, 8, 0, 1).encode())
+                .unwrap();
+            let stats = replay.stats();
+            let log = &stats.logs["train"];
+            let table = &stats.tables["train"];
+            assert!(
+                log.records >= table.chunks,
+                "the log always holds every stored chunk"
+            );
+            assert!(
+                log.records < table.chunks + 3,
+                "at most one segment of evicted chunks is kept"
+            );
+            assert_eq!(log.records % 3, (s + 1) % 3, "whole segments only: {log:?}");
+        }
+        let before = sample(&replay, 5);
+        drop(replay);
+        let replay = Replay::open(cfg).unwrap();
+        let stats = replay.stats().tables["train"].clone();
+        assert_eq!((stats.chunks, stats.steps), (5, 40));
+        assert_eq!(
+            sample(&replay, 5),
+            before,
+            "FIFO over the recovered log gives the same table"
+        );
+        assert_eq!(replay.max_sequence("train", 7).unwrap(), Some(19));
+    }
+
+    #[test]
+    fn a_log_that_does_not_fit_the_config_refuses_to_open_and_names_the_record() {
+        let dir = tempfile::tempdir().unwrap();
+        let replay = Replay::open(config(dir.path(), 10_000, 1 << 20)).unwrap();
+        replay
+            .insert("train", &test_chunk(7, 0, 8, 2, 1).encode())
+            .unwrap();
+        drop(replay);
+        let mut cfg = config(dir.path(), 10_000, 1 << 20);
+        cfg.tables.get_mut("train").unwrap().proprio_size = Some(5);
+        let err = Replay::open(cfg).unwrap_err();
+        assert!(
+            matches!(err, ReplayError::Recovery { record: 0, .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("proprio_size 2"), "{err}");
+        // The log is untouched: the original config opens it again.
+        assert_eq!(
+            Replay::open(config(dir.path(), 10_000, 1 << 20))
+                .unwrap()
+                .recovery()["train"]
+                .records,
+            1
+        );
+    }
+
+    #[test]
+    fn unknown_table_queries_name_the_known_tables() {
+        let dir = tempfile::tempdir().unwrap();
+        let replay = Replay::open(config(dir.path(), 10_000, 1 << 20)).unwrap();
+        assert!(matches!(
+            replay.max_sequence("eval", 1),
+            Err(ReplayError::UnknownTable { .. })
+        ));
+        assert!(replay
+            .sample("eval", &mut ChaCha8Rng::seed_from_u64(1), Duration::ZERO)
+            .is_err());
+        assert_eq!(replay.stats().unknown_table, 2);
+    }
+}
