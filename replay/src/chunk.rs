@@ -217,6 +217,33 @@ impl ChunkLayout {
     }
 }
 
+/// Who sent a chunk and which one it is: the header fields a front end or a client needs to
+/// match acknowledgements, read without decoding the chunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ChunkId {
+    pub actor_id: u64,
+    pub sequence: u64,
+    pub env_index: u32,
+    pub steps: u32,
+}
+
+impl ChunkId {
+    /// Reads the identity fields of encoded chunk bytes, or `None` if they are too short or
+    /// lack the magic. Nothing else is checked (not even the CRC): this names a chunk in an
+    /// acknowledgement or a client's buffer; [`Chunk::decode`] decides whether it is valid.
+    pub fn peek(bytes: &[u8]) -> Option<ChunkId> {
+        if bytes.len() < FIXED_HEADER_BYTES || bytes[..MAGIC.len()] != MAGIC {
+            return None;
+        }
+        Some(ChunkId {
+            actor_id: get_u64(bytes, 24),
+            sequence: get_u64(bytes, 32),
+            env_index: get_u32(bytes, 48),
+            steps: get_u32(bytes, 52),
+        })
+    }
+}
+
 impl Chunk {
     /// Number of steps C.
     pub fn steps(&self) -> usize {
@@ -659,6 +686,25 @@ pub(crate) mod tests {
         assert_eq!(decoded.proprio[2].to_bits(), (-0.0f32).to_bits());
         assert_eq!(decoded.reward[1].to_bits(), chunk.reward[1].to_bits());
         assert_eq!(decoded.encode(), bytes);
+    }
+
+    #[test]
+    fn peek_reads_the_identity_without_decoding_and_refuses_non_chunks() {
+        let mut chunk = test_chunk(7, 11, 4, 5, 3);
+        chunk.env_index = 2;
+        let mut bytes = chunk.encode();
+        let id = ChunkId {
+            actor_id: 7,
+            sequence: 11,
+            env_index: 2,
+            steps: 4,
+        };
+        assert_eq!(ChunkId::peek(&bytes), Some(id));
+        bytes[500] ^= 1; // a bad CRC does not hide who sent it
+        assert_eq!(ChunkId::peek(&bytes), Some(id));
+        assert_eq!(ChunkId::peek(&bytes[..FIXED_HEADER_BYTES - 1]), None);
+        bytes[0] = b'X';
+        assert_eq!(ChunkId::peek(&bytes), None);
     }
 
     #[test]

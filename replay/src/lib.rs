@@ -8,31 +8,61 @@
 //! - [`replay`]: [`Replay`] holds the configured tables and their logs and is the insert path
 //!   (decode, validate, dedupe, log, store, acknowledge) that front ends call.
 //!
-//! Batches come out as [`hrl_agent::Batch`], the type the learner trains on.
-//! No model code, no networking: the iceoryx2 and gRPC front ends build on this crate.
+//! Batches come out as [`hrl_agent::Batch`], the type the learner trains on, and travel as
+//! one blob in the [`batch_layout`].
+//!
+//! The service around the core:
+//! - [`server`]: [`ReplayServer`] starts the [`grpc_server`] front end (`hrl.v1.Replay`,
+//!   `hrl.v1.Health`) and the [`shm`] front end (iceoryx2) over one [`Replay`], and shuts
+//!   them down gracefully; the `hrl-replay` binary is a thin wrapper around it.
+//! - Client side, for actors and learners: [`ChunkSink`] ([`GrpcChunkSink`],
+//!   [`ShmChunkSink`]) buffers chunks until acknowledged and re-sends after reconnecting;
+//!   [`BatchSource`] ([`GrpcBatchSource`], [`ShmBatchSource`]) yields batches.
+//!
+//! No model code.
 
+pub mod admission;
 pub mod batch;
+pub mod batch_layout;
 pub mod chunk;
 pub mod config;
+pub mod grpc_client;
+pub mod grpc_server;
 pub mod log;
 pub mod rate_limiter;
 pub mod remover;
 pub mod replay;
 pub mod sampler;
 pub mod sequences;
+pub mod server;
+pub mod service_config;
+pub mod shm;
+pub mod shutdown;
+pub mod sink;
+pub mod source;
 pub mod stats;
 pub mod store;
 pub mod table;
 
+pub use batch_layout::{
+    decode_batch, decode_batch_into, encode_batch, encode_batch_into, BatchLayoutError,
+};
 pub use chunk::{
-    Chunk, ChunkError, ChunkLayout, Task, IMAGE_BYTES, IMAGE_SHAPE, LAYOUT_VERSION, MAGIC,
+    Chunk, ChunkError, ChunkId, ChunkLayout, Task, IMAGE_BYTES, IMAGE_SHAPE, LAYOUT_VERSION, MAGIC,
 };
 pub use config::{ConfigError, LogConfig, ReplayConfig, TableConfig};
+pub use grpc_client::{GrpcBatchSource, GrpcChunkSink};
 pub use log::{FsyncPolicy, LogError, LogOptions, RecordId, Recovery, SegmentInfo, SegmentLog};
 pub use rate_limiter::{RateLimiter, SampleToInsertRatio};
 pub use remover::{FifoRemover, Remover};
 pub use replay::{LogStats, Replay, ReplayError, ReplayStats};
 pub use sampler::{Sampler, UniformSampler};
+pub use server::{ReplayServer, ServerError};
+pub use service_config::{ServerConfig, ServiceConfig};
+pub use shm::{ShmBatchSource, ShmChunkSink};
+pub use shutdown::Shutdown;
+pub use sink::{ChunkSink, Rejection, SinkError, SinkOptions, SinkStats};
+pub use source::{BatchSource, SourceError, SourceOptions};
 pub use stats::{Rejections, TableStats};
 pub use store::{ChunkStore, Span, StepRef, StoredChunk};
 pub use table::{InsertOutcome, Table, TableError};

@@ -1,0 +1,81 @@
+//! `hrl-replay`: the replay service process (tables, durable log, gRPC and shm front ends).
+//!
+//! Thin on purpose: flags, logging and signals here; everything else is
+//! [`hrl_replay::ReplayServer`]. On start it prints one line to stdout,
+//! `hrl-replay listening on <address>`, with the real port when the config says port 0.
+//! SIGINT or SIGTERM shut it down gracefully (drain, flush the logs, exit 0).
+
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Parser, ValueEnum};
+use hrl_replay::{ReplayServer, ServiceConfig};
+use tokio::signal::unix::{signal, SignalKind};
+use tracing::info;
+
+/// Replay for hrl: stores trajectory chunks durably and serves batches at the train ratio.
+#[derive(Parser, Debug)]
+#[command(name = "hrl-replay", version)]
+struct Args {
+    /// TOML config: [server], [log] and [tables.<name>] (see replay/README.md).
+    #[arg(long)]
+    config: PathBuf,
+    /// Log line format on stderr.
+    #[arg(long, value_enum, default_value_t = LogFormat::Text)]
+    log_format: LogFormat,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    init_logging(args.log_format);
+    let config = ServiceConfig::load(&args.config)
+        .with_context(|| format!("loading {}", args.config.display()))?;
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?
+        .block_on(serve(config))
+}
+
+async fn serve(config: ServiceConfig) -> anyhow::Result<()> {
+    let mut interrupt = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+    let mut terminate =
+        signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+    let server = ReplayServer::start(config).await?;
+    let mut stdout = std::io::stdout().lock();
+    writeln!(stdout, "hrl-replay listening on {}", server.grpc_address())?;
+    stdout.flush()?;
+    drop(stdout);
+    let signal_name = tokio::select! {
+        _ = interrupt.recv() => "SIGINT",
+        _ = terminate.recv() => "SIGTERM",
+    };
+    info!(
+        signal = signal_name,
+        "shutting down: draining in-flight requests"
+    );
+    server.shutdown().await?;
+    Ok(())
+}
+
+fn init_logging(format: LogFormat) {
+    // iceoryx2 logs on its own; keep it to errors unless IOX2_LOG_LEVEL asks for more.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_writer(std::io::stderr);
+    match format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().with_current_span(true).init(),
+    }
+}

@@ -1,0 +1,414 @@
+//! The gRPC front end: `hrl.v1.Replay` (Insert, Sample, Stats, LastSequence) and
+//! `hrl.v1.Health`, over [`Replay`].
+//!
+//! Why this exists: actors and learners on other hosts reach replay over the network with the
+//! same bytes the same-host shm path carries (chunk layout in, batch layout out). One handler
+//! function per method, each validating first and then calling the library core.
+//!
+//! [`Replay`] is synchronous (mutexes and condvars, waits on the rate limiter), so every call
+//! into it runs on tokio's blocking pool ([`tokio::task::spawn_blocking`]); waits go through
+//! [`crate::admission`] in short slices that end on shutdown or when the client hangs up.
+//!
+//! - **Insert**: requests of one stream are handled one after another, so acks come back in
+//!   request order. An ack is sent only once `Replay::insert` returned (the chunk is in the
+//!   durable log). The rate limiter's wait is back-pressure: the ack waits. On shutdown the
+//!   stream ends after the chunk being stored; a chunk still waiting for the rate limiter gets
+//!   RETRY (not stored).
+//! - **Sample**: a batch is sampled only after the response stream has room for it (a
+//!   bounded buffer of one batch), so a slow or gone learner never makes replay count batches
+//!   nobody trained on.
+
+use std::pin::Pin;
+use std::sync::Arc;
+
+use hrl_agent::Batch;
+use hrl_proto::v1 as pb;
+use pb::health_check_response::Status as HealthStatus;
+use pb::insert_ack::Outcome;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tokio_stream::Stream;
+use tonic::{Request, Response, Status, Streaming};
+use tracing::{debug, info_span, warn, Instrument};
+
+use crate::admission::{insert_when_admitted, sample_when_admitted};
+use crate::batch_layout::encode_batch;
+use crate::chunk::ChunkId;
+use crate::replay::{Replay, ReplayError, ReplayStats};
+use crate::shutdown::Shutdown;
+use crate::table::{InsertOutcome, TableError};
+
+/// The `hrl.v1.Replay` service.
+#[derive(Clone, Debug)]
+pub struct ReplayGrpc {
+    replay: Arc<Replay>,
+    shutdown: Shutdown,
+}
+
+impl ReplayGrpc {
+    pub fn new(replay: Arc<Replay>, shutdown: Shutdown) -> ReplayGrpc {
+        ReplayGrpc { replay, shutdown }
+    }
+}
+
+type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+
+#[tonic::async_trait]
+impl pb::replay_server::Replay for ReplayGrpc {
+    type InsertStream = BoxStream<pb::InsertAck>;
+    type SampleStream = BoxStream<pb::SampledBatch>;
+
+    async fn insert(
+        &self,
+        request: Request<Streaming<pb::InsertRequest>>,
+    ) -> Result<Response<Self::InsertStream>, Status> {
+        let span = info_span!("insert_stream", peer = ?request.remote_addr());
+        let incoming = request.into_inner();
+        let (acks, receiver) = mpsc::channel(16);
+        tokio::spawn(
+            insert_stream(self.replay.clone(), self.shutdown.clone(), incoming, acks)
+                .instrument(span),
+        );
+        Ok(Response::new(Box::pin(ReceiverStream::new(receiver))))
+    }
+
+    async fn sample(
+        &self,
+        request: Request<pb::SampleRequest>,
+    ) -> Result<Response<Self::SampleStream>, Status> {
+        let span = info_span!("sample_stream", peer = ?request.remote_addr());
+        let request = request.into_inner();
+        let table_config = self
+            .replay
+            .config()
+            .tables
+            .get(&request.table)
+            .ok_or_else(|| unknown_table(&self.replay, &request.table))?;
+        let shape = SampleShape {
+            table: request.table.clone(),
+            batch_size: nonzero_or(request.batch_size, table_config.batch_size),
+            seq_len: nonzero_or(request.seq_len, table_config.seq_len),
+            max_batches: request.max_batches,
+        };
+        let steps = (shape.batch_size * shape.seq_len) as f64;
+        if steps > 2.0 * table_config.tolerance {
+            return Err(Status::invalid_argument(format!(
+                "table '{}': a sample of {} x {} = {steps} steps can never fit its rate limiter \
+                 tolerance of {} sampled steps; ask for at most {} steps per batch",
+                shape.table,
+                shape.batch_size,
+                shape.seq_len,
+                table_config.tolerance,
+                2.0 * table_config.tolerance
+            )));
+        }
+        let (batches, receiver) = mpsc::channel(1);
+        tokio::spawn(
+            sample_stream(self.replay.clone(), self.shutdown.clone(), shape, batches)
+                .instrument(span),
+        );
+        Ok(Response::new(Box::pin(ReceiverStream::new(receiver))))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn stats(
+        &self,
+        _request: Request<pb::StatsRequest>,
+    ) -> Result<Response<pb::StatsResponse>, Status> {
+        let replay = self.replay.clone();
+        let stats = tokio::task::spawn_blocking(move || replay.stats())
+            .await
+            .map_err(|e| Status::internal(format!("stats task failed: {e}")))?;
+        Ok(Response::new(stats_to_proto(&self.replay, &stats)))
+    }
+
+    #[tracing::instrument(skip_all, fields(table, actor_id))]
+    async fn last_sequence(
+        &self,
+        request: Request<pb::LastSequenceRequest>,
+    ) -> Result<Response<pb::LastSequenceResponse>, Status> {
+        let request = request.into_inner();
+        tracing::Span::current()
+            .record("table", request.table.as_str())
+            .record("actor_id", request.actor_id);
+        let replay = self.replay.clone();
+        let found = tokio::task::spawn_blocking(move || {
+            replay.max_sequence(&request.table, request.actor_id)
+        })
+        .await
+        .map_err(|e| Status::internal(format!("last-sequence task failed: {e}")))?;
+        match found {
+            Ok(sequence) => Ok(Response::new(pb::LastSequenceResponse {
+                known: sequence.is_some(),
+                sequence: sequence.unwrap_or(0),
+            })),
+            Err(e @ ReplayError::UnknownTable { .. }) => Err(Status::not_found(e.to_string())),
+            Err(e) => Err(Status::internal(e.to_string())),
+        }
+    }
+}
+
+/// Chunks of one Insert stream read and decoded ahead of the one being stored, so reading
+/// the next chunk off the socket overlaps with storing this one.
+const INSERT_READ_AHEAD: usize = 4;
+
+/// Handles one Insert stream: chunks are stored (or refused) one after another, in order.
+async fn insert_stream(
+    replay: Arc<Replay>,
+    shutdown: Shutdown,
+    mut incoming: Streaming<pb::InsertRequest>,
+    acks: mpsc::Sender<Result<pb::InsertAck, Status>>,
+) {
+    let (read, mut requests) = mpsc::channel(INSERT_READ_AHEAD);
+    let reading = shutdown.clone();
+    tokio::spawn(async move {
+        loop {
+            let next = tokio::select! {
+                biased;
+                _ = reading.wait() => break,
+                next = incoming.message() => next,
+            };
+            match next {
+                Ok(Some(request)) => {
+                    if read.send(request).await.is_err() {
+                        break;
+                    }
+                }
+                Ok(None) => break,
+                Err(status) => {
+                    debug!(%status, "insert stream ended by the client");
+                    break;
+                }
+            }
+        }
+    });
+    loop {
+        // Chunks read ahead but not started when shutdown comes are not acknowledged; the
+        // client re-sends them.
+        let request = tokio::select! {
+            biased;
+            _ = shutdown.wait() => break,
+            request = requests.recv() => match request {
+                Some(request) => request,
+                None => break,
+            },
+        };
+        let ack = insert_one(replay.clone(), shutdown.clone(), request).await;
+        let retry = ack.outcome == Outcome::Retry as i32;
+        if acks.send(Ok(ack)).await.is_err() || retry {
+            break;
+        }
+    }
+}
+
+/// Stores one chunk on the blocking pool and says what happened.
+async fn insert_one(
+    replay: Arc<Replay>,
+    shutdown: Shutdown,
+    request: pb::InsertRequest,
+) -> pb::InsertAck {
+    let id = ChunkId::peek(&request.chunk);
+    let (actor_id, sequence) = id.map_or((0, 0), |id| (id.actor_id, id.sequence));
+    let span = info_span!("insert", table = %request.table, actor_id, sequence);
+    let table = request.table.clone();
+    let result = tokio::task::spawn_blocking(move || {
+        insert_when_admitted(&replay, &request.table, &request.chunk, || {
+            !shutdown.is_triggered()
+        })
+    })
+    .instrument(span.clone())
+    .await;
+    let (outcome, error) = match result {
+        Ok(Ok(Some(InsertOutcome::Inserted { .. }))) => (Outcome::Stored, String::new()),
+        Ok(Ok(Some(InsertOutcome::Duplicate))) => (Outcome::Duplicate, String::new()),
+        Ok(Ok(None)) => (
+            Outcome::Retry,
+            "replay is shutting down; the chunk was not stored, send it again once replay is back"
+                .to_string(),
+        ),
+        // The log could not be written: not the chunk's fault, and not stored.
+        Ok(Err(e @ ReplayError::Log { .. })) => (Outcome::Retry, e.to_string()),
+        Ok(Err(e)) => (Outcome::Rejected, e.to_string()),
+        Err(e) => (Outcome::Retry, format!("insert task failed: {e}")),
+    };
+    span.in_scope(|| match outcome {
+        Outcome::Rejected => warn!(%table, %error, "chunk rejected"),
+        Outcome::Retry => warn!(%table, %error, "chunk not stored; client told to retry"),
+        _ => debug!(outcome = ?outcome, "chunk acknowledged"),
+    });
+    pb::InsertAck {
+        actor_id,
+        sequence,
+        outcome: outcome as i32,
+        error,
+    }
+}
+
+struct SampleShape {
+    table: String,
+    batch_size: usize,
+    seq_len: usize,
+    max_batches: u64,
+}
+
+/// Feeds one Sample stream: waits for room, samples, encodes, sends; until `max_batches`,
+/// the client hangs up, or shutdown.
+async fn sample_stream(
+    replay: Arc<Replay>,
+    shutdown: Shutdown,
+    shape: SampleShape,
+    batches: mpsc::Sender<Result<pb::SampledBatch, Status>>,
+) {
+    let shape = Arc::new(shape);
+    let mut sent = 0u64;
+    while shape.max_batches == 0 || sent < shape.max_batches {
+        let permit = tokio::select! {
+            biased;
+            _ = shutdown.wait() => break,
+            permit = batches.clone().reserve_owned() => match permit {
+                Ok(permit) => permit,
+                Err(_) => break, // the client hung up
+            },
+        };
+        let (replay, shutdown, shape, probe) = (
+            replay.clone(),
+            shutdown.clone(),
+            shape.clone(),
+            batches.clone(),
+        );
+        let sampled = tokio::task::spawn_blocking(move || -> Result<Option<Vec<u8>>, Status> {
+            let table = replay
+                .table(&shape.table)
+                .map_err(|e| Status::not_found(e.to_string()))?;
+            let mut batch = Batch::zeros(0, 0, 0, 0);
+            let done = sample_when_admitted(
+                table,
+                shape.batch_size,
+                shape.seq_len,
+                &mut rand::thread_rng(),
+                &mut batch,
+                || !shutdown.is_triggered() && !probe.is_closed(),
+            )
+            .map_err(|e| match e {
+                TableError::InvalidRequest { .. } => Status::invalid_argument(e.to_string()),
+                e => Status::internal(e.to_string()),
+            })?;
+            Ok(done.then(|| encode_batch(&batch)))
+        })
+        .await;
+        match sampled {
+            Ok(Ok(Some(batch))) => {
+                permit.send(Ok(pb::SampledBatch { batch }));
+                sent += 1;
+            }
+            Ok(Ok(None)) => break,
+            Ok(Err(status)) => {
+                permit.send(Err(status));
+                break;
+            }
+            Err(e) => {
+                permit.send(Err(Status::internal(format!("sample task failed: {e}"))));
+                break;
+            }
+        }
+    }
+    debug!(sent, "sample stream ended");
+}
+
+fn nonzero_or(requested: u32, configured: usize) -> usize {
+    if requested == 0 {
+        configured
+    } else {
+        requested as usize
+    }
+}
+
+fn unknown_table(replay: &Replay, name: &str) -> Status {
+    // Goes through Replay so the unknown-table counter moves like it does for inserts.
+    match replay.table(name) {
+        Err(e) => Status::not_found(e.to_string()),
+        Ok(_) => Status::internal(format!("table '{name}' has no config")),
+    }
+}
+
+/// The proto form of [`ReplayStats`].
+pub fn stats_to_proto(replay: &Replay, stats: &ReplayStats) -> pb::StatsResponse {
+    let tables = stats
+        .tables
+        .iter()
+        .map(|(name, t)| {
+            let log = stats.logs.get(name);
+            let config = replay.config().tables.get(name);
+            pb::TableStats {
+                name: name.clone(),
+                steps: t.steps,
+                chunks: t.chunks,
+                episodes: t.episodes,
+                inserted_steps: t.inserted_steps,
+                sampled_steps: t.sampled_steps,
+                samples_per_insert: t.samples_per_insert,
+                insert_steps_per_second: t.insert_steps_per_sec,
+                sample_steps_per_second: t.sample_steps_per_sec,
+                rejected: [
+                    ("malformed".to_string(), t.rejected.malformed),
+                    ("wrong_shape".to_string(), t.rejected.wrong_shape),
+                    ("rate_limited".to_string(), t.rejected.rate_limited),
+                ]
+                .into_iter()
+                .collect(),
+                duplicates: t.rejected.duplicate,
+                inserted_chunks: t.inserted_chunks,
+                recovered_steps: t.recovered_steps,
+                recovered_chunks: t.recovered_chunks,
+                evicted_steps: t.evicted_steps,
+                evicted_chunks: t.evicted_chunks,
+                sampled_batches: t.sampled_batches,
+                samples_rate_limited: t.samples_rate_limited,
+                log_records: log.map_or(0, |l| l.records),
+                log_bytes: log.map_or(0, |l| l.bytes),
+                log_segments: log.map_or(0, |l| l.segments as u64),
+                target_samples_per_insert: config.map_or(0.0, |c| c.samples_per_insert),
+                tolerance: config.map_or(0.0, |c| c.tolerance),
+            }
+        })
+        .collect();
+    pb::StatsResponse {
+        tables,
+        unknown_table: stats.unknown_table,
+    }
+}
+
+/// The `hrl.v1.Health` service: SERVING until shutdown begins.
+#[derive(Clone, Debug)]
+pub struct HealthGrpc {
+    shutdown: Shutdown,
+}
+
+impl HealthGrpc {
+    pub fn new(shutdown: Shutdown) -> HealthGrpc {
+        HealthGrpc { shutdown }
+    }
+}
+
+#[tonic::async_trait]
+impl pb::health_server::Health for HealthGrpc {
+    #[tracing::instrument(skip_all)]
+    async fn check(
+        &self,
+        _request: Request<pb::HealthCheckRequest>,
+    ) -> Result<Response<pb::HealthCheckResponse>, Status> {
+        let (status, detail) = if self.shutdown.is_triggered() {
+            (
+                HealthStatus::NotServing,
+                "shutting down: draining and flushing the log",
+            )
+        } else {
+            (HealthStatus::Serving, "")
+        };
+        Ok(Response::new(pb::HealthCheckResponse {
+            status: status as i32,
+            component: "replay".into(),
+            detail: detail.into(),
+        }))
+    }
+}

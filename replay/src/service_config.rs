@@ -1,0 +1,217 @@
+//! The `hrl-replay` service configuration: [`ReplayConfig`] (tables and log) plus a
+//! `[server]` section for the front ends.
+//!
+//! Why this exists: one TOML file configures the whole process, and the library core's
+//! [`ReplayConfig`] stays the one place its own defaults live; this file adds only the
+//! network and shared-memory settings, with their defaults written once here.
+//!
+//! ```toml
+//! [server]
+//! grpc_listen = "127.0.0.1:50051"   # port 0 picks a free port (printed on start)
+//! shm_enabled = true                 # iceoryx2 front end for same-host actors and learners
+//! shm_prefix = "hrl/replay"          # iceoryx2 service names start with this
+//! shm_max_actors = 32                # same-host chunk senders at once
+//! shm_max_learners = 2               # same-host batch readers at once
+//! max_message_bytes = 67108864       # largest gRPC message (a 16 x 64 batch is ~13 MB)
+//! drain_timeout_secs = 10.0          # graceful shutdown gives in-flight streams this long
+//!
+//! [log]
+//! dir = "replay-log"
+//!
+//! [tables.train]
+//! samples_per_insert = 512.0
+//! ```
+
+use std::path::Path;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ConfigError, ReplayConfig};
+
+/// The `[server]` section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerConfig {
+    /// `host:port` the gRPC services (Replay, Health) listen on; port 0 picks a free one.
+    pub grpc_listen: String,
+    /// Whether to serve same-host actors and learners over iceoryx2 shared memory.
+    pub shm_enabled: bool,
+    /// Prefix of the iceoryx2 service names (`<prefix>/<table>/insert`, `.../sample`).
+    /// Two replay processes on one host need different prefixes.
+    pub shm_prefix: String,
+    /// Same-host chunk senders (actors) that may be connected at once.
+    pub shm_max_actors: usize,
+    /// Same-host batch readers (learners) that may be connected at once.
+    pub shm_max_learners: usize,
+    /// Largest gRPC message, in bytes, either way.
+    pub max_message_bytes: usize,
+    /// How long graceful shutdown waits for in-flight streams before it closes them.
+    pub drain_timeout_secs: f64,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            grpc_listen: "127.0.0.1:50051".into(),
+            shm_enabled: true,
+            shm_prefix: "hrl/replay".into(),
+            shm_max_actors: 32,
+            shm_max_learners: 2,
+            max_message_bytes: 64 << 20,
+            drain_timeout_secs: 10.0,
+        }
+    }
+}
+
+impl ServerConfig {
+    pub fn drain_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.drain_timeout_secs)
+    }
+}
+
+/// The whole `hrl-replay` configuration file.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct ServiceConfig {
+    pub replay: ReplayConfig,
+    pub server: ServerConfig,
+}
+
+impl ServiceConfig {
+    /// Parses and validates TOML: `[server]` here, everything else by [`ReplayConfig`]
+    /// (unknown fields are refused in both). Missing fields take their defaults.
+    pub fn from_toml_str(text: &str) -> Result<ServiceConfig, ConfigError> {
+        let toml_error = |e: toml::de::Error| ConfigError::Toml {
+            message: e.to_string(),
+        };
+        let mut document: toml::Table = toml::from_str(text).map_err(toml_error)?;
+        let server = match document.remove("server") {
+            None => ServerConfig::default(),
+            Some(section) => {
+                section
+                    .try_into()
+                    .map_err(|e: toml::de::Error| ConfigError::Toml {
+                        message: format!("[server]: {e}"),
+                    })?
+            }
+        };
+        let replay: ReplayConfig = toml::Value::Table(document)
+            .try_into()
+            .map_err(toml_error)?;
+        replay.validate()?;
+        let config = ServiceConfig { replay, server };
+        config.validate_server()?;
+        Ok(config)
+    }
+
+    pub fn load(path: &Path) -> Result<ServiceConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text)
+    }
+
+    fn validate_server(&self) -> Result<(), ConfigError> {
+        let s = &self.server;
+        let bad = |field: &str, value: String, reason: &str| {
+            Err(ConfigError::BadValue {
+                field: format!("server.{field}"),
+                value,
+                reason: reason.into(),
+            })
+        };
+        if s.grpc_listen.parse::<std::net::SocketAddr>().is_err() {
+            return bad(
+                "grpc_listen",
+                s.grpc_listen.clone(),
+                "must be an IP address and port, e.g. \"127.0.0.1:50051\" or \"0.0.0.0:0\"",
+            );
+        }
+        if s.shm_prefix.is_empty() || s.shm_prefix.len() > 128 {
+            return bad(
+                "shm_prefix",
+                s.shm_prefix.clone(),
+                "must be 1 to 128 characters, e.g. \"hrl/replay\"",
+            );
+        }
+        if s.shm_max_actors == 0 {
+            return bad("shm_max_actors", "0".into(), "must be at least 1");
+        }
+        if s.shm_max_learners == 0 {
+            return bad("shm_max_learners", "0".into(), "must be at least 1");
+        }
+        if s.max_message_bytes < 1 << 20 {
+            return bad(
+                "max_message_bytes",
+                s.max_message_bytes.to_string(),
+                "must be at least 1048576 (a chunk is ~800 kB)",
+            );
+        }
+        if !(s.drain_timeout_secs.is_finite() && s.drain_timeout_secs >= 0.0) {
+            return bad(
+                "drain_timeout_secs",
+                s.drain_timeout_secs.to_string(),
+                "must be a finite number of seconds, 0 or more",
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_toml_is_both_defaults() {
+        let config = ServiceConfig::from_toml_str("").unwrap();
+        assert_eq!(config, ServiceConfig::default());
+        assert_eq!(config.replay, ReplayConfig::default());
+        assert_eq!(config.server.grpc_listen, "127.0.0.1:50051");
+    }
+
+    #[test]
+    fn server_and_replay_sections_parse_side_by_side() {
+        let config = ServiceConfig::from_toml_str(
+            "[server]\ngrpc_listen = \"127.0.0.1:0\"\nshm_prefix = \"t/1\"\n\
+             [log]\ndir = \"/tmp/x\"\n[tables.walker]\nmin_size = 10\n",
+        )
+        .unwrap();
+        assert_eq!(config.server.grpc_listen, "127.0.0.1:0");
+        assert_eq!(config.server.shm_prefix, "t/1");
+        assert!(config.server.shm_enabled);
+        assert_eq!(config.replay.log.dir, Path::new("/tmp/x"));
+        assert_eq!(config.replay.tables["walker"].min_size, 10);
+    }
+
+    #[test]
+    fn unknown_fields_in_either_part_are_refused_by_name() {
+        let err = ServiceConfig::from_toml_str("[server]\ngrpc_port = 5\n").unwrap_err();
+        assert!(err.to_string().contains("grpc_port"), "{err}");
+        let err = ServiceConfig::from_toml_str("[tables.train]\nmax_step = 5\n").unwrap_err();
+        assert!(err.to_string().contains("max_step"), "{err}");
+    }
+
+    #[test]
+    fn bad_server_values_name_the_field() {
+        for (text, field) in [
+            (
+                "[server]\ngrpc_listen = \"localhost\"\n",
+                "server.grpc_listen",
+            ),
+            ("[server]\nshm_max_actors = 0\n", "server.shm_max_actors"),
+            (
+                "[server]\nmax_message_bytes = 10\n",
+                "server.max_message_bytes",
+            ),
+            (
+                "[tables.train]\nmin_size = 2000000\n",
+                "tables.train.min_size",
+            ),
+        ] {
+            let err = ServiceConfig::from_toml_str(text).unwrap_err();
+            assert!(err.to_string().contains(field), "{text}: {err}");
+        }
+    }
+}
