@@ -56,7 +56,12 @@ fn macs(c: &AgentConfig) -> Macs {
     }
     let mut embed = channels * 16;
     if p > 0 {
-        encoder += mlp_macs(p, c.encoder.mlp_layers - 1, c.encoder.mlp_units, c.encoder.mlp_units);
+        encoder += mlp_macs(
+            p,
+            c.encoder.mlp_layers - 1,
+            c.encoder.mlp_units,
+            c.encoder.mlp_units,
+        );
         embed += c.encoder.mlp_units;
     }
     embed += c.encoder.reward_repeats;
@@ -74,7 +79,12 @@ fn macs(c: &AgentConfig) -> Macs {
     }
     let core = ((sc + a) * u + (d + u) * 3 * d) as f64;
     let prior = (d * u + u * sc) as f64;
-    let reward = mlp_macs(feat, c.reward_head.layers, c.reward_head.units, c.reward_head.bins);
+    let reward = mlp_macs(
+        feat,
+        c.reward_head.layers,
+        c.reward_head.units,
+        c.reward_head.bins,
+    );
     let cont = mlp_macs(feat, c.cont_head.layers, c.cont_head.units, 1);
     Macs {
         encoder,
@@ -99,8 +109,9 @@ fn flops_per_update(c: &AgentConfig, b: usize, t: usize) -> (f64, f64) {
     let dynamics = n * (h * m.img_step + h * m.reward_cont + (h + 1.0) * m.critic);
     let actor = n * (h + 1.0) * m.actor;
     let actor_update = (dynamics + actor) + (dynamics + 2.0 * actor);
-    // Critic: trained on H states (forward + backward) and the slow critic's forward.
-    let critic_update = n * h * m.critic * 4.0;
+    // Critic: its forward is shared with the returns above; backward on H states plus the
+    // slow critic's forward.
+    let critic_update = n * h * m.critic * 3.0;
     (2.0 * wm, 2.0 * (actor_update + critic_update))
 }
 
@@ -145,7 +156,12 @@ fn main() {
     while let Some(arg) = args.next() {
         match arg.as_str() {
             "--bench" => {}
-            "--updates" => updates = args.next().and_then(|v| v.parse().ok()).expect("--updates N"),
+            "--updates" => {
+                updates = args
+                    .next()
+                    .and_then(|v| v.parse().ok())
+                    .expect("--updates N")
+            }
             "--batch" => {
                 let v = args.next().expect("--batch BxT");
                 let (x, y) = v.split_once('x').expect("--batch BxT");
@@ -173,7 +189,11 @@ fn main() {
     );
     println!("|---|---|---|---|---|---|---|");
     for preset in &presets {
-        let config = AgentConfig::preset(preset, &["action_size=6".to_string(), format!("device={device}")]).unwrap();
+        let config = AgentConfig::preset(
+            preset,
+            &["action_size=6".to_string(), format!("device={device}")],
+        )
+        .unwrap();
         let (wm_flops, ac_flops) = flops_per_update(&config, b, t);
         let mut agent = build(config).unwrap();
         let batch = varied_batch(b, t, 6);

@@ -34,13 +34,35 @@ pub struct Actor {
 }
 
 impl Actor {
-    pub fn new(config: &ActorConfig, feat_size: i64, action_size: i64, noise: &mut Noise, device: tch::Device) -> Actor {
+    pub fn new(
+        config: &ActorConfig,
+        feat_size: i64,
+        action_size: i64,
+        noise: &mut Noise,
+        device: tch::Device,
+    ) -> Actor {
         let mut params = ParamSet::default();
         let mut init = Init::new(&mut params, noise, device);
         let mlp = Mlp::new(&mut init, feat_size, config.layers, config.units as i64);
         let hidden = mlp.outputs(feat_size);
-        let mean = Dense::new(&mut init, "mean", hidden, action_size, Post::Linear, WeightInit::Uniform, 1.0);
-        let std = Dense::new(&mut init, "std", hidden, action_size, Post::Linear, WeightInit::Uniform, 1.0);
+        let mean = Dense::new(
+            &mut init,
+            "mean",
+            hidden,
+            action_size,
+            Post::Linear,
+            WeightInit::Uniform,
+            1.0,
+        );
+        let std = Dense::new(
+            &mut init,
+            "std",
+            hidden,
+            action_size,
+            Post::Linear,
+            WeightInit::Uniform,
+            1.0,
+        );
         Actor {
             config: config.clone(),
             mlp,
@@ -67,15 +89,27 @@ impl Actor {
 /// A two-hot value function on features.
 pub struct Critic {
     head: Head,
-    bins: TwoHot,
+    pub bins: TwoHot,
     pub params: ParamSet,
 }
 
 impl Critic {
-    pub fn new(config: &CriticConfig, feat_size: i64, noise: &mut Noise, device: tch::Device) -> Critic {
+    pub fn new(
+        config: &CriticConfig,
+        feat_size: i64,
+        noise: &mut Noise,
+        device: tch::Device,
+    ) -> Critic {
         let mut params = ParamSet::default();
         let mut init = Init::new(&mut params, noise, device);
-        let head = Head::new(&mut init, feat_size, config.layers, config.units, config.bins as i64, WeightInit::Zeros);
+        let head = Head::new(
+            &mut init,
+            feat_size,
+            config.layers,
+            config.units,
+            config.bins as i64,
+            WeightInit::Zeros,
+        );
         Critic {
             head,
             bins: TwoHot::new(config.bins, device),
@@ -114,7 +148,9 @@ pub struct ActorCriticOptimizers<'a> {
 
 impl ActorCritic {
     pub fn new(config: &AgentConfig, feat_size: i64, noise: &mut Noise) -> ActorCritic {
-        let device = config.tch_device().expect("device checked by AgentConfig::validate");
+        let device = config
+            .tch_device()
+            .expect("device checked by AgentConfig::validate");
         let a = config.action_size as i64;
         let actor = Actor::new(&config.actor, feat_size, a, noise, device);
         let critic = Critic::new(&config.critic, feat_size, noise, device);
@@ -144,7 +180,8 @@ impl ActorCritic {
     }
 
     /// One actor and one critic update on imagined rollouts from `start` (`[N, ..]`,
-    /// detached posterior states) with continue flags `start_cont` (`[N]`).
+    /// detached posterior states) with continue flags `start_cont` (`[N]`). Returns the
+    /// gradient norms of the updates made.
     pub fn train(
         &mut self,
         wm: &WorldModel,
@@ -153,8 +190,8 @@ impl ActorCritic {
         noise: &mut Noise,
         optimizers: ActorCriticOptimizers,
         log: &mut ScalarLog,
-        grad_norms: &mut Vec<(&'static str, f64)>,
-    ) {
+    ) -> Vec<(&'static str, f64)> {
+        let mut grad_norms = Vec::new();
         let horizon = self.imagination.horizon;
         let discount = self.imagination.discount;
         let n = start.deter.size()[0];
@@ -175,48 +212,50 @@ impl ActorCritic {
         };
         let traj = wm.imagine(&mut policy, start, start_cont, horizon, discount, noise);
         let h = horizon as i64;
-        let feat = traj.feat();
-        let reward = wm.reward(&feat.narrow(0, 1, h));
-        let value = self.critic.value(&feat);
+        let reward = wm.reward(&traj.feat.narrow(0, 1, h));
+        drop(grad_guard);
+        // One critic forward serves both the returns (with the graph through the rollout,
+        // for the actor) and the critic's own loss (gradients to the critic only).
+        let critic_logits = self.critic.logits(&traj.feat);
+        let value = self.critic.bins.decode(&critic_logits);
         let disc = traj.cont.narrow(0, 1, h) * discount;
         let ret = lambda_returns(&reward, &value, &disc, self.imagination.lambda);
         let (_, scale) = self.return_norm.update(&ret);
         let weight = traj.weight.narrow(0, 0, h);
+        let entropy = Actor::entropy(&Tensor::stack(&stds[..horizon], 0));
         log.mean("imag_reward", &reward);
         log.mean("imag_return", &ret);
         log.mean("imag_value", &value);
         log.mean("return_scale", &scale);
         log.mean("imag_weight", &weight);
+        log.mean("policy_entropy", &entropy);
 
+        let train_critic = optimizers.critic.is_some();
         if let Some(opt) = optimizers.actor {
             let advantage = (&ret - value.narrow(0, 0, h)) / &scale;
-            let entropy = Actor::entropy(&Tensor::stack(&stds[..horizon], 0));
-            let actor_loss = ((-&advantage - &entropy * self.entropy_scale) * &weight).mean(Kind::Float);
+            let actor_loss =
+                ((-&advantage - &entropy * self.entropy_scale) * &weight).mean(Kind::Float);
             log.mean("actor_loss", &actor_loss);
-            log.mean("policy_entropy", &entropy);
             log.mean("advantage", &advantage);
-            let step = opt.minimize(&actor_loss);
+            let step = opt.minimize(&actor_loss, train_critic);
             grad_norms.push(("actor_grad_norm", step.grad_norm));
-        } else {
-            let entropy = Actor::entropy(&Tensor::stack(&stds[..horizon], 0));
-            log.mean("policy_entropy", &entropy);
         }
-        drop(grad_guard);
 
         if let Some(opt) = optimizers.critic {
-            let target = ret.detach();
-            let states = feat.narrow(0, 0, h).detach();
-            let weight = weight.detach();
-            let logits = self.critic.logits(&states);
+            let states = traj.feat.narrow(0, 0, h).detach();
+            let logits = critic_logits.narrow(0, 0, h);
             let slow_mean = tch::no_grad(|| self.slow_critic.value(&states));
             let bins = &self.critic.bins;
-            let per_state = bins.loss(&logits, &target) + bins.loss(&logits, &slow_mean) * self.critic_config.slow_regularizer;
-            let critic_loss = (per_state * &weight).mean(Kind::Float);
+            let target = ret.detach();
+            let per_state = bins.loss(&logits, &target)
+                + bins.loss(&logits, &slow_mean) * self.critic_config.slow_regularizer;
+            let critic_loss = (per_state * weight.detach()).mean(Kind::Float);
             log.mean("critic_loss", &critic_loss);
-            let step = opt.minimize(&critic_loss);
+            let step = opt.minimize(&critic_loss, false);
             grad_norms.push(("critic_grad_norm", step.grad_norm));
             self.update_slow_critic();
         }
+        grad_norms
     }
 
     /// The reference's `SlowUpdater`: a full copy on the first critic update, then
@@ -225,8 +264,10 @@ impl ActorCritic {
         let c = &self.critic_config;
         if self.critic_updates == 0 {
             self.slow_critic.params.copy_from(&self.critic.params);
-        } else if self.critic_updates % c.slow_period == 0 {
-            self.slow_critic.params.lerp_toward(&self.critic.params, c.slow_fraction);
+        } else if self.critic_updates.is_multiple_of(c.slow_period) {
+            self.slow_critic
+                .params
+                .lerp_toward(&self.critic.params, c.slow_fraction);
         }
         self.critic_updates += 1;
     }

@@ -30,7 +30,10 @@ pub struct PolicyState {
 
 impl PolicyState {
     pub fn new(n: usize) -> PolicyState {
-        PolicyState { n, tensors: Vec::new() }
+        PolicyState {
+            n,
+            tensors: Vec::new(),
+        }
     }
 
     /// Number of environments.
@@ -82,7 +85,12 @@ pub trait Agent: Send {
 
     /// Actions `[N, A]` (row-major, in [-1, 1]) for one step of N environments; resets the
     /// state of environments whose `is_first` is set and advances `state`.
-    fn policy(&self, obs: &Obs, state: &mut PolicyState, mode: PolicyMode) -> Result<Vec<f32>, AgentError>;
+    fn policy(
+        &self,
+        obs: &Obs,
+        state: &mut PolicyState,
+        mode: PolicyMode,
+    ) -> Result<Vec<f32>, AgentError>;
 
     /// Writes a checkpoint: weights, optimizer state, counters, config and RNG state.
     fn save(&self, path: &Path) -> Result<(), AgentError>;
@@ -119,14 +127,19 @@ pub fn build(config: AgentConfig) -> Result<Box<dyn Agent>, AgentError> {
 pub fn read_checkpoint_config(path: &Path) -> Result<AgentConfig, AgentError> {
     let bytes = crate::checkpoint::read_file(path)?;
     let what = path.display().to_string();
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| crate::error::CheckpointError::Corrupt {
-        what: what.clone(),
-        reason: format!("{e:?}"),
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| {
+        crate::error::CheckpointError::Corrupt {
+            what: what.clone(),
+            reason: format!("{e:?}"),
+        }
     })?;
     let text = header
         .metadata()
         .as_ref()
         .and_then(|m| m.get("config"))
-        .ok_or(crate::error::CheckpointError::Metadata { what, key: "config" })?;
+        .ok_or(crate::error::CheckpointError::Metadata {
+            what,
+            key: "config",
+        })?;
     Ok(AgentConfig::from_toml_str(text)?)
 }

@@ -88,16 +88,24 @@ impl Batch {
         check_len("image", self.image.len(), b * t * PIXELS, || {
             format!("{steps} x {IMAGE_SIZE} x {IMAGE_SIZE} x {IMAGE_CHANNELS}")
         })?;
-        check_len("proprio", self.proprio.len(), b * t * self.proprio_size, || {
-            format!("{steps} x proprio_size={}", self.proprio_size)
-        })?;
-        check_len("action", self.action.len(), b * t * self.action_size, || {
-            format!("{steps} x action_size={}", self.action_size)
-        })?;
+        check_len(
+            "proprio",
+            self.proprio.len(),
+            b * t * self.proprio_size,
+            || format!("{steps} x proprio_size={}", self.proprio_size),
+        )?;
+        check_len(
+            "action",
+            self.action.len(),
+            b * t * self.action_size,
+            || format!("{steps} x action_size={}", self.action_size),
+        )?;
         check_len("reward", self.reward.len(), b * t, || steps.clone())?;
         check_len("is_first", self.is_first.len(), b * t, || steps.clone())?;
         check_len("is_last", self.is_last.len(), b * t, || steps.clone())?;
-        check_len("is_terminal", self.is_terminal.len(), b * t, || steps.clone())?;
+        check_len("is_terminal", self.is_terminal.len(), b * t, || {
+            steps.clone()
+        })?;
         check_finite("proprio", &self.proprio)?;
         check_finite("action", &self.action)?;
         check_finite("reward", &self.reward)?;
@@ -134,7 +142,9 @@ impl Batch {
             action: Tensor::from_slice(&self.action)
                 .view([b, t, self.action_size as i64])
                 .to_device(device),
-            reward: Tensor::from_slice(&self.reward).view([b, t]).to_device(device),
+            reward: Tensor::from_slice(&self.reward)
+                .view([b, t])
+                .to_device(device),
             is_first: flags(&self.is_first),
             is_terminal: flags(&self.is_terminal),
         }
@@ -166,7 +176,9 @@ impl Obs {
         check_len("image", self.image.len(), n * PIXELS, || {
             format!("N={n} x {IMAGE_SIZE} x {IMAGE_SIZE} x {IMAGE_CHANNELS}")
         })?;
-        check_len("proprio", self.proprio.len(), n * p, || format!("N={n} x proprio_size={p}"))?;
+        check_len("proprio", self.proprio.len(), n * p, || {
+            format!("N={n} x proprio_size={p}")
+        })?;
         check_len("reward", self.reward.len(), n, || format!("N={n}"))?;
         check_len("is_first", self.is_first.len(), n, || format!("N={n}"))?;
         check_finite("proprio", &self.proprio)?;
@@ -176,7 +188,12 @@ impl Obs {
     }
 }
 
-fn check_len(field: &'static str, actual: usize, expected: usize, layout: impl FnOnce() -> String) -> Result<(), BatchError> {
+fn check_len(
+    field: &'static str,
+    actual: usize,
+    expected: usize,
+    layout: impl FnOnce() -> String,
+) -> Result<(), BatchError> {
     if actual == expected {
         Ok(())
     } else {
@@ -193,7 +210,11 @@ fn check_size(field: &'static str, actual: usize, expected: usize) -> Result<(),
     if actual == expected {
         Ok(())
     } else {
-        Err(BatchError::Size { field, expected, actual })
+        Err(BatchError::Size {
+            field,
+            expected,
+            actual,
+        })
     }
 }
 
@@ -253,7 +274,11 @@ mod tests {
         batch.reward[4] = f32::NAN;
         assert!(matches!(
             batch.validate(),
-            Err(BatchError::NonFinite { field: "reward", index: 4, .. })
+            Err(BatchError::NonFinite {
+                field: "reward",
+                index: 4,
+                ..
+            })
         ));
     }
 
@@ -263,7 +288,11 @@ mod tests {
         batch.is_terminal[1] = 7;
         assert!(matches!(
             batch.validate(),
-            Err(BatchError::NotBinary { field: "is_terminal", index: 1, value: 7 })
+            Err(BatchError::NotBinary {
+                field: "is_terminal",
+                index: 1,
+                value: 7
+            })
         ));
     }
 
@@ -271,6 +300,9 @@ mod tests {
     fn batch_for_another_action_size_is_an_error() {
         let config = AgentConfig::preset("tiny", &["action_size=3"]).unwrap();
         let err = Batch::zeros(1, 2, 0, 2).validate_for(&config).unwrap_err();
-        assert_eq!(err.to_string(), "batch field 'action_size' is 2 but the agent was configured with 3");
+        assert_eq!(
+            err.to_string(),
+            "batch field 'action_size' is 2 but the agent was configured with 3"
+        );
     }
 }

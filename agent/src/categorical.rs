@@ -33,7 +33,10 @@ pub fn sample_straight_through(log_probs: &Tensor, uniform: &Tensor) -> Tensor {
 /// The most likely class of each latent, one-hot, without gradient.
 pub fn mode(log_probs: &Tensor) -> Tensor {
     let index = log_probs.argmax(-1, true);
-    log_probs.zeros_like().scatter_value(-1, &index, 1.0).detach()
+    log_probs
+        .zeros_like()
+        .scatter_value(-1, &index, 1.0)
+        .detach()
 }
 
 /// `KL(p || q)` summed over latents and classes: `[.., stoch, classes] -> [..]`.
@@ -49,7 +52,11 @@ pub fn entropy(log_p: &Tensor) -> Tensor {
 /// The KL balancing terms with free nats applied to each after summing over the latents:
 /// `dyn = max(free, KL(sg(post) || prior))` trains the prior toward the posterior,
 /// `rep = max(free, KL(post || sg(prior)))` the posterior toward the prior.
-pub fn kl_balance(post_log_probs: &Tensor, prior_log_probs: &Tensor, free_nats: f64) -> (Tensor, Tensor) {
+pub fn kl_balance(
+    post_log_probs: &Tensor,
+    prior_log_probs: &Tensor,
+    free_nats: f64,
+) -> (Tensor, Tensor) {
     let dyn_loss = kl(&post_log_probs.detach(), prior_log_probs).clamp_min(free_nats);
     let rep_loss = kl(post_log_probs, &prior_log_probs.detach()).clamp_min(free_nats);
     (dyn_loss, rep_loss)
@@ -61,7 +68,8 @@ mod tests {
 
     #[test]
     fn unimix_keeps_every_class_probability_above_one_percent_over_classes() {
-        let logits = Tensor::from_slice(&[50.0f32, -50.0, 0.0, -80.0, 10.0, 3.0, -3.0, 0.0]).view([1, 2, 4]);
+        let logits =
+            Tensor::from_slice(&[50.0f32, -50.0, 0.0, -80.0, 10.0, 3.0, -3.0, 0.0]).view([1, 2, 4]);
         let probs = unimix_log_probs(&logits, 0.01).exp();
         let min = probs.min().double_value(&[]);
         assert!(min >= 0.01 / 4.0 - 1e-9, "min prob {min}");
@@ -71,12 +79,17 @@ mod tests {
 
     #[test]
     fn straight_through_gives_non_zero_gradients_to_logits() {
-        let logits = Tensor::from_slice(&[0.3f32, -0.2, 1.0, 0.1, 0.0, 0.5]).view([2, 3]).set_requires_grad(true);
+        let logits = Tensor::from_slice(&[0.3f32, -0.2, 1.0, 0.1, 0.0, 0.5])
+            .view([2, 3])
+            .set_requires_grad(true);
         let uniform = Tensor::from_slice(&[0.4f32, 0.9]);
         let sample = sample_straight_through(&unimix_log_probs(&logits, 0.01), &uniform);
         // The forward value is exactly one-hot.
         let values = Vec::<f32>::try_from(sample.detach().flatten(0, -1)).unwrap();
-        assert!(values.iter().all(|v| *v == 0.0 || (*v - 1.0).abs() < 1e-6), "{values:?}");
+        assert!(
+            values.iter().all(|v| *v == 0.0 || (*v - 1.0).abs() < 1e-6),
+            "{values:?}"
+        );
         assert_eq!(values.iter().filter(|v| **v > 0.5).count(), 2);
         // A loss on the sample reaches the logits.
         let weights = Tensor::from_slice(&[1.0f32, 2.0, 3.0, -1.0, 0.5, 4.0]).view([2, 3]);
@@ -99,9 +112,15 @@ mod tests {
     #[test]
     fn free_nats_clip_the_kl() {
         // Two latents of two classes; KL per latent summed, then clipped at 1 nat.
-        let p = Tensor::from_slice(&[0.5f32, 0.5, 0.5, 0.5]).log().view([1, 2, 2]);
-        let q_near = Tensor::from_slice(&[0.6f32, 0.4, 0.5, 0.5]).log().view([1, 2, 2]);
-        let q_far = Tensor::from_slice(&[0.99f32, 0.01, 0.01, 0.99]).log().view([1, 2, 2]);
+        let p = Tensor::from_slice(&[0.5f32, 0.5, 0.5, 0.5])
+            .log()
+            .view([1, 2, 2]);
+        let q_near = Tensor::from_slice(&[0.6f32, 0.4, 0.5, 0.5])
+            .log()
+            .view([1, 2, 2]);
+        let q_far = Tensor::from_slice(&[0.99f32, 0.01, 0.01, 0.99])
+            .log()
+            .view([1, 2, 2]);
         let near = kl(&p, &q_near).double_value(&[0]);
         assert!(near > 0.0 && near < 1.0, "{near}");
         let (dyn_near, rep_near) = kl_balance(&p, &q_near, 1.0);
@@ -116,10 +135,14 @@ mod tests {
 
     #[test]
     fn clipped_kl_passes_no_gradient() {
-        let prior = Tensor::from_slice(&[0.6f32, 0.4]).log().view([1, 1, 2]).set_requires_grad(true);
+        let prior = Tensor::from_slice(&[0.6f32, 0.4])
+            .log()
+            .view([1, 1, 2])
+            .set_requires_grad(true);
         let post = Tensor::from_slice(&[0.5f32, 0.5]).log().view([1, 1, 2]);
         let (dyn_loss, _) = kl_balance(&post, &prior, 1.0);
-        let grad = Tensor::run_backward(&[dyn_loss.sum(Kind::Float)], &[&prior], false, false).remove(0);
+        let grad =
+            Tensor::run_backward(&[dyn_loss.sum(Kind::Float)], &[&prior], false, false).remove(0);
         assert_eq!(grad.abs().sum(Kind::Float).double_value(&[]), 0.0);
     }
 }

@@ -45,7 +45,11 @@ impl View for &Blob {
 }
 
 fn blob(tensor: &Tensor) -> Blob {
-    let cpu = tensor.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous();
+    let cpu = tensor
+        .detach()
+        .to_device(Device::Cpu)
+        .to_kind(Kind::Float)
+        .contiguous();
     let numel = cpu.numel();
     let mut data = vec![0u8; numel * 4];
     cpu.copy_data_u8(&mut data, numel);
@@ -64,7 +68,12 @@ fn crc_of<'a>(datas: impl Iterator<Item = &'a [u8]>) -> String {
 }
 
 /// Serialises `tensors` with `metadata` (plus format, agent and checksum) to bytes.
-pub fn encode(format: &str, agent: &str, tensors: &[(String, Tensor)], metadata: BTreeMap<String, String>) -> Vec<u8> {
+pub fn encode(
+    format: &str,
+    agent: &str,
+    tensors: &[(String, Tensor)],
+    metadata: BTreeMap<String, String>,
+) -> Vec<u8> {
     let mut blobs: BTreeMap<&str, Blob> = BTreeMap::new();
     for (name, tensor) in tensors {
         blobs.insert(name.as_str(), blob(tensor));
@@ -72,7 +81,10 @@ pub fn encode(format: &str, agent: &str, tensors: &[(String, Tensor)], metadata:
     let mut info: HashMap<String, String> = metadata.into_iter().collect();
     info.insert(KEY_FORMAT.into(), format.into());
     info.insert(KEY_AGENT.into(), agent.into());
-    info.insert(KEY_CRC.into(), crc_of(blobs.values().map(|b| b.data.as_slice())));
+    info.insert(
+        KEY_CRC.into(),
+        crc_of(blobs.values().map(|b| b.data.as_slice())),
+    );
     safetensors::tensor::serialize(blobs.iter().map(|(n, b)| (*n, b)), &Some(info))
         .expect("f32 tensors with consistent sizes always serialise")
 }
@@ -109,7 +121,12 @@ pub struct Decoded<'a> {
 }
 
 /// Parses `bytes`, checks the format tag, the agent kind and the checksum.
-pub fn decode<'a>(what: &str, bytes: &'a [u8], format: &'static str, agent: &str) -> Result<Decoded<'a>, CheckpointError> {
+pub fn decode<'a>(
+    what: &str,
+    bytes: &'a [u8],
+    format: &'static str,
+    agent: &str,
+) -> Result<Decoded<'a>, CheckpointError> {
     let corrupt = |reason: String| CheckpointError::Corrupt {
         what: what.to_string(),
         reason,
@@ -117,7 +134,10 @@ pub fn decode<'a>(what: &str, bytes: &'a [u8], format: &'static str, agent: &str
     let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| corrupt(format!("{e:?}")))?;
     let metadata = header.metadata().clone().unwrap_or_default();
     let tensors = SafeTensors::deserialize(bytes).map_err(|e| corrupt(format!("{e:?}")))?;
-    let found = metadata.get(KEY_FORMAT).cloned().unwrap_or_else(|| "none".into());
+    let found = metadata
+        .get(KEY_FORMAT)
+        .cloned()
+        .unwrap_or_else(|| "none".into());
     if found != format {
         return Err(CheckpointError::WrongFormat {
             what: what.to_string(),
@@ -161,10 +181,13 @@ impl Decoded<'_> {
     /// mismatch (in `targets` order) is the error.
     pub fn check(&self, targets: &[(String, Tensor)]) -> Result<(), CheckpointError> {
         for (name, target) in targets {
-            let view = self.tensors.tensor(name).map_err(|_| CheckpointError::MissingTensor {
-                what: self.what.clone(),
-                tensor: name.clone(),
-            })?;
+            let view = self
+                .tensors
+                .tensor(name)
+                .map_err(|_| CheckpointError::MissingTensor {
+                    what: self.what.clone(),
+                    tensor: name.clone(),
+                })?;
             let found: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
             if found != target.size() {
                 return Err(CheckpointError::Shape {
@@ -176,8 +199,14 @@ impl Decoded<'_> {
             }
         }
         if self.tensors.len() != targets.len() {
-            let known: std::collections::HashSet<&str> = targets.iter().map(|(n, _)| n.as_str()).collect();
-            let mut extra: Vec<&String> = self.tensors.names().into_iter().filter(|n| !known.contains(n.as_str())).collect();
+            let known: std::collections::HashSet<&str> =
+                targets.iter().map(|(n, _)| n.as_str()).collect();
+            let mut extra: Vec<&String> = self
+                .tensors
+                .names()
+                .into_iter()
+                .filter(|n| !known.contains(n.as_str()))
+                .collect();
             extra.sort();
             return Err(CheckpointError::UnexpectedTensor {
                 what: self.what.clone(),
@@ -192,25 +221,31 @@ impl Decoded<'_> {
         let _guard = tch::no_grad_guard();
         for (name, target) in targets {
             let view = self.tensors.tensor(name).expect("checked");
-            let source = Tensor::f_from_data_size(view.data(), &target.size(), Kind::Float).expect("checked shape");
+            let source = Tensor::f_from_data_size(view.data(), &target.size(), Kind::Float)
+                .expect("checked shape");
             target.shallow_clone().copy_(&source);
         }
     }
 
     /// A stored string.
     pub fn text(&self, key: &'static str) -> Result<&str, CheckpointError> {
-        self.metadata.get(key).map(String::as_str).ok_or_else(|| CheckpointError::Metadata {
-            what: self.what.clone(),
-            key,
-        })
+        self.metadata
+            .get(key)
+            .map(String::as_str)
+            .ok_or_else(|| CheckpointError::Metadata {
+                what: self.what.clone(),
+                key,
+            })
     }
 
     /// A stored integer counter.
     pub fn number<T: std::str::FromStr>(&self, key: &'static str) -> Result<T, CheckpointError> {
-        self.text(key)?.parse().map_err(|_| CheckpointError::Metadata {
-            what: self.what.clone(),
-            key,
-        })
+        self.text(key)?
+            .parse()
+            .map_err(|_| CheckpointError::Metadata {
+                what: self.what.clone(),
+                key,
+            })
     }
 }
 
@@ -220,7 +255,10 @@ mod tests {
 
     fn tensors() -> Vec<(String, Tensor)> {
         vec![
-            ("a/w".to_string(), Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0]).view([2, 2])),
+            (
+                "a/w".to_string(),
+                Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0]).view([2, 2]),
+            ),
             ("b".to_string(), Tensor::from_slice(&[5.0f32])),
         ]
     }
@@ -231,7 +269,10 @@ mod tests {
         meta.insert("step".to_string(), "12".to_string());
         let bytes = encode(PARAMS_FORMAT, "dreamerv3", &tensors(), meta);
         let decoded = decode("blob", &bytes, PARAMS_FORMAT, "dreamerv3").unwrap();
-        let targets: Vec<(String, Tensor)> = tensors().iter().map(|(n, t)| (n.clone(), t.zeros_like())).collect();
+        let targets: Vec<(String, Tensor)> = tensors()
+            .iter()
+            .map(|(n, t)| (n.clone(), t.zeros_like()))
+            .collect();
         decoded.check(&targets).unwrap();
         decoded.copy_into(&targets);
         assert!(targets[0].1.equal(&tensors()[0].1));
@@ -243,7 +284,9 @@ mod tests {
         let mut bytes = encode(PARAMS_FORMAT, "dreamerv3", &tensors(), BTreeMap::new());
         let last = bytes.len() - 1;
         bytes[last] ^= 0x40;
-        let err = decode("blob", &bytes, PARAMS_FORMAT, "dreamerv3").err().unwrap();
+        let err = decode("blob", &bytes, PARAMS_FORMAT, "dreamerv3")
+            .err()
+            .unwrap();
         assert!(matches!(err, CheckpointError::Corrupt { .. }), "{err}");
     }
 
@@ -251,8 +294,13 @@ mod tests {
     fn truncated_bytes_are_corrupt() {
         let bytes = encode(PARAMS_FORMAT, "dreamerv3", &tensors(), BTreeMap::new());
         for len in [0, 5, bytes.len() / 2, bytes.len() - 1] {
-            let err = decode("blob", &bytes[..len], PARAMS_FORMAT, "dreamerv3").err().unwrap();
-            assert!(matches!(err, CheckpointError::Corrupt { .. }), "{len}: {err}");
+            let err = decode("blob", &bytes[..len], PARAMS_FORMAT, "dreamerv3")
+                .err()
+                .unwrap();
+            assert!(
+                matches!(err, CheckpointError::Corrupt { .. }),
+                "{len}: {err}"
+            );
         }
     }
 
@@ -261,8 +309,14 @@ mod tests {
         let bytes = encode(PARAMS_FORMAT, "dreamerv3", &tensors(), BTreeMap::new());
         let decoded = decode("blob", &bytes, PARAMS_FORMAT, "dreamerv3").unwrap();
         let targets = vec![
-            ("a/w".to_string(), Tensor::zeros([4, 1], (Kind::Float, Device::Cpu))),
-            ("b".to_string(), Tensor::zeros([3], (Kind::Float, Device::Cpu))),
+            (
+                "a/w".to_string(),
+                Tensor::zeros([4, 1], (Kind::Float, Device::Cpu)),
+            ),
+            (
+                "b".to_string(),
+                Tensor::zeros([3], (Kind::Float, Device::Cpu)),
+            ),
         ];
         let err = decoded.check(&targets).unwrap_err();
         assert_eq!(
@@ -274,9 +328,16 @@ mod tests {
     #[test]
     fn other_agent_kind_and_other_format_are_named() {
         let bytes = encode(PARAMS_FORMAT, "director", &tensors(), BTreeMap::new());
-        let err = decode("blob", &bytes, PARAMS_FORMAT, "dreamerv3").err().unwrap();
-        assert_eq!(err.to_string(), "'blob' holds a 'director' agent; this agent is 'dreamerv3'");
-        let err = decode("blob", &bytes, CHECKPOINT_FORMAT, "director").err().unwrap();
+        let err = decode("blob", &bytes, PARAMS_FORMAT, "dreamerv3")
+            .err()
+            .unwrap();
+        assert_eq!(
+            err.to_string(),
+            "'blob' holds a 'director' agent; this agent is 'dreamerv3'"
+        );
+        let err = decode("blob", &bytes, CHECKPOINT_FORMAT, "director")
+            .err()
+            .unwrap();
         assert!(matches!(err, CheckpointError::WrongFormat { .. }));
     }
 }

@@ -361,7 +361,10 @@ impl AgentConfig {
     }
 
     /// Applies overrides `"dotted.name=value"` to this config.
-    pub fn with_overrides<S: AsRef<str>>(&self, overrides: &[S]) -> Result<AgentConfig, ConfigError> {
+    pub fn with_overrides<S: AsRef<str>>(
+        &self,
+        overrides: &[S],
+    ) -> Result<AgentConfig, ConfigError> {
         let mut table = to_table(self);
         for text in overrides {
             apply_override(&mut table, text.as_ref())?;
@@ -388,7 +391,12 @@ impl AgentConfig {
 
     /// Checks the values that the types alone do not (sizes set, ranges, device present).
     pub fn validate(&self) -> Result<(), ConfigError> {
-        fn check(ok: bool, field: &'static str, value: String, reason: &str) -> Result<(), ConfigError> {
+        fn check(
+            ok: bool,
+            field: &'static str,
+            value: String,
+            reason: &str,
+        ) -> Result<(), ConfigError> {
             if ok {
                 Ok(())
             } else {
@@ -431,18 +439,61 @@ impl AgentConfig {
             check(v > 0, field, v.to_string(), "must be > 0")?;
         }
         if self.proprio_size > 0 {
-            check(self.encoder.mlp_units > 0, "encoder.mlp_units", "0".into(), "must be > 0 when proprio_size > 0")?;
-            check(self.decoder.mlp_units > 0, "decoder.mlp_units", "0".into(), "must be > 0 when proprio_size > 0")?;
+            check(
+                self.encoder.mlp_units > 0,
+                "encoder.mlp_units",
+                "0".into(),
+                "must be > 0 when proprio_size > 0",
+            )?;
+            check(
+                self.decoder.mlp_units > 0,
+                "decoder.mlp_units",
+                "0".into(),
+                "must be > 0 when proprio_size > 0",
+            )?;
         }
-        check(self.rssm.classes >= 2, "rssm.classes", self.rssm.classes.to_string(), "must be >= 2")?;
-        check((0.0..1.0).contains(&self.rssm.unimix), "rssm.unimix", self.rssm.unimix.to_string(), "must be in [0, 1)")?;
-        check(self.reward_head.bins >= 2, "reward_head.bins", self.reward_head.bins.to_string(), "must be >= 2")?;
-        check(self.critic.bins >= 2, "critic.bins", self.critic.bins.to_string(), "must be >= 2")?;
+        check(
+            self.rssm.classes >= 2,
+            "rssm.classes",
+            self.rssm.classes.to_string(),
+            "must be >= 2",
+        )?;
+        check(
+            (0.0..1.0).contains(&self.rssm.unimix),
+            "rssm.unimix",
+            self.rssm.unimix.to_string(),
+            "must be in [0, 1)",
+        )?;
+        check(
+            self.reward_head.bins >= 2,
+            "reward_head.bins",
+            self.reward_head.bins.to_string(),
+            "must be >= 2",
+        )?;
+        check(
+            self.critic.bins >= 2,
+            "critic.bins",
+            self.critic.bins.to_string(),
+            "must be >= 2",
+        )?;
         let d = self.imagination.discount;
-        check(d > 0.0 && d <= 1.0, "imagination.discount", d.to_string(), "must be in (0, 1]")?;
+        check(
+            d > 0.0 && d <= 1.0,
+            "imagination.discount",
+            d.to_string(),
+            "must be in (0, 1]",
+        )?;
         let l = self.imagination.lambda;
-        check((0.0..=1.0).contains(&l), "imagination.lambda", l.to_string(), "must be in [0, 1]")?;
-        let (lo, hi) = (self.return_norm.low_percentile, self.return_norm.high_percentile);
+        check(
+            (0.0..=1.0).contains(&l),
+            "imagination.lambda",
+            l.to_string(),
+            "must be in [0, 1]",
+        )?;
+        let (lo, hi) = (
+            self.return_norm.low_percentile,
+            self.return_norm.high_percentile,
+        );
         check(
             (0.0..=100.0).contains(&lo) && (0.0..=100.0).contains(&hi) && lo < hi,
             "return_norm.low_percentile",
@@ -466,7 +517,12 @@ impl AgentConfig {
             ("actor_opt.lr", &self.actor_opt),
             ("critic_opt.lr", &self.critic_opt),
         ] {
-            check(opt.lr > 0.0 && opt.eps > 0.0, field, format!("{} (eps {})", opt.lr, opt.eps), "lr and eps must be > 0")?;
+            check(
+                opt.lr > 0.0 && opt.eps > 0.0,
+                field,
+                format!("{} (eps {})", opt.lr, opt.eps),
+                "lr and eps must be > 0",
+            )?;
         }
         crate::freeze::FreezeMask::new(self.agent, &self.freeze)?;
         Ok(())
@@ -535,7 +591,9 @@ fn apply_override(table: &mut toml::Table, text: &str) -> Result<(), ConfigError
         .split_once('=')
         .map(|(n, v)| (n.trim(), v.trim()))
         .filter(|(n, _)| !n.is_empty())
-        .ok_or_else(|| ConfigError::BadOverride { text: text.to_string() })?;
+        .ok_or_else(|| ConfigError::BadOverride {
+            text: text.to_string(),
+        })?;
     let value = format!("v = {raw}")
         .parse::<toml::Table>()
         .ok()
@@ -562,7 +620,10 @@ mod tests {
         let c = AgentConfig::preset::<&str>("tiny", &[]).unwrap();
         assert_eq!(c.encoder.cnn_depth, 8);
         assert_eq!(c.decoder.cnn_depth, 8);
-        assert_eq!((c.rssm.deter, c.rssm.units, c.rssm.stoch, c.rssm.classes), (64, 64, 8, 8));
+        assert_eq!(
+            (c.rssm.deter, c.rssm.units, c.rssm.stoch, c.rssm.classes),
+            (64, 64, 8, 8)
+        );
         assert_eq!(c.actor.units, 64);
         assert_eq!(c.critic.units, 64);
         // Untouched fields keep their one default.
@@ -573,16 +634,40 @@ mod tests {
     #[test]
     fn small_and_medium_follow_the_reference_sizes() {
         let s = AgentConfig::preset::<&str>("small", &[]).unwrap();
-        assert_eq!((s.encoder.cnn_depth, s.rssm.deter, s.rssm.units, s.actor.layers), (32, 512, 512, 2));
+        assert_eq!(
+            (
+                s.encoder.cnn_depth,
+                s.rssm.deter,
+                s.rssm.units,
+                s.actor.layers
+            ),
+            (32, 512, 512, 2)
+        );
         assert_eq!((s.rssm.stoch, s.rssm.classes), (32, 32));
         let m = AgentConfig::preset::<&str>("medium", &[]).unwrap();
-        assert_eq!((m.encoder.cnn_depth, m.rssm.deter, m.rssm.units, m.critic.layers), (48, 1024, 640, 3));
+        assert_eq!(
+            (
+                m.encoder.cnn_depth,
+                m.rssm.deter,
+                m.rssm.units,
+                m.critic.layers
+            ),
+            (48, 1024, 640, 3)
+        );
     }
 
     #[test]
     fn overrides_set_nested_fields_lists_and_strings() {
-        let c = AgentConfig::preset("tiny", &["rssm.deter=128", "freeze=[\"wm\"]", "device=cuda:1", "actor_opt.lr=1e-3"])
-            .unwrap();
+        let c = AgentConfig::preset(
+            "tiny",
+            &[
+                "rssm.deter=128",
+                "freeze=[\"wm\"]",
+                "device=cuda:1",
+                "actor_opt.lr=1e-3",
+            ],
+        )
+        .unwrap();
         assert_eq!(c.rssm.deter, 128);
         assert_eq!(c.freeze, vec!["wm".to_string()]);
         assert_eq!(c.device, "cuda:1");
@@ -594,20 +679,29 @@ mod tests {
     fn unknown_override_field_is_an_error_naming_it() {
         let err = AgentConfig::preset("tiny", &["rssm.detr=128"]).unwrap_err();
         let msg = err.to_string();
-        assert!(matches!(err, ConfigError::UnknownField { ref field, .. } if field == "rssm.detr"), "{msg}");
+        assert!(
+            matches!(err, ConfigError::UnknownField { ref field, .. } if field == "rssm.detr"),
+            "{msg}"
+        );
         assert!(msg.contains("deter"), "lists known fields: {msg}");
     }
 
     #[test]
     fn unknown_field_in_toml_text_is_an_error_naming_it() {
         let err = AgentConfig::from_toml_str("[critic]\nslow_frac = 0.1\n").unwrap_err();
-        assert!(matches!(err, ConfigError::UnknownField { ref field, .. } if field == "critic.slow_frac"), "{err}");
+        assert!(
+            matches!(err, ConfigError::UnknownField { ref field, .. } if field == "critic.slow_frac"),
+            "{err}"
+        );
     }
 
     #[test]
     fn unknown_preset_lists_the_known_ones() {
         let err = AgentConfig::preset::<&str>("huge", &[]).unwrap_err();
-        assert_eq!(err.to_string(), "unknown preset 'huge'; known presets: tiny, small, medium");
+        assert_eq!(
+            err.to_string(),
+            "unknown preset 'huge'; known presets: tiny, small, medium"
+        );
     }
 
     #[test]
@@ -627,6 +721,29 @@ mod tests {
     }
 
     #[test]
+    fn with_overrides_changes_only_the_named_fields() {
+        let base = AgentConfig::preset("tiny", &["action_size=3"]).unwrap();
+        let tuned = base
+            .with_overrides(&["actor_opt.lr=1e-4", "freeze=[\"wm\"]"])
+            .unwrap();
+        assert_eq!(tuned.actor_opt.lr, 1e-4);
+        assert_eq!(tuned.freeze, vec!["wm".to_string()]);
+        assert_eq!(
+            AgentConfig {
+                actor_opt: base.actor_opt.clone(),
+                freeze: vec![],
+                ..tuned
+            },
+            base
+        );
+        assert!(base.with_overrides(&["actor_opt"]).is_err());
+        assert!(matches!(
+            base.with_overrides(&["actor_opt=1"]),
+            Err(ConfigError::NotALeaf { .. })
+        ));
+    }
+
+    #[test]
     fn config_round_trips_through_toml() {
         let c = AgentConfig::preset("tiny", &["action_size=3", "proprio_size=5"]).unwrap();
         assert_eq!(AgentConfig::from_toml_str(&c.to_toml_string()).unwrap(), c);
@@ -635,11 +752,26 @@ mod tests {
     #[test]
     fn validate_requires_an_action_size_and_a_known_freeze_component() {
         let c = AgentConfig::preset::<&str>("tiny", &[]).unwrap();
-        assert!(matches!(c.validate(), Err(ConfigError::BadValue { field: "action_size", .. })));
+        assert!(matches!(
+            c.validate(),
+            Err(ConfigError::BadValue {
+                field: "action_size",
+                ..
+            })
+        ));
         let c = AgentConfig::preset("tiny", &["action_size=2", "freeze=[\"worker\"]"]).unwrap();
         let msg = c.validate().unwrap_err().to_string();
-        assert_eq!(msg, "unknown component 'worker' in freeze mask; a dreamerv3 agent has: wm, actor, critic");
+        assert_eq!(
+            msg,
+            "unknown component 'worker' in freeze mask; a dreamerv3 agent has: wm, actor, critic"
+        );
         let c = AgentConfig::preset("tiny", &["action_size=2", "device=gpu"]).unwrap();
-        assert!(matches!(c.validate(), Err(ConfigError::BadValue { field: "device", .. })));
+        assert!(matches!(
+            c.validate(),
+            Err(ConfigError::BadValue {
+                field: "device",
+                ..
+            })
+        ));
     }
 }

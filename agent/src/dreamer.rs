@@ -76,22 +76,31 @@ impl DreamerV3 {
         })
     }
 
-    /// The world model (for callers that use its verbs directly).
-    pub fn world_model(&self) -> &WorldModel {
-        &self.wm
-    }
-
     /// Every tensor a checkpoint holds, in a fixed order.
     fn checkpoint_tensors(&self) -> Vec<(String, Tensor)> {
         let mut all = prefixed("wm", &self.wm.params);
         all.extend(prefixed("actor", &self.ac.actor.params));
         all.extend(prefixed("critic", &self.ac.critic.params));
         all.extend(prefixed("slow_critic", &self.ac.slow_critic.params));
-        all.push(("return_norm/low".into(), self.ac.return_norm.low.shallow_clone()));
-        all.push(("return_norm/high".into(), self.ac.return_norm.high.shallow_clone()));
+        all.push((
+            "return_norm/low".into(),
+            self.ac.return_norm.low.shallow_clone(),
+        ));
+        all.push((
+            "return_norm/high".into(),
+            self.ac.return_norm.high.shallow_clone(),
+        ));
         all.extend(optimizer_tensors("wm", &self.wm.params, &self.wm_opt));
-        all.extend(optimizer_tensors("actor", &self.ac.actor.params, &self.actor_opt));
-        all.extend(optimizer_tensors("critic", &self.ac.critic.params, &self.critic_opt));
+        all.extend(optimizer_tensors(
+            "actor",
+            &self.ac.actor.params,
+            &self.actor_opt,
+        ));
+        all.extend(optimizer_tensors(
+            "critic",
+            &self.ac.critic.params,
+            &self.critic_opt,
+        ));
         all
     }
 
@@ -112,9 +121,18 @@ impl DreamerV3 {
             ("seed".to_string(), self.config.seed.to_string()),
             ("act_noise_position".to_string(), position.to_string()),
             ("opt/wm/step".to_string(), self.wm_opt.step.to_string()),
-            ("opt/actor/step".to_string(), self.actor_opt.step.to_string()),
-            ("opt/critic/step".to_string(), self.critic_opt.step.to_string()),
-            ("critic_updates".to_string(), self.ac.critic_updates.to_string()),
+            (
+                "opt/actor/step".to_string(),
+                self.actor_opt.step.to_string(),
+            ),
+            (
+                "opt/critic/step".to_string(),
+                self.critic_opt.step.to_string(),
+            ),
+            (
+                "critic_updates".to_string(),
+                self.ac.critic_updates.to_string(),
+            ),
             ("config".to_string(), self.config.to_toml_string()),
         ])
     }
@@ -160,7 +178,7 @@ impl Agent for DreamerV3 {
             out.post
         } else {
             let out = self.wm.loss(&data, &mut noise);
-            let step = self.wm_opt.minimize(&out.loss);
+            let step = self.wm_opt.minimize(&out.loss, false);
             grad_norms.push(("model_grad_norm", step.grad_norm));
             log.append(out.metrics);
             out.post.detach()
@@ -177,8 +195,15 @@ impl Agent for DreamerV3 {
                 actor: train_actor.then_some(&mut self.actor_opt),
                 critic: train_critic.then_some(&mut self.critic_opt),
             };
-            self.ac
-                .train(&self.wm, &start, &start_cont, &mut noise, optimizers, &mut log, &mut grad_norms);
+            let norms = self.ac.train(
+                &self.wm,
+                &start,
+                &start_cont,
+                &mut noise,
+                optimizers,
+                &mut log,
+            );
+            grad_norms.extend(norms);
             timings.push(("time_actor_critic_ms", started.elapsed()));
         }
         self.step += 1;
@@ -203,7 +228,12 @@ impl Agent for DreamerV3 {
         state
     }
 
-    fn policy(&self, obs: &Obs, state: &mut PolicyState, mode: PolicyMode) -> Result<Vec<f32>, AgentError> {
+    fn policy(
+        &self,
+        obs: &Obs,
+        state: &mut PolicyState,
+        mode: PolicyMode,
+    ) -> Result<Vec<f32>, AgentError> {
         obs.validate_for(&self.config)?;
         let n = obs.n as i64;
         let a = self.config.action_size as i64;
@@ -221,16 +251,28 @@ impl Agent for DreamerV3 {
         let _guard = tch::no_grad_guard();
         let dev = self.device;
         let s = IMAGE_SIZE as i64;
-        let image = Tensor::from_slice(&obs.image).view([n, s, s, IMAGE_CHANNELS as i64]).to_device(dev);
-        let proprio = Tensor::from_slice(&obs.proprio).view([n, self.config.proprio_size as i64]).to_device(dev);
+        let image = Tensor::from_slice(&obs.image)
+            .view([n, s, s, IMAGE_CHANNELS as i64])
+            .to_device(dev);
+        let proprio = Tensor::from_slice(&obs.proprio)
+            .view([n, self.config.proprio_size as i64])
+            .to_device(dev);
         let reward = Tensor::from_slice(&obs.reward).to_device(dev);
-        let is_first = Tensor::from_slice(&obs.is_first).to_device(dev).to_kind(Kind::Float);
+        let is_first = Tensor::from_slice(&obs.is_first)
+            .to_device(dev)
+            .to_kind(Kind::Float);
         let (uniform, normal) = {
             let mut noise = self.act_noise.lock().expect("acting noise lock");
-            (noise.uniform(&self.wm.rssm.noise_shape(n), dev), noise.normal(&[n, a], dev))
+            (
+                noise.uniform(&self.wm.rssm.noise_shape(n), dev),
+                noise.normal(&[n, a], dev),
+            )
         };
         let embed = self.wm.embed(&image, &proprio, &reward);
-        let latent = self.wm.rssm.obs_step(deter, stoch, prev_action, &embed, &is_first, &uniform);
+        let latent = self
+            .wm
+            .rssm
+            .obs_step(deter, stoch, prev_action, &embed, &is_first, &uniform);
         let action = self.ac.act(&latent, &normal, mode == PolicyMode::Greedy);
         let out = Vec::<f32>::try_from(action.to_device(Device::Cpu).flatten(0, -1))?;
         state.set("deter", latent.deter);
@@ -240,23 +282,43 @@ impl Agent for DreamerV3 {
     }
 
     fn save(&self, path: &Path) -> Result<(), AgentError> {
-        let bytes = checkpoint::encode(CHECKPOINT_FORMAT, self.config.agent.name(), &self.checkpoint_tensors(), self.metadata());
+        let bytes = checkpoint::encode(
+            CHECKPOINT_FORMAT,
+            self.config.agent.name(),
+            &self.checkpoint_tensors(),
+            self.metadata(),
+        );
         Ok(checkpoint::write_file(path, &bytes)?)
     }
 
     fn load(&mut self, path: &Path) -> Result<(), AgentError> {
         let bytes = checkpoint::read_file(path)?;
-        let decoded = checkpoint::decode(&path.display().to_string(), &bytes, CHECKPOINT_FORMAT, self.config.agent.name())?;
+        let decoded = checkpoint::decode(
+            &path.display().to_string(),
+            &bytes,
+            CHECKPOINT_FORMAT,
+            self.config.agent.name(),
+        )?;
         self.restore(&decoded)
     }
 
     fn params(&self) -> Result<Vec<u8>, AgentError> {
         let meta = BTreeMap::from([("step".to_string(), self.step.to_string())]);
-        Ok(checkpoint::encode(PARAMS_FORMAT, self.config.agent.name(), &self.acting_tensors(), meta))
+        Ok(checkpoint::encode(
+            PARAMS_FORMAT,
+            self.config.agent.name(),
+            &self.acting_tensors(),
+            meta,
+        ))
     }
 
     fn load_params(&mut self, blob: &[u8]) -> Result<(), AgentError> {
-        let decoded = checkpoint::decode("parameter blob", blob, PARAMS_FORMAT, self.config.agent.name())?;
+        let decoded = checkpoint::decode(
+            "parameter blob",
+            blob,
+            PARAMS_FORMAT,
+            self.config.agent.name(),
+        )?;
         let tensors = self.acting_tensors();
         decoded.check(&tensors)?;
         decoded.copy_into(&tensors);

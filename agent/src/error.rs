@@ -106,7 +106,9 @@ pub enum CheckpointError {
     },
     #[error("'{what}' lacks tensor '{tensor}' (another agent kind or config?)")]
     MissingTensor { what: String, tensor: String },
-    #[error("'{what}' has tensor '{tensor}' that this agent does not (another agent kind or config?)")]
+    #[error(
+        "'{what}' has tensor '{tensor}' that this agent does not (another agent kind or config?)"
+    )]
     UnexpectedTensor { what: String, tensor: String },
     #[error("'{what}': metadata '{key}' is missing or malformed")]
     Metadata { what: String, key: &'static str },

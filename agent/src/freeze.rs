@@ -21,14 +21,13 @@ impl FreezeMask {
         let mut frozen = BTreeSet::new();
         for name in names {
             let name = name.as_ref();
-            let component = allowed
-                .iter()
-                .find(|c| **c == name)
-                .ok_or_else(|| ConfigError::UnknownComponent {
+            let component = allowed.iter().find(|c| **c == name).ok_or_else(|| {
+                ConfigError::UnknownComponent {
                     name: name.to_string(),
                     agent: agent.name(),
                     allowed: allowed.to_vec(),
-                })?;
+                }
+            })?;
             frozen.insert(*component);
         }
         Ok(FreezeMask { frozen })

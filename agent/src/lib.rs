@@ -3,6 +3,13 @@
 //!
 //! This crate never does I/O beyond reading and writing checkpoint files, never opens a
 //! socket and never starts a process.
+//!
+//! Entry points: `AgentConfig::preset` (presets + dotted overrides), `build` (a
+//! `Box<dyn Agent>` of the configured kind), the `Agent` trait (train, act, checkpoint,
+//! parameter blobs, freeze masks), and for agents built on the shared world model:
+//! `WorldModel` with its verbs `observe`, `imagine` and `loss`, plus the pieces the flat
+//! agent is made of (`nets`, `params`, `optim`, `returns`, `twohot`, `categorical`,
+//! `checkpoint`, `noise`). See README.md for the data convention and the benchmark.
 
 pub mod actor_critic;
 pub mod agent;
@@ -23,12 +30,12 @@ pub mod rssm;
 pub mod twohot;
 pub mod world_model;
 
+pub use agent::{build, read_checkpoint_config, Agent, PolicyMode, PolicyState};
 pub use batch::{Batch, BatchTensors, Obs, IMAGE_CHANNELS, IMAGE_SIZE};
 pub use config::{AgentConfig, AgentKind, TaskConditioning};
+pub use dreamer::DreamerV3;
 pub use error::{AgentError, BatchError, CheckpointError, ConfigError};
 pub use freeze::FreezeMask;
 pub use metrics::Metrics;
 pub use rssm::Latent;
 pub use world_model::{Trajectory, WorldModel, WorldModelLoss};
-pub use agent::{build, read_checkpoint_config, Agent, PolicyMode, PolicyState};
-pub use dreamer::DreamerV3;

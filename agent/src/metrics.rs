@@ -16,8 +16,10 @@ pub struct ScalarLog {
 impl ScalarLog {
     /// Records the mean of `value` (detached) under `name`.
     pub fn mean(&mut self, name: &str, value: &Tensor) {
-        self.entries
-            .push((name.to_string(), value.detach().to_kind(Kind::Float).mean(Kind::Float)));
+        self.entries.push((
+            name.to_string(),
+            value.detach().to_kind(Kind::Float).mean(Kind::Float),
+        ));
     }
 
     /// Takes over every scalar of `other`.

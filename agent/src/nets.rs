@@ -31,7 +31,13 @@ impl LayerNorm {
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let size = self.scale.size()[0];
-        x.layer_norm([size], Some(&self.scale), Some(&self.offset), NORM_EPS, true)
+        x.layer_norm(
+            [size],
+            Some(&self.scale),
+            Some(&self.offset),
+            NORM_EPS,
+            true,
+        )
     }
 
     /// Over the channels of a channels-last NCHW tensor.
@@ -60,9 +66,24 @@ pub struct Dense {
 }
 
 impl Dense {
-    pub fn new(init: &mut Init, name: &str, inputs: i64, outputs: i64, post: Post, weight_init: WeightInit, scale: f64) -> Dense {
+    pub fn new(
+        init: &mut Init,
+        name: &str,
+        inputs: i64,
+        outputs: i64,
+        post: Post,
+        weight_init: WeightInit,
+        scale: f64,
+    ) -> Dense {
         let mut init = init.sub(name);
-        let weight = init.weight("weight", &[outputs, inputs], inputs, outputs, weight_init, scale);
+        let weight = init.weight(
+            "weight",
+            &[outputs, inputs],
+            inputs,
+            outputs,
+            weight_init,
+            scale,
+        );
         let (bias, norm) = match post {
             Post::Linear => (Some(init.zeros("bias", &[outputs])), None),
             Post::Norm | Post::NormSilu => (None, Some(LayerNorm::new(&mut init, outputs))),
@@ -89,7 +110,8 @@ impl Dense {
         x.matmul(&self.weight.narrow(1, start, len).tr())
     }
 
-    /// Applies bias, norm and activation to a pre-activation built from `project` parts.
+    /// Applies the norm and activation to a pre-activation (`forward`'s linear map, or a sum
+    /// of `project` parts: split inputs are only used on normed layers, which have no bias).
     pub fn finish(&self, pre: &Tensor) -> Tensor {
         let mut x = match &self.norm {
             Some(norm) => norm.forward(pre),
@@ -99,14 +121,6 @@ impl Dense {
             x = x.silu();
         }
         x
-    }
-
-    /// Like `finish`, for parts that did not include the bias yet.
-    pub fn finish_with_bias(&self, pre: &Tensor) -> Tensor {
-        match &self.bias {
-            Some(bias) => self.finish(&(pre + bias)),
-            None => self.finish(pre),
-        }
     }
 }
 
@@ -120,7 +134,15 @@ impl Mlp {
         let mut size = inputs;
         let layers = (0..layers)
             .map(|i| {
-                let layer = Dense::new(init, &format!("h{i}"), size, units, Post::NormSilu, WeightInit::Normal, 1.0);
+                let layer = Dense::new(
+                    init,
+                    &format!("h{i}"),
+                    size,
+                    units,
+                    Post::NormSilu,
+                    WeightInit::Normal,
+                    1.0,
+                );
                 size = units;
                 layer
             })
@@ -134,7 +156,9 @@ impl Mlp {
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        self.layers.iter().fold(x.shallow_clone(), |x, layer| layer.forward(&x))
+        self.layers
+            .iter()
+            .fold(x.shallow_clone(), |x, layer| layer.forward(&x))
     }
 }
 
@@ -157,7 +181,14 @@ impl ConvEncoder {
         for i in 0..conv_stages(image_size) {
             let out = depth << i;
             let mut stage = init.sub(&format!("conv{i}"));
-            let weight = stage.weight("weight", &[out, inputs, 4, 4], 16 * inputs, 16 * out, WeightInit::Normal, 1.0);
+            let weight = stage.weight(
+                "weight",
+                &[out, inputs, 4, 4],
+                16 * inputs,
+                16 * out,
+                WeightInit::Normal,
+                1.0,
+            );
             let norm = LayerNorm::new(&mut stage, out);
             stages.push((weight, norm));
             inputs = out;
@@ -194,19 +225,44 @@ pub struct ConvDecoder {
 }
 
 impl ConvDecoder {
-    pub fn new(init: &mut Init, inputs: i64, image_size: usize, channels: i64, depth: i64) -> ConvDecoder {
+    pub fn new(
+        init: &mut Init,
+        inputs: i64,
+        image_size: usize,
+        channels: i64,
+        depth: i64,
+    ) -> ConvDecoder {
         let stages = conv_stages(image_size);
         let base_depth = depth << (stages - 1);
-        let input = Dense::new(init, "input", inputs, 16 * base_depth, Post::Linear, WeightInit::Uniform, 1.0);
+        let input = Dense::new(
+            init,
+            "input",
+            inputs,
+            16 * base_depth,
+            Post::Linear,
+            WeightInit::Uniform,
+            1.0,
+        );
         let mut d = base_depth;
         let mut convs = Vec::new();
         for i in 0..stages {
             let last = i == stages - 1;
             let out = if last { channels } else { d / 2 };
             let mut stage = init.sub(&format!("deconv{i}"));
-            let weight_init = if last { WeightInit::Uniform } else { WeightInit::Normal };
+            let weight_init = if last {
+                WeightInit::Uniform
+            } else {
+                WeightInit::Normal
+            };
             // Transposed-conv weights are [in, out, kh, kw] in torch.
-            let weight = stage.weight("weight", &[d, out, 4, 4], 16 * out, 16 * d, weight_init, 1.0);
+            let weight = stage.weight(
+                "weight",
+                &[d, out, 4, 4],
+                16 * out,
+                16 * d,
+                weight_init,
+                1.0,
+            );
             let (norm, bias) = if last {
                 (None, Some(stage.zeros("bias", &[out])))
             } else {
@@ -259,9 +315,15 @@ mod tests {
         assert_eq!(encoder.forward(&image).size(), [2, 1024]);
         let out = decoder.forward(&Tensor::zeros([5, 32], (Kind::Float, Device::Cpu)));
         assert_eq!(out.size(), [5, 64, 64, 3]);
-        let names: Vec<_> = params.named().iter().map(|(n, t)| (n.clone(), t.size())).collect();
+        let names: Vec<_> = params
+            .named()
+            .iter()
+            .map(|(n, t)| (n.clone(), t.size()))
+            .collect();
         assert_eq!(names[0], ("enc/conv0/weight".to_string(), vec![8, 3, 4, 4]));
-        assert!(names.iter().any(|(n, s)| n == "dec/deconv3/weight" && *s == vec![8, 3, 4, 4]));
+        assert!(names
+            .iter()
+            .any(|(n, s)| n == "dec/deconv3/weight" && *s == vec![8, 3, 4, 4]));
     }
 
     #[test]
@@ -269,11 +331,19 @@ mod tests {
         let mut params = ParamSet::default();
         let mut noise = Noise::for_init(1);
         let mut init = Init::new(&mut params, &mut noise, Device::Cpu);
-        let layer = Dense::new(&mut init, "l", 5, 4, Post::NormSilu, WeightInit::Normal, 1.0);
+        let layer = Dense::new(
+            &mut init,
+            "l",
+            5,
+            4,
+            Post::NormSilu,
+            WeightInit::Normal,
+            1.0,
+        );
         let a = Tensor::rand([3, 2], (Kind::Float, Device::Cpu));
         let b = Tensor::rand([3, 3], (Kind::Float, Device::Cpu));
         let full = layer.forward(&Tensor::cat(&[&a, &b], -1));
-        let split = layer.finish_with_bias(&(layer.project(&a, 0, 2) + layer.project(&b, 2, 3)));
+        let split = layer.finish(&(layer.project(&a, 0, 2) + layer.project(&b, 2, 3)));
         assert!((full - split).abs().max().double_value(&[]) < 1e-5);
     }
 }

@@ -109,7 +109,9 @@ mod tests {
         let mut first = Noise::for_acting(1, 0);
         let _ = first.uniform(&[5], Device::Cpu);
         let mut resumed = Noise::for_acting(1, first.position());
-        assert!(first.normal(&[3], Device::Cpu).equal(&resumed.normal(&[3], Device::Cpu)));
+        assert!(first
+            .normal(&[3], Device::Cpu)
+            .equal(&resumed.normal(&[3], Device::Cpu)));
     }
 
     #[test]

@@ -34,7 +34,12 @@ pub struct Step {
 impl Adam {
     pub fn new(config: &OptimizerConfig, params: &ParamSet) -> Adam {
         let params = params.tensors();
-        let zeros = || params.iter().map(|p| p.zeros_like().detach()).collect::<Vec<_>>();
+        let zeros = || {
+            params
+                .iter()
+                .map(|p| p.zeros_like().detach())
+                .collect::<Vec<_>>()
+        };
         Adam {
             config: config.clone(),
             m: zeros(),
@@ -45,9 +50,10 @@ impl Adam {
     }
 
     /// Gradients of `loss` with respect to this optimizer's parameters (zeros for those the
-    /// loss does not reach), then one clipped Adam update.
-    pub fn minimize(&mut self, loss: &Tensor) -> Step {
-        let grads = Tensor::run_backward(&[loss], &self.params, false, false);
+    /// loss does not reach), then one clipped Adam update. `keep_graph` keeps the autograd
+    /// graph for another loss that shares it.
+    pub fn minimize(&mut self, loss: &Tensor, keep_graph: bool) -> Step {
+        let grads = Tensor::run_backward(&[loss], &self.params, keep_graph, false);
         let grads: Vec<Tensor> = grads
             .into_iter()
             .zip(&self.params)
@@ -59,12 +65,22 @@ impl Adam {
     fn apply(&mut self, grads: &[Tensor]) -> Step {
         let _guard = tch::no_grad_guard();
         let squares: Vec<Tensor> = grads.iter().map(|g| g.square().sum(Kind::Float)).collect();
-        let grad_norm = Tensor::stack(&squares, 0).sum(Kind::Float).sqrt().double_value(&[]);
+        let grad_norm = Tensor::stack(&squares, 0)
+            .sum(Kind::Float)
+            .sqrt()
+            .double_value(&[]);
         if !grad_norm.is_finite() {
-            return Step { grad_norm, applied: false };
+            return Step {
+                grad_norm,
+                applied: false,
+            };
         }
         let c = &self.config;
-        let clip_scale = if c.clip > 0.0 && grad_norm > c.clip { c.clip / grad_norm } else { 1.0 };
+        let clip_scale = if c.clip > 0.0 && grad_norm > c.clip {
+            c.clip / grad_norm
+        } else {
+            1.0
+        };
         self.step += 1;
         let t = self.step as i32;
         let correction1 = 1.0 - c.beta1.powi(t);
@@ -78,7 +94,10 @@ impl Adam {
             let denom = v.sqrt() / correction2.sqrt() + c.eps;
             p += &m / denom * (-c.lr / correction1);
         }
-        Step { grad_norm, applied: true }
+        Step {
+            grad_norm,
+            applied: true,
+        }
     }
 }
 
@@ -106,12 +125,15 @@ mod tests {
         let mut adam = Adam::new(&config(0.0), &params);
         let target = Tensor::from_slice(&[1.0f32, -2.0, 0.0]);
         let loss = (&w - &target).square().sum(Kind::Float);
-        let step = adam.minimize(&loss);
+        let step = adam.minimize(&loss, false);
         assert!(step.applied);
         assert!((step.grad_norm - (4.0f64 + 16.0).sqrt()).abs() < 1e-5);
         // m_hat / sqrt(v_hat) = sign(g) on the first step; a zero gradient stays put.
         let moved = Vec::<f32>::try_from(&w.detach()).unwrap();
-        assert!((moved[0] - 0.1).abs() < 1e-5 && (moved[1] + 0.1).abs() < 1e-5 && moved[2] == 0.0, "{moved:?}");
+        assert!(
+            (moved[0] - 0.1).abs() < 1e-5 && (moved[1] + 0.1).abs() < 1e-5 && moved[2] == 0.0,
+            "{moved:?}"
+        );
         assert_eq!(adam.step, 1);
     }
 
@@ -122,10 +144,13 @@ mod tests {
         let w = Init::new(&mut params, &mut noise, tch::Device::Cpu).zeros("w", &[2]);
         let mut adam = Adam::new(&config(1.0), &params);
         let loss = (&w * Tensor::from_slice(&[30.0f32, 40.0])).sum(Kind::Float);
-        adam.minimize(&loss);
+        adam.minimize(&loss, false);
         // The first moment holds (1 - beta1) * clipped gradient = 0.1 * (0.6, 0.8).
         let m = Vec::<f32>::try_from(&adam.m[0]).unwrap();
-        assert!((m[0] - 0.06).abs() < 1e-6 && (m[1] - 0.08).abs() < 1e-6, "{m:?}");
+        assert!(
+            (m[0] - 0.06).abs() < 1e-6 && (m[1] - 0.08).abs() < 1e-6,
+            "{m:?}"
+        );
     }
 
     #[test]
@@ -135,7 +160,7 @@ mod tests {
         let w = Init::new(&mut params, &mut noise, tch::Device::Cpu).zeros("w", &[1]);
         let mut adam = Adam::new(&config(0.0), &params);
         let loss = (&w * f64::NAN).sum(Kind::Float);
-        let step = adam.minimize(&loss);
+        let step = adam.minimize(&loss, false);
         assert!(!step.applied);
         assert_eq!(adam.step, 0);
         assert_eq!(w.double_value(&[0]), 0.0);

@@ -20,12 +20,10 @@ impl ParamSet {
     }
 
     pub fn tensors(&self) -> Vec<Tensor> {
-        self.entries.iter().map(|(_, t)| t.shallow_clone()).collect()
-    }
-
-    /// Total number of scalars.
-    pub fn numel(&self) -> usize {
-        self.entries.iter().map(|(_, t)| t.numel()).sum()
+        self.entries
+            .iter()
+            .map(|(_, t)| t.shallow_clone())
+            .collect()
     }
 
     /// Copies `other`'s values into these tensors (same names and shapes, e.g. a slow copy).
@@ -75,10 +73,6 @@ impl<'a> Init<'a> {
         }
     }
 
-    pub fn device(&self) -> Device {
-        self.device
-    }
-
     /// An initialiser whose names are prefixed with `name/`.
     pub fn sub(&mut self, name: &str) -> Init<'_> {
         Init {
@@ -98,7 +92,15 @@ impl<'a> Init<'a> {
     }
 
     /// A weight of `shape` with the given fans, drawn by `init` and multiplied by `scale`.
-    pub fn weight(&mut self, name: &str, shape: &[i64], fan_in: i64, fan_out: i64, init: WeightInit, scale: f64) -> Tensor {
+    pub fn weight(
+        &mut self,
+        name: &str,
+        shape: &[i64],
+        fan_in: i64,
+        fan_out: i64,
+        init: WeightInit,
+        scale: f64,
+    ) -> Tensor {
         let fan = (fan_in + fan_out) as f64 / 2.0;
         let value = match init {
             WeightInit::Zeros => Tensor::zeros(shape, (Kind::Float, Device::Cpu)),

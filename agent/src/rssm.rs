@@ -10,7 +10,7 @@
 //! loop: the embedding's share of `obs_out`, the actions' share of `img_in` and the prior
 //! logits (which no later step needs) are computed for all steps at once, as big matmuls.
 
-use tch::Tensor;
+use tch::{Device, Kind, Tensor};
 
 use crate::categorical::{mode, sample_straight_through, unimix_log_probs};
 use crate::config::RssmConfig;
@@ -70,12 +70,44 @@ impl Rssm {
             config: config.clone(),
             action_size,
             initial: init.zeros("initial", &[d]),
-            img_in: Dense::new(init, "img_in", sc + action_size, u, Post::NormSilu, normal, 1.0),
+            img_in: Dense::new(
+                init,
+                "img_in",
+                sc + action_size,
+                u,
+                Post::NormSilu,
+                normal,
+                1.0,
+            ),
             gru: Dense::new(init, "gru", d + u, 3 * d, Post::Norm, normal, 1.0),
             img_out: Dense::new(init, "img_out", d, u, Post::NormSilu, normal, 1.0),
-            img_stats: Dense::new(init, "img_stats", u, sc, Post::Linear, WeightInit::Uniform, 1.0),
-            obs_out: Dense::new(init, "obs_out", d + embed_size, u, Post::NormSilu, normal, 1.0),
-            obs_stats: Dense::new(init, "obs_stats", u, sc, Post::Linear, WeightInit::Uniform, 1.0),
+            img_stats: Dense::new(
+                init,
+                "img_stats",
+                u,
+                sc,
+                Post::Linear,
+                WeightInit::Uniform,
+                1.0,
+            ),
+            obs_out: Dense::new(
+                init,
+                "obs_out",
+                d + embed_size,
+                u,
+                Post::NormSilu,
+                normal,
+                1.0,
+            ),
+            obs_stats: Dense::new(
+                init,
+                "obs_stats",
+                u,
+                sc,
+                Post::Linear,
+                WeightInit::Uniform,
+                1.0,
+            ),
         }
     }
 
@@ -122,7 +154,10 @@ impl Rssm {
         Latent {
             deter: deter.expand([n, self.deter_size()], false),
             stoch: stoch.expand([n, self.stoch_size()], false),
-            log_probs: log_probs.expand([n, self.config.stoch as i64, self.config.classes as i64], false),
+            log_probs: log_probs.expand(
+                [n, self.config.stoch as i64, self.config.classes as i64],
+                false,
+            ),
         }
     }
 
@@ -143,8 +178,11 @@ impl Rssm {
     }
 
     fn action_part(&self, action: &Tensor) -> Tensor {
-        self.img_in
-            .project(&self.clip_action(action), self.stoch_size(), self.action_size)
+        self.img_in.project(
+            &self.clip_action(action),
+            self.stoch_size(),
+            self.action_size,
+        )
     }
 
     fn prior_log_probs(&self, deter: &Tensor) -> Tensor {
@@ -157,12 +195,22 @@ impl Rssm {
         let deter = self.deter_step(&prev.stoch, &prev.deter, &self.action_part(action));
         let log_probs = self.prior_log_probs(&deter);
         let stoch = sample_straight_through(&log_probs, uniform).flatten(-2, -1);
-        Latent { deter, stoch, log_probs }
+        Latent {
+            deter,
+            stoch,
+            log_probs,
+        }
     }
 
     /// Replaces the state of sequences where `is_first` (`[N]`, 0/1 floats) by the initial
     /// state, and zeroes their previous action.
-    fn reset(&self, deter: &Tensor, stoch: &Tensor, action: &Tensor, is_first: &Tensor) -> (Tensor, Tensor, Tensor) {
+    fn reset(
+        &self,
+        deter: &Tensor,
+        stoch: &Tensor,
+        action: &Tensor,
+        is_first: &Tensor,
+    ) -> (Tensor, Tensor, Tensor) {
         let n = is_first.size()[0];
         let first = is_first.unsqueeze(-1);
         let keep = 1.0 - &first;
@@ -180,24 +228,47 @@ impl Rssm {
     }
 
     fn embed_part(&self, embed: &Tensor) -> Tensor {
-        let e = embed.size().last().copied().expect("embed has a feature axis");
+        let e = embed
+            .size()
+            .last()
+            .copied()
+            .expect("embed has a feature axis");
         self.obs_out.project(embed, self.deter_size(), e)
     }
 
     /// One posterior step for acting: the previous `deter` and `stoch` (`[N, ..]`), the action
     /// that led here (`[N, A]`), this step's `embed` (`[N, E]`) and `is_first` (`[N]`).
-    pub fn obs_step(&self, deter: &Tensor, stoch: &Tensor, action: &Tensor, embed: &Tensor, is_first: &Tensor, uniform: &Tensor) -> Latent {
+    pub fn obs_step(
+        &self,
+        deter: &Tensor,
+        stoch: &Tensor,
+        action: &Tensor,
+        embed: &Tensor,
+        is_first: &Tensor,
+        uniform: &Tensor,
+    ) -> Latent {
         let (deter, stoch, action) = self.reset(deter, stoch, action, is_first);
         let deter = self.deter_step(&stoch, &deter, &self.action_part(&action));
         let (stoch, log_probs) = self.posterior(&deter, &self.embed_part(embed), uniform);
-        Latent { deter, stoch, log_probs }
+        Latent {
+            deter,
+            stoch,
+            log_probs,
+        }
     }
 
     /// Posterior over sequences: `embed [B, T, E]`, `action [B, T, A]` (the action that led
     /// to each step), `is_first [B, T]`, from `start` (`[B, ..]`, the initial state when
     /// `None`), sampling with `uniform [T, B, S]`. Returns the posterior `[B, T, ..]` and the
     /// prior log-probabilities `[B, T, S, C]`.
-    pub fn observe(&self, embed: &Tensor, action: &Tensor, is_first: &Tensor, start: Option<&Latent>, uniform: &Tensor) -> (Latent, Tensor) {
+    pub fn observe(
+        &self,
+        embed: &Tensor,
+        action: &Tensor,
+        is_first: &Tensor,
+        start: Option<&Latent>,
+        uniform: &Tensor,
+    ) -> (Latent, Tensor) {
         let size = embed.size();
         let (b, t) = (size[0], size[1]);
         let mut state = match start {
@@ -213,17 +284,33 @@ impl Rssm {
         let keep = 1.0 - &first;
         let action_part = self.action_part(action) * &keep;
         let initial = self.initial(b);
+        // Steps where no sequence starts skip the reset arithmetic (one host read per call).
+        let starts = is_first
+            .sum_dim_intlist(0, false, Kind::Float)
+            .to_device(Device::Cpu);
+        let starts = Vec::<f32>::try_from(starts).expect("is_first is a float tensor");
         let (mut deters, mut stochs, mut log_probs) = (Vec::new(), Vec::new(), Vec::new());
         for step in 0..t {
-            let (f, k) = (first.select(1, step), keep.select(1, step));
-            let prev_deter = &state.deter * &k + &initial.deter * &f;
-            let prev_stoch = &state.stoch * &k + &initial.stoch * &f;
+            let (prev_deter, prev_stoch) = if starts[step as usize] > 0.0 {
+                let (f, k) = (first.select(1, step), keep.select(1, step));
+                (
+                    &state.deter * &k + &initial.deter * &f,
+                    &state.stoch * &k + &initial.stoch * &f,
+                )
+            } else {
+                (state.deter.shallow_clone(), state.stoch.shallow_clone())
+            };
             let deter = self.deter_step(&prev_stoch, &prev_deter, &action_part.select(1, step));
-            let (stoch, lp) = self.posterior(&deter, &embed_part.select(1, step), &uniform.get(step));
+            let (stoch, lp) =
+                self.posterior(&deter, &embed_part.select(1, step), &uniform.get(step));
             deters.push(deter.shallow_clone());
             stochs.push(stoch.shallow_clone());
             log_probs.push(lp.shallow_clone());
-            state = Latent { deter, stoch, log_probs: lp };
+            state = Latent {
+                deter,
+                stoch,
+                log_probs: lp,
+            };
         }
         let post = Latent {
             deter: Tensor::stack(&deters, 1),

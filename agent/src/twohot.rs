@@ -39,13 +39,28 @@ impl TwoHot {
     fn bracket(&self, value: &Tensor) -> (Tensor, Tensor) {
         let k = self.num_bins();
         let x = symlog(value).unsqueeze(-1);
-        let below = (self.bins.le_tensor(&x).sum_dim_intlist(-1, false, Kind::Int64) - 1).clamp(0, k - 1);
-        let above = (k - self.bins.gt_tensor(&x).sum_dim_intlist(-1, false, Kind::Int64)).clamp(0, k - 1);
+        let below = (self
+            .bins
+            .le_tensor(&x)
+            .sum_dim_intlist(-1, false, Kind::Int64)
+            - 1)
+        .clamp(0, k - 1);
+        let above = (k - self
+            .bins
+            .gt_tensor(&x)
+            .sum_dim_intlist(-1, false, Kind::Int64))
+        .clamp(0, k - 1);
         let x = x.squeeze_dim(-1);
         let equal = below.eq_tensor(&above);
         let one = Tensor::ones_like(&x);
-        let to_below = one.where_self(&equal, &(self.bins.index_select(0, &below.flatten(0, -1)).view_as(&x) - &x).abs());
-        let to_above = one.where_self(&equal, &(self.bins.index_select(0, &above.flatten(0, -1)).view_as(&x) - &x).abs());
+        let to_below = one.where_self(
+            &equal,
+            &(self.bins.index_select(0, &below.flatten(0, -1)).view_as(&x) - &x).abs(),
+        );
+        let to_above = one.where_self(
+            &equal,
+            &(self.bins.index_select(0, &above.flatten(0, -1)).view_as(&x) - &x).abs(),
+        );
         let total = &to_below + &to_above;
         let weights = Tensor::stack(&[&to_above / &total, &to_below / &total], -1);
         (Tensor::stack(&[below, above], -1), weights)
@@ -98,7 +113,10 @@ mod tests {
         let target = twohot.encode(&x);
         // At most two bins are non-zero and the weights sum to one.
         let nonzero = values(&target.gt(0.0).sum_dim_intlist(-1, false, Kind::Float));
-        assert!(nonzero.iter().all(|n| *n >= 1.0 && *n <= 2.0), "{nonzero:?}");
+        assert!(
+            nonzero.iter().all(|n| *n >= 1.0 && *n <= 2.0),
+            "{nonzero:?}"
+        );
         let sums = values(&target.sum_dim_intlist(-1, false, Kind::Float));
         assert!(sums.iter().all(|s| (s - 1.0).abs() < 1e-6));
         // Decoding the target (as probabilities) gives the value back.

@@ -26,7 +26,14 @@ pub struct Head {
 }
 
 impl Head {
-    pub fn new(init: &mut Init, inputs: i64, layers: usize, units: usize, outputs: i64, out_init: WeightInit) -> Head {
+    pub fn new(
+        init: &mut Init,
+        inputs: i64,
+        layers: usize,
+        units: usize,
+        outputs: i64,
+        out_init: WeightInit,
+    ) -> Head {
         let mlp = Mlp::new(init, inputs, layers, units as i64);
         let hidden = mlp.outputs(inputs);
         let out = Dense::new(init, "out", hidden, outputs, Post::Linear, out_init, 1.0);
@@ -40,10 +47,9 @@ impl Head {
 
 /// An imagined rollout of `H + 1` states (the start and H prior steps), time-major.
 pub struct Trajectory {
-    /// `[H+1, N, D]`.
-    pub deter: Tensor,
-    /// `[H+1, N, S*C]`.
-    pub stoch: Tensor,
+    /// `[H+1, N, D + S*C]`: `[deter, stoch]` of every state.
+    pub feat: Tensor,
+    deter_size: i64,
     /// `[H+1, N, A]`: the action taken in each state.
     pub action: Tensor,
     /// `[H+1, N]`: 1 - terminal of the start, then the continue head's mode.
@@ -53,13 +59,15 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
-    /// `[H+1, N, D + S*C]`.
-    pub fn feat(&self) -> Tensor {
-        Tensor::cat(&[&self.deter, &self.stoch], -1)
+    /// `[H+1, N, D]` (a view of `feat`).
+    pub fn deter(&self) -> Tensor {
+        self.feat.narrow(-1, 0, self.deter_size)
     }
 
-    pub fn horizon(&self) -> i64 {
-        self.deter.size()[0] - 1
+    /// `[H+1, N, S*C]` (a view of `feat`).
+    pub fn stoch(&self) -> Tensor {
+        let f = self.feat.size()[2];
+        self.feat.narrow(-1, self.deter_size, f - self.deter_size)
     }
 }
 
@@ -89,14 +97,28 @@ pub struct WorldModel {
 
 impl WorldModel {
     pub fn new(config: &AgentConfig, noise: &mut Noise) -> WorldModel {
-        let device = config.tch_device().expect("device checked by AgentConfig::validate");
+        let device = config
+            .tch_device()
+            .expect("device checked by AgentConfig::validate");
         let mut params = ParamSet::default();
         let mut init = Init::new(&mut params, noise, device);
         let (enc, dec) = (&config.encoder, &config.decoder);
         let p = config.proprio_size as i64;
         let a = config.action_size as i64;
-        let encoder = ConvEncoder::new(&mut init.sub("enc"), IMAGE_SIZE, IMAGE_CHANNELS as i64, enc.cnn_depth as i64);
-        let proprio_encoder = (p > 0).then(|| Mlp::new(&mut init.sub("enc_proprio"), p, enc.mlp_layers, enc.mlp_units as i64));
+        let encoder = ConvEncoder::new(
+            &mut init.sub("enc"),
+            IMAGE_SIZE,
+            IMAGE_CHANNELS as i64,
+            enc.cnn_depth as i64,
+        );
+        let proprio_encoder = (p > 0).then(|| {
+            Mlp::new(
+                &mut init.sub("enc_proprio"),
+                p,
+                enc.mlp_layers,
+                enc.mlp_units as i64,
+            )
+        });
         let mut embed_size = encoder.outputs();
         if let Some(mlp) = &proprio_encoder {
             embed_size += mlp.outputs(p);
@@ -106,14 +128,41 @@ impl WorldModel {
         }
         let rssm = Rssm::new(&mut init.sub("rssm"), &config.rssm, a, embed_size);
         let feat = rssm.feat_size();
-        let image_decoder = ConvDecoder::new(&mut init.sub("dec"), feat, IMAGE_SIZE, IMAGE_CHANNELS as i64, dec.cnn_depth as i64);
+        let image_decoder = ConvDecoder::new(
+            &mut init.sub("dec"),
+            feat,
+            IMAGE_SIZE,
+            IMAGE_CHANNELS as i64,
+            dec.cnn_depth as i64,
+        );
         let proprio_decoder = (p > 0).then(|| {
-            Head::new(&mut init.sub("dec_proprio"), feat, dec.mlp_layers, dec.mlp_units, p, WeightInit::Uniform)
+            Head::new(
+                &mut init.sub("dec_proprio"),
+                feat,
+                dec.mlp_layers,
+                dec.mlp_units,
+                p,
+                WeightInit::Uniform,
+            )
         });
         let rh = &config.reward_head;
-        let reward_head = Head::new(&mut init.sub("reward"), feat, rh.layers, rh.units, rh.bins as i64, WeightInit::Zeros);
+        let reward_head = Head::new(
+            &mut init.sub("reward"),
+            feat,
+            rh.layers,
+            rh.units,
+            rh.bins as i64,
+            WeightInit::Zeros,
+        );
         let ch = &config.cont_head;
-        let cont_head = Head::new(&mut init.sub("cont"), feat, ch.layers, ch.units, 1, WeightInit::Uniform);
+        let cont_head = Head::new(
+            &mut init.sub("cont"),
+            feat,
+            ch.layers,
+            ch.units,
+            1,
+            WeightInit::Uniform,
+        );
         WorldModel {
             config: config.clone(),
             encoder,
@@ -150,9 +199,19 @@ impl WorldModel {
 
     /// Posterior states over sequences and the prior log-probabilities; see `Rssm::observe`.
     /// `action [B, T, A]` is the action that led to each step.
-    pub fn observe(&self, embed: &Tensor, action: &Tensor, is_first: &Tensor, start: Option<&Latent>, noise: &mut Noise) -> (Latent, Tensor) {
+    pub fn observe(
+        &self,
+        embed: &Tensor,
+        action: &Tensor,
+        is_first: &Tensor,
+        start: Option<&Latent>,
+        noise: &mut Noise,
+    ) -> (Latent, Tensor) {
         let size = embed.size();
-        let uniform = noise.uniform(&[size[1], size[0], self.config.rssm.stoch as i64], embed.device());
+        let uniform = noise.uniform(
+            &[size[1], size[0], self.config.rssm.stoch as i64],
+            embed.device(),
+        );
         self.rssm.observe(embed, action, is_first, start, &uniform)
     }
 
@@ -171,9 +230,11 @@ impl WorldModel {
         noise: &mut Noise,
     ) -> Trajectory {
         let n = start.deter.size()[0];
-        let uniform = noise.uniform(&[horizon as i64, n, self.config.rssm.stoch as i64], start.deter.device());
-        let mut deters = vec![start.deter.shallow_clone()];
-        let mut stochs = vec![start.stoch.shallow_clone()];
+        let uniform = noise.uniform(
+            &[horizon as i64, n, self.config.rssm.stoch as i64],
+            start.deter.device(),
+        );
+        let mut feats = vec![start.feat()];
         let mut actions = vec![policy(start)];
         let mut state = Latent {
             deter: start.deter.shallow_clone(),
@@ -181,21 +242,24 @@ impl WorldModel {
             log_probs: start.log_probs.shallow_clone(),
         };
         for h in 0..horizon {
-            state = self.rssm.img_step(&state, &actions[h], &uniform.get(h as i64));
-            deters.push(state.deter.shallow_clone());
-            stochs.push(state.stoch.shallow_clone());
+            state = self
+                .rssm
+                .img_step(&state, &actions[h], &uniform.get(h as i64));
+            feats.push(state.feat());
             actions.push(policy(&state));
         }
-        let deter = Tensor::stack(&deters, 0);
-        let stoch = Tensor::stack(&stochs, 0);
+        let feat = Tensor::stack(&feats, 0);
         let action = Tensor::stack(&actions, 0);
-        let later = Tensor::cat(&[&deter.narrow(0, 1, horizon as i64), &stoch.narrow(0, 1, horizon as i64)], -1);
-        let later_cont = self.cont_logit(&later).gt(0.0).to_kind(Kind::Float).detach();
+        let later_cont = self
+            .cont_logit(&feat.narrow(0, 1, horizon as i64))
+            .gt(0.0)
+            .to_kind(Kind::Float)
+            .detach();
         let cont = Tensor::cat(&[&start_cont.unsqueeze(0), &later_cont], 0);
         let weight = ((cont.detach() * discount).cumprod(0, Kind::Float) / discount).detach();
         Trajectory {
-            deter,
-            stoch,
+            feat,
+            deter_size: self.rssm.deter_size(),
             action,
             cont,
             weight,
@@ -215,7 +279,9 @@ impl WorldModel {
     /// Decoded image means `[.., H, W, C]` in about [0, 1] for features `[.., F]`.
     pub fn decode_image(&self, feat: &Tensor) -> Tensor {
         let lead = &feat.size()[..feat.dim() - 1];
-        let image = self.image_decoder.forward(&feat.flatten(0, lead.len() as i64 - 1));
+        let image = self
+            .image_decoder
+            .forward(&feat.flatten(0, lead.len() as i64 - 1));
         let mut shape = lead.to_vec();
         shape.extend([IMAGE_SIZE as i64, IMAGE_SIZE as i64, IMAGE_CHANNELS as i64]);
         image.view(shape.as_slice())
@@ -239,10 +305,12 @@ impl WorldModel {
             let proprio_loss = (head.forward(&feat) - symlog(&batch.proprio))
                 .square()
                 .sum_dim_intlist(-1, false, Kind::Float);
-            loss = loss + &proprio_loss * scales.proprio;
+            loss += &proprio_loss * scales.proprio;
             metrics.mean("proprio_loss", &proprio_loss);
         }
-        let reward_loss = self.reward_bins.loss(&self.reward_head.forward(&feat), &batch.reward);
+        let reward_loss = self
+            .reward_bins
+            .loss(&self.reward_head.forward(&feat), &batch.reward);
         let cont_target = 1.0 - &batch.is_terminal;
         let cont_loss = self
             .cont_logit(&feat)
@@ -261,7 +329,11 @@ impl WorldModel {
         metrics.mean("model_loss", &loss);
         metrics.mean("prior_entropy", &entropy(&prior));
         metrics.mean("post_entropy", &entropy(&post.log_probs));
-        WorldModelLoss { loss, metrics, post }
+        WorldModelLoss {
+            loss,
+            metrics,
+            post,
+        }
     }
 }
 
@@ -290,8 +362,19 @@ mod tests {
         assert_eq!(out.post.log_probs.size(), [2, 5, 8, 8]);
         let mut metrics = Default::default();
         out.metrics.write_into(&mut metrics);
-        for key in ["image_loss", "proprio_loss", "reward_loss", "cont_loss", "dyn_loss", "rep_loss", "model_loss"] {
-            assert!(metrics.get(key).is_some_and(|v: &f64| v.is_finite()), "{key}: {metrics:?}");
+        for key in [
+            "image_loss",
+            "proprio_loss",
+            "reward_loss",
+            "cont_loss",
+            "dyn_loss",
+            "rep_loss",
+            "model_loss",
+        ] {
+            assert!(
+                metrics.get(key).is_some_and(|v: &f64| v.is_finite()),
+                "{key}: {metrics:?}"
+            );
         }
         // The reward head starts at zero output: two-hot loss of reward 0 is -ln(1/255)... of
         // a uniform distribution over bins.
@@ -314,13 +397,25 @@ mod tests {
         let start_cont = Tensor::ones([6], (Kind::Float, Device::Cpu));
         let traj = wm.imagine(&mut policy, &post, &start_cont, 4, 0.9, &mut noise);
         assert_eq!(calls, 5);
-        assert_eq!(traj.feat().size(), [5, 6, 64 + 64]);
+        assert_eq!(traj.feat.size(), [5, 6, 64 + 64]);
+        assert_eq!(traj.deter().size(), [5, 6, 64]);
+        assert_eq!(traj.stoch().size(), [5, 6, 64]);
         assert_eq!(traj.action.size(), [5, 6, 2]);
         // weight[0] = cont[0] = 1; weight[t] = prod cont[1..=t] * 0.9^t.
         let w = traj.weight.get(0);
         assert!((w - 1.0).abs().max().double_value(&[]) < 1e-6);
-        let expected = (traj.cont.narrow(0, 1, 2).prod_dim_int(0, false, Kind::Float)) * 0.81;
-        assert!((traj.weight.get(2) - expected).abs().max().double_value(&[]) < 1e-6);
+        let expected = (traj
+            .cont
+            .narrow(0, 1, 2)
+            .prod_dim_int(0, false, Kind::Float))
+            * 0.81;
+        assert!(
+            (traj.weight.get(2) - expected)
+                .abs()
+                .max()
+                .double_value(&[])
+                < 1e-6
+        );
     }
 
     #[test]
@@ -335,7 +430,9 @@ mod tests {
         batch.reward = vec![0.0, 3.0];
         let t = batch.to_tensors(Device::Cpu);
         let embed = wm.embed(&t.image, &t.proprio, &t.reward);
-        let diff = (&embed - &base).abs().sum_dim_intlist(-1, false, Kind::Float);
+        let diff = (&embed - &base)
+            .abs()
+            .sum_dim_intlist(-1, false, Kind::Float);
         assert_eq!(diff.double_value(&[0, 0]), 0.0);
         // symlog(3) tiled 32 times.
         assert!((diff.double_value(&[0, 1]) - 32.0 * (4f64).ln()).abs() < 1e-3);
@@ -352,11 +449,17 @@ mod tests {
             *a = ((i as f32) * 0.37).sin() * 1.5;
         }
         batch.is_first[2] = 1;
-        batch.image.iter_mut().enumerate().for_each(|(i, p)| *p = (i % 251) as u8);
+        batch
+            .image
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, p)| *p = (i % 251) as u8);
         let t = batch.to_tensors(Device::Cpu);
         let embed = wm.embed(&t.image, &t.proprio, &t.reward);
         let uniform = Noise::for_update(0, 0).uniform(&[4, 2, 8], Device::Cpu);
-        let (post, _) = wm.rssm.observe(&embed, &t.action, &t.is_first, None, &uniform);
+        let (post, _) = wm
+            .rssm
+            .observe(&embed, &t.action, &t.is_first, None, &uniform);
         let mut state = wm.rssm.initial(2);
         for step in 0..4 {
             state = wm.rssm.obs_step(
@@ -367,9 +470,15 @@ mod tests {
                 &t.is_first.select(1, step),
                 &uniform.get(step),
             );
-            let diff = (&state.deter - post.deter.select(1, step)).abs().max().double_value(&[]);
+            let diff = (&state.deter - post.deter.select(1, step))
+                .abs()
+                .max()
+                .double_value(&[]);
             assert!(diff < 1e-5, "step {step}: {diff}");
-            let diff = (&state.stoch - post.stoch.select(1, step)).abs().max().double_value(&[]);
+            let diff = (&state.stoch - post.stoch.select(1, step))
+                .abs()
+                .max()
+                .double_value(&[]);
             assert!(diff < 1e-5, "step {step}: stoch {diff}");
         }
     }

@@ -4,7 +4,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use hrl_agent::{build, read_checkpoint_config, Agent, AgentConfig, AgentError, Batch, BatchError, CheckpointError, Obs, PolicyMode};
+use hrl_agent::{
+    build, read_checkpoint_config, Agent, AgentConfig, AgentError, Batch, BatchError,
+    CheckpointError, Obs, PolicyMode,
+};
 
 fn config(extra: &[&str]) -> AgentConfig {
     let mut overrides = vec!["action_size=2", "proprio_size=3", "seed=5"];
@@ -81,7 +84,11 @@ fn snapshot(agent: &dyn Agent, dir: &TempDir, name: &str) -> BTreeMap<String, Ve
 }
 
 /// Names with `prefix` whose bytes differ between two snapshots, and how many have it.
-fn changed(before: &BTreeMap<String, Vec<u8>>, after: &BTreeMap<String, Vec<u8>>, prefix: &str) -> (usize, usize) {
+fn changed(
+    before: &BTreeMap<String, Vec<u8>>,
+    after: &BTreeMap<String, Vec<u8>>,
+    prefix: &str,
+) -> (usize, usize) {
     let names: Vec<_> = before.keys().filter(|n| n.starts_with(prefix)).collect();
     let changed = names.iter().filter(|n| before[**n] != after[**n]).count();
     (changed, names.len())
@@ -99,10 +106,17 @@ fn frozen_world_model_is_bit_identical_after_10_updates_while_actor_and_critic_c
     let (wm_changed, wm_total) = changed(&before, &after, "wm/");
     assert_eq!(wm_changed, 0, "frozen wm tensors changed");
     assert!(wm_total > 20);
-    assert_eq!(changed(&before, &after, "opt/wm/").0, 0, "frozen wm optimizer state changed");
+    assert_eq!(
+        changed(&before, &after, "opt/wm/").0,
+        0,
+        "frozen wm optimizer state changed"
+    );
     let (actor_changed, actor_total) = changed(&before, &after, "actor/");
     let (critic_changed, _) = changed(&before, &after, "critic/");
-    assert!(actor_changed * 2 > actor_total, "actor: {actor_changed}/{actor_total} changed");
+    assert!(
+        actor_changed * 2 > actor_total,
+        "actor: {actor_changed}/{actor_total} changed"
+    );
     assert!(critic_changed > 0, "critic did not change");
 }
 
@@ -111,21 +125,36 @@ fn frozen_actor_and_critic_are_bit_identical_after_10_updates_while_the_world_mo
     let dir = TempDir::new("freeze-ac");
     let mut agent = agent(&[]);
     agent.set_freeze_mask(&["actor", "critic"]).unwrap();
-    assert_eq!(agent.config().freeze, vec!["actor".to_string(), "critic".to_string()]);
+    assert_eq!(
+        agent.config().freeze,
+        vec!["actor".to_string(), "critic".to_string()]
+    );
     let before = snapshot(agent.as_ref(), &dir, "before.ckpt");
     let mut image_loss = Vec::new();
     let fixed = batch(2, 8, 0);
     for _ in 0..10 {
         let metrics = agent.train(&fixed).unwrap();
-        assert!(!metrics.contains_key("actor_loss"), "a frozen actor computed a loss");
+        assert!(
+            !metrics.contains_key("actor_loss"),
+            "a frozen actor computed a loss"
+        );
         image_loss.push(metrics["image_loss"]);
     }
     let after = snapshot(agent.as_ref(), &dir, "after.ckpt");
-    for prefix in ["actor/", "critic/", "slow_critic/", "opt/actor/", "opt/critic/"] {
+    for prefix in [
+        "actor/",
+        "critic/",
+        "slow_critic/",
+        "opt/actor/",
+        "opt/critic/",
+    ] {
         assert_eq!(changed(&before, &after, prefix).0, 0, "{prefix} changed");
     }
     let (wm_changed, wm_total) = changed(&before, &after, "wm/");
-    assert!(wm_changed * 2 > wm_total, "wm: {wm_changed}/{wm_total} changed");
+    assert!(
+        wm_changed * 2 > wm_total,
+        "wm: {wm_changed}/{wm_total} changed"
+    );
     // World-model-only updates on a fixed batch fit it.
     assert!(image_loss[9] < image_loss[0], "{image_loss:?}");
 }
@@ -160,14 +189,25 @@ fn resume_from_checkpoint_gives_the_same_next_losses_as_the_uninterrupted_run() 
     assert_eq!(resumed.config().seed, 5);
     let next2 = resumed.train(&batch(2, 8, 3)).unwrap();
     let after2 = resumed.train(&batch(2, 8, 4)).unwrap();
-    for key in ["model_loss", "image_loss", "actor_loss", "critic_loss", "imag_return"] {
+    for key in [
+        "model_loss",
+        "image_loss",
+        "actor_loss",
+        "critic_loss",
+        "imag_return",
+    ] {
         assert_eq!(next[key], next2[key], "{key} after resume");
         assert_eq!(after[key], after2[key], "{key} two updates after resume");
     }
     assert_eq!(read_checkpoint_config(&path).unwrap(), *run.config());
 }
 
-fn assert_unchanged(agent: &dyn Agent, dir: &TempDir, before: &BTreeMap<String, Vec<u8>>, step: u64) {
+fn assert_unchanged(
+    agent: &dyn Agent,
+    dir: &TempDir,
+    before: &BTreeMap<String, Vec<u8>>,
+    step: u64,
+) {
     assert_eq!(&snapshot(agent, dir, "check.ckpt"), before, "agent changed");
     assert_eq!(agent.step(), step);
 }
@@ -182,26 +222,57 @@ fn bad_batches_are_typed_errors_and_change_nothing() {
     let mut short = batch(2, 8, 1);
     short.image.truncate(100);
     let err = agent.train(&short).unwrap_err();
-    assert!(matches!(err, AgentError::Batch(BatchError::Length { field: "image", .. })), "{err}");
+    assert!(
+        matches!(
+            err,
+            AgentError::Batch(BatchError::Length { field: "image", .. })
+        ),
+        "{err}"
+    );
 
     let mut nan = batch(2, 8, 1);
     nan.proprio[7] = f32::NAN;
     let err = agent.train(&nan).unwrap_err();
-    assert!(matches!(err, AgentError::Batch(BatchError::NonFinite { field: "proprio", index: 7, .. })), "{err}");
+    assert!(
+        matches!(
+            err,
+            AgentError::Batch(BatchError::NonFinite {
+                field: "proprio",
+                index: 7,
+                ..
+            })
+        ),
+        "{err}"
+    );
 
     let other_actions = Batch::zeros(2, 8, 3, 4);
     other_actions.validate().unwrap();
     let err = agent.train(&other_actions).unwrap_err();
-    assert_eq!(err.to_string(), "batch field 'action_size' is 4 but the agent was configured with 2");
+    assert_eq!(
+        err.to_string(),
+        "batch field 'action_size' is 4 but the agent was configured with 2"
+    );
 
     let mut flag = batch(2, 8, 1);
     flag.is_first[3] = 255;
     let err = agent.train(&flag).unwrap_err();
-    assert!(matches!(err, AgentError::Batch(BatchError::NotBinary { field: "is_first", .. })), "{err}");
+    assert!(
+        matches!(
+            err,
+            AgentError::Batch(BatchError::NotBinary {
+                field: "is_first",
+                ..
+            })
+        ),
+        "{err}"
+    );
 
     let mut empty = Batch::zeros(1, 1, 3, 2);
     empty.t = 0;
-    assert!(matches!(agent.train(&empty), Err(AgentError::Batch(BatchError::Empty { field: "t" }))));
+    assert!(matches!(
+        agent.train(&empty),
+        Err(AgentError::Batch(BatchError::Empty { field: "t" }))
+    ));
 
     assert_unchanged(agent.as_ref(), &dir, &before, 1);
 }
@@ -220,14 +291,20 @@ fn checkpoint_of_another_preset_names_the_first_mismatched_tensor_and_both_shape
             if tensor == "wm/enc/conv0/weight" && expected == &[32, 3, 4, 4] && found == &[8, 3, 4, 4]),
         "{err}"
     );
-    assert!(err.to_string().contains("[8, 3, 4, 4]") && err.to_string().contains("[32, 3, 4, 4]"), "{err}");
+    assert!(
+        err.to_string().contains("[8, 3, 4, 4]") && err.to_string().contains("[32, 3, 4, 4]"),
+        "{err}"
+    );
     assert_eq!(other.step(), 0);
     assert_eq!(other.params().unwrap().len(), params_before.len());
 
     // Same preset, other sizes: the first differing tensor in the agent's order.
     let mut narrower = agent(&["rssm.deter=32"]);
     let err = narrower.load(&path).unwrap_err().to_string();
-    assert!(err.contains("'wm/rssm/initial' has shape [64] there but [32]"), "{err}");
+    assert!(
+        err.contains("'wm/rssm/initial' has shape [64] there but [32]"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -245,7 +322,10 @@ fn truncated_or_corrupted_checkpoint_is_an_error_and_changes_nothing() {
     let truncated = dir.path("truncated.ckpt");
     std::fs::write(&truncated, &good[..good.len() * 2 / 3]).unwrap();
     let err = target.load(&truncated).unwrap_err();
-    assert!(matches!(err, AgentError::Checkpoint(CheckpointError::Corrupt { .. })), "{err}");
+    assert!(
+        matches!(err, AgentError::Checkpoint(CheckpointError::Corrupt { .. })),
+        "{err}"
+    );
 
     let flipped = dir.path("flipped.ckpt");
     let mut bytes = good.clone();
@@ -257,15 +337,24 @@ fn truncated_or_corrupted_checkpoint_is_an_error_and_changes_nothing() {
 
     let garbage = dir.path("garbage.ckpt");
     std::fs::write(&garbage, b"not a checkpoint at all").unwrap();
-    assert!(matches!(target.load(&garbage), Err(AgentError::Checkpoint(CheckpointError::Corrupt { .. }))));
+    assert!(matches!(
+        target.load(&garbage),
+        Err(AgentError::Checkpoint(CheckpointError::Corrupt { .. }))
+    ));
 
     let missing = dir.path("missing.ckpt");
-    assert!(matches!(target.load(&missing), Err(AgentError::Checkpoint(CheckpointError::Io { .. }))));
+    assert!(matches!(
+        target.load(&missing),
+        Err(AgentError::Checkpoint(CheckpointError::Io { .. }))
+    ));
 
     // A parameter blob is not a checkpoint.
     let blob = dir.path("params.bin");
     std::fs::write(&blob, trained.params().unwrap()).unwrap();
-    assert!(matches!(target.load(&blob), Err(AgentError::Checkpoint(CheckpointError::WrongFormat { .. }))));
+    assert!(matches!(
+        target.load(&blob),
+        Err(AgentError::Checkpoint(CheckpointError::WrongFormat { .. }))
+    ));
 
     assert_unchanged(target.as_ref(), &dir, &before, 0);
     target.load(&source).unwrap();
@@ -275,7 +364,9 @@ fn truncated_or_corrupted_checkpoint_is_an_error_and_changes_nothing() {
 fn obs(n: usize, salt: u8, first: u8) -> Obs {
     Obs {
         n,
-        image: (0..n * 64 * 64 * 3).map(|i| (i as u8).wrapping_mul(31).wrapping_add(salt)).collect(),
+        image: (0..n * 64 * 64 * 3)
+            .map(|i| (i as u8).wrapping_mul(31).wrapping_add(salt))
+            .collect(),
         proprio: (0..n * 3).map(|i| i as f32 * 0.1).collect(),
         reward: vec![0.5; n],
         is_first: vec![first; n],
@@ -290,17 +381,31 @@ fn policy_returns_bounded_actions_and_is_first_resets_the_state() {
     for mode in [PolicyMode::Sample, PolicyMode::Greedy] {
         let actions = agent.policy(&obs(3, 0, 1), &mut state_a, mode).unwrap();
         assert_eq!(actions.len(), 3 * 2);
-        assert!(actions.iter().all(|a| (-1.0..=1.0).contains(a)), "{actions:?}");
+        assert!(
+            actions.iter().all(|a| (-1.0..=1.0).contains(a)),
+            "{actions:?}"
+        );
     }
     // Different histories ...
     for salt in 1..4 {
-        agent.policy(&obs(3, salt, 0), &mut state_a, PolicyMode::Sample).unwrap();
+        agent
+            .policy(&obs(3, salt, 0), &mut state_a, PolicyMode::Sample)
+            .unwrap();
     }
-    agent.policy(&obs(3, 9, 1), &mut state_b, PolicyMode::Sample).unwrap();
+    agent
+        .policy(&obs(3, 9, 1), &mut state_b, PolicyMode::Sample)
+        .unwrap();
     // ... then is_first: the deterministic state starts over from the initial state.
-    agent.policy(&obs(3, 7, 1), &mut state_a, PolicyMode::Sample).unwrap();
-    agent.policy(&obs(3, 7, 1), &mut state_b, PolicyMode::Sample).unwrap();
-    assert!(state_a.get("deter").unwrap().equal(state_b.get("deter").unwrap()));
+    agent
+        .policy(&obs(3, 7, 1), &mut state_a, PolicyMode::Sample)
+        .unwrap();
+    agent
+        .policy(&obs(3, 7, 1), &mut state_b, PolicyMode::Sample)
+        .unwrap();
+    assert!(state_a
+        .get("deter")
+        .unwrap()
+        .equal(state_b.get("deter").unwrap()));
     assert_eq!(state_a.names(), ["deter", "stoch", "action"]);
 }
 
@@ -312,12 +417,19 @@ fn bad_observations_and_policy_states_are_typed_errors() {
     short.reward.pop();
     assert!(matches!(
         agent.policy(&short, &mut state, PolicyMode::Sample),
-        Err(AgentError::Batch(BatchError::Length { field: "reward", .. }))
+        Err(AgentError::Batch(BatchError::Length {
+            field: "reward",
+            ..
+        }))
     ));
     let mut wrong_n = agent.initial_state(3);
-    assert!(agent.policy(&obs(2, 0, 1), &mut wrong_n, PolicyMode::Sample).is_err());
+    assert!(agent
+        .policy(&obs(2, 0, 1), &mut wrong_n, PolicyMode::Sample)
+        .is_err());
     let mut missing = hrl_agent::PolicyState::new(2);
-    let err = agent.policy(&obs(2, 0, 1), &mut missing, PolicyMode::Sample).unwrap_err();
+    let err = agent
+        .policy(&obs(2, 0, 1), &mut missing, PolicyMode::Sample)
+        .unwrap_err();
     assert!(err.to_string().contains("'deter'"), "{err}");
 }
 
@@ -334,17 +446,26 @@ fn params_blob_carries_the_acting_weights_to_another_agent() {
     let mut fresh = agent(&["seed=77"]);
     fresh.load_params(&blob).unwrap();
     let (mut s1, mut s2) = (actor.initial_state(2), fresh.initial_state(2));
-    let a1 = actor.policy(&obs(2, 3, 1), &mut s1, PolicyMode::Greedy).unwrap();
-    let a2 = fresh.policy(&obs(2, 3, 1), &mut s2, PolicyMode::Greedy).unwrap();
+    let a1 = actor
+        .policy(&obs(2, 3, 1), &mut s1, PolicyMode::Greedy)
+        .unwrap();
+    let a2 = fresh
+        .policy(&obs(2, 3, 1), &mut s2, PolicyMode::Greedy)
+        .unwrap();
     assert_eq!(a1, a2);
     let unloaded = agent(&["seed=77"]);
     let mut s3 = unloaded.initial_state(2);
-    let a3 = unloaded.policy(&obs(2, 3, 1), &mut s3, PolicyMode::Greedy).unwrap();
+    let a3 = unloaded
+        .policy(&obs(2, 3, 1), &mut s3, PolicyMode::Greedy)
+        .unwrap();
     assert_ne!(a1, a3, "the blob changed nothing");
 
     let mut narrower = agent(&["rssm.units=32"]);
     let err = narrower.load_params(&blob).unwrap_err().to_string();
-    assert!(err.contains("parameter blob") && err.contains("wm/rssm/img_in/weight"), "{err}");
+    assert!(
+        err.contains("parameter blob") && err.contains("wm/rssm/img_in/weight"),
+        "{err}"
+    );
     assert!(actor.load_params(&blob[..blob.len() / 2]).is_err());
 }
 
@@ -353,7 +474,10 @@ fn director_is_not_built_yet_and_says_so() {
     let err = build(AgentConfig::preset("tiny", &["agent=\"director\"", "action_size=2"]).unwrap())
         .err()
         .unwrap();
-    assert_eq!(err.to_string(), "agent 'director' is not implemented yet (it arrives with its own issue)");
+    assert_eq!(
+        err.to_string(),
+        "agent 'director' is not implemented yet (it arrives with its own issue)"
+    );
 }
 
 #[test]
@@ -361,11 +485,26 @@ fn train_reports_losses_and_counts_updates() {
     let mut agent = agent(&[]);
     let metrics = agent.train(&batch(2, 8, 0)).unwrap();
     for key in [
-        "image_loss", "proprio_loss", "reward_loss", "cont_loss", "dyn_loss", "rep_loss", "model_loss",
-        "model_grad_norm", "actor_loss", "actor_grad_norm", "critic_loss", "critic_grad_norm",
-        "policy_entropy", "imag_return", "return_scale",
+        "image_loss",
+        "proprio_loss",
+        "reward_loss",
+        "cont_loss",
+        "dyn_loss",
+        "rep_loss",
+        "model_loss",
+        "model_grad_norm",
+        "actor_loss",
+        "actor_grad_norm",
+        "critic_loss",
+        "critic_grad_norm",
+        "policy_entropy",
+        "imag_return",
+        "return_scale",
     ] {
-        assert!(metrics.get(key).is_some_and(|v| v.is_finite()), "{key} missing or not finite: {metrics:?}");
+        assert!(
+            metrics.get(key).is_some_and(|v| v.is_finite()),
+            "{key} missing or not finite: {metrics:?}"
+        );
     }
     assert_eq!(agent.step(), 1);
     // The critic and reward head start at zero output, the return scale at its floor.
