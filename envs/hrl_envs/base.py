@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import Dict
 
 import numpy as np
@@ -28,11 +29,13 @@ def to_image(pixels) -> np.ndarray:
     return np.array(pixels, dtype=np.uint8, order="C", copy=True)
 
 
-class Env:
+class Env(ABC):
     """One task instance. See `hrl_envs.make`.
 
     Attributes: name, mode, action_size, proprio_size, image_shape,
     episode_length (agent steps), action_repeat, seed, physics.
+    A task subclass implements the abstract hooks below; Python refuses to
+    build one that misses any.
     """
 
     def __init__(self, spec: specs.TaskSpec, mode: str, seed: int,
@@ -59,28 +62,33 @@ class Env:
         self._agent_steps = 0
 
     # -- subclass hooks ----------------------------------------------------
+    @abstractmethod
     def _reset_episode(self) -> None:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _env_step(self, action: np.ndarray) -> float:
         """Advance one env (control) step; return its reward."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _render(self) -> np.ndarray:
-        raise NotImplementedError
+        ...
 
     def _proprio(self) -> np.ndarray:
         return np.zeros((0,), np.float32)
 
+    @abstractmethod
     def _task_params(self) -> Dict[str, float]:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _metrics(self) -> Dict[str, float]:
-        raise NotImplementedError
+        ...
 
     @property
+    @abstractmethod
     def physics(self):
-        raise NotImplementedError
+        """The dm_control physics of this task."""
 
     # -- protocol ------------------------------------------------------------
     def reset(self) -> dict:
