@@ -378,15 +378,26 @@ pub fn stats_to_proto(replay: &Replay, stats: &ReplayStats) -> pb::StatsResponse
     }
 }
 
-/// The `hrl.v1.Health` service: SERVING until shutdown begins.
+/// The `hrl.v1.Health` service of one process: SERVING until shutdown begins. Replay, the
+/// learner and the actors all serve it, each under its own component name.
 #[derive(Clone, Debug)]
 pub struct HealthGrpc {
+    component: &'static str,
     shutdown: Shutdown,
 }
 
 impl HealthGrpc {
+    /// Health of the replay process.
     pub fn new(shutdown: Shutdown) -> HealthGrpc {
-        HealthGrpc { shutdown }
+        HealthGrpc::for_component("replay", shutdown)
+    }
+
+    /// Health of `component` ("actor", "learner", ...).
+    pub fn for_component(component: &'static str, shutdown: Shutdown) -> HealthGrpc {
+        HealthGrpc {
+            component,
+            shutdown,
+        }
     }
 }
 
@@ -400,14 +411,14 @@ impl pb::health_server::Health for HealthGrpc {
         let (status, detail) = if self.shutdown.is_triggered() {
             (
                 HealthStatus::NotServing,
-                "shutting down: draining and flushing the log",
+                "shutting down: draining and flushing",
             )
         } else {
             (HealthStatus::Serving, "")
         };
         Ok(Response::new(pb::HealthCheckResponse {
             status: status as i32,
-            component: "replay".into(),
+            component: self.component.into(),
             detail: detail.into(),
         }))
     }

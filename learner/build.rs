@@ -1,0 +1,3 @@
+fn main() {
+    hrl_build::link_libtorch();
+}

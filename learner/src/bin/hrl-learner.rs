@@ -1,0 +1,101 @@
+//! `hrl-learner`: the training process. Thin on purpose: flags, logging and signals here;
+//! the loop is [`hrl_learner::Learner`].
+//!
+//! On start it prints one line to stdout, `hrl-learner listening on <address>` (Params and
+//! Health over gRPC, the real port when the config says port 0), and once more at the end
+//! `hrl-learner done at step <step> resumed from <step> params version <v> checkpoint <path>`. SIGINT or SIGTERM stop it
+//! gracefully: the update in progress finishes, a checkpoint is written, exit 0.
+
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Parser, ValueEnum};
+use hrl_learner::{Learner, LearnerConfig};
+use hrl_replay::Shutdown;
+use tracing::info;
+
+/// Learner for hrl: trains the agent on batches from replay and publishes its parameters.
+#[derive(Parser, Debug)]
+#[command(name = "hrl-learner", version)]
+struct Args {
+    /// TOML config (see learner/README.md).
+    #[arg(long)]
+    config: PathBuf,
+    /// Log line format on stderr.
+    #[arg(long, value_enum, default_value_t = LogFormat::Text)]
+    log_format: LogFormat,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    init_logging(args.log_format);
+    let config = LearnerConfig::load(&args.config)
+        .with_context(|| format!("loading {}", args.config.display()))?;
+    let shutdown = Shutdown::new();
+    watch_signals(shutdown.clone())?;
+    let learner = Learner::start(config, shutdown)?;
+    let mut stdout = std::io::stdout().lock();
+    writeln!(stdout, "hrl-learner listening on {}", learner.grpc_address())?;
+    stdout.flush()?;
+    drop(stdout);
+    let summary = learner.run()?;
+    info!(?summary, "learner stopped");
+    let checkpoint = summary
+        .last_checkpoint
+        .as_ref()
+        .map_or("none".to_string(), |p| p.display().to_string());
+    println!(
+        "hrl-learner done at step {} resumed from {} params version {} checkpoint {checkpoint}",
+        summary.step, summary.resumed_from, summary.params_version
+    );
+    Ok(())
+}
+
+/// SIGINT/SIGTERM trigger `shutdown`; the training loop checks it between updates.
+fn watch_signals(shutdown: Shutdown) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the signal runtime")?;
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            runtime.block_on(async {
+                use tokio::signal::unix::{signal, SignalKind};
+                let (Ok(mut interrupt), Ok(mut terminate)) =
+                    (signal(SignalKind::interrupt()), signal(SignalKind::terminate()))
+                else {
+                    return;
+                };
+                let name = tokio::select! {
+                    _ = interrupt.recv() => "SIGINT",
+                    _ = terminate.recv() => "SIGTERM",
+                };
+                info!(signal = name, "stopping after the current update");
+                shutdown.trigger();
+            })
+        })
+        .context("starting the signal thread")?;
+    Ok(())
+}
+
+fn init_logging(format: LogFormat) {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_writer(std::io::stderr);
+    match format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().with_current_span(true).init(),
+    }
+}

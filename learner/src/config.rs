@@ -1,0 +1,265 @@
+//! The `hrl-learner` configuration, and the sections an actor's configuration shares with it
+//! (which agent, where replay is, where parameters come from).
+//!
+//! ```toml
+//! run_dir = "runs/walker"          # checkpoints/, metrics.jsonl
+//! max_updates = 0                  # 0: train until SIGTERM
+//!
+//! [agent]
+//! preset = "tiny"
+//! overrides = ["agent=dreamerv3", "seed=1"]
+//!
+//! [replay]
+//! transport = "shm"                # "shm" (same host, iceoryx2) or "grpc"
+//! address = "127.0.0.1:50051"      # gRPC address of replay
+//! shm_prefix = "hrl/replay"        # replay's [server] shm_prefix
+//! table = "train"
+//! batch_size = 16
+//! seq_len = 64
+//!
+//! [params]
+//! publish_every = 10               # updates between parameter versions
+//! grpc_listen = "127.0.0.1:0"      # Params.WatchParams and Health; port 0 picks one
+//! shm_service = "hrl/run/params"   # iceoryx2 publish-subscribe service; "" turns it off
+//!
+//! [checkpoint]
+//! every_minutes = 10.0
+//! keep = 3
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use hrl_agent::{AgentConfig, ConfigError as AgentConfigError};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("cannot read the config {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("invalid config: {0}")]
+    Toml(String),
+    #[error("{field} = {value}: {reason}")]
+    BadValue {
+        field: String,
+        value: String,
+        reason: String,
+    },
+    #[error("[agent]: {0}")]
+    Agent(#[from] AgentConfigError),
+}
+
+/// Which agent: a preset plus dotted overrides (`AgentConfig::preset`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AgentSection {
+    pub preset: String,
+    pub overrides: Vec<String>,
+}
+
+impl Default for AgentSection {
+    fn default() -> Self {
+        Self {
+            preset: "tiny".into(),
+            overrides: Vec::new(),
+        }
+    }
+}
+
+impl AgentSection {
+    pub fn agent_config(&self) -> Result<AgentConfig, ConfigError> {
+        Ok(AgentConfig::preset(&self.preset, &self.overrides)?)
+    }
+}
+
+/// How a process reaches another one: same-host shared memory or gRPC.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Transport {
+    Shm,
+    Grpc,
+}
+
+/// Where replay is and which table to use.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReplaySection {
+    pub transport: Transport,
+    /// `host:port` of replay's gRPC front end (used when `transport = "grpc"`).
+    pub address: String,
+    /// Replay's `[server] shm_prefix` (used when `transport = "shm"`).
+    pub shm_prefix: String,
+    pub table: String,
+    /// Sequences per batch and steps per sequence (learner only).
+    pub batch_size: usize,
+    pub seq_len: usize,
+}
+
+impl Default for ReplaySection {
+    fn default() -> Self {
+        Self {
+            transport: Transport::Shm,
+            address: "127.0.0.1:50051".into(),
+            shm_prefix: "hrl/replay".into(),
+            table: "train".into(),
+            batch_size: 16,
+            seq_len: 64,
+        }
+    }
+}
+
+/// How the learner publishes parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ParamsSection {
+    /// Updates between two published versions (version 1 is published before training).
+    pub publish_every: u64,
+    /// `host:port` of the learner's gRPC server (Params and Health); port 0 picks one.
+    pub grpc_listen: String,
+    /// iceoryx2 publish-subscribe service for same-host actors; empty: none.
+    pub shm_service: String,
+}
+
+impl Default for ParamsSection {
+    fn default() -> Self {
+        Self {
+            publish_every: 10,
+            grpc_listen: "127.0.0.1:0".into(),
+            shm_service: "hrl/params".into(),
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CheckpointSection {
+    /// Minutes between checkpoints (one is also written on SIGTERM and at `max_updates`).
+    pub every_minutes: f64,
+    /// Checkpoints kept; older ones are deleted.
+    pub keep: usize,
+}
+
+impl Default for CheckpointSection {
+    fn default() -> Self {
+        Self {
+            every_minutes: 10.0,
+            keep: 3,
+        }
+    }
+}
+
+/// The whole `hrl-learner` configuration file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Holds `checkpoints/` and `metrics.jsonl`; created if missing.
+    pub run_dir: PathBuf,
+    /// Stop (with a final checkpoint) after this many updates in total; 0: never.
+    pub max_updates: u64,
+    /// Updates between two metrics records.
+    pub log_every: u64,
+    /// Applied on start (also when resuming); empty: train every component.
+    pub freeze: Vec<String>,
+    /// Start from this checkpoint when `run_dir` holds none (fine-tuning).
+    pub init_checkpoint: Option<PathBuf>,
+    pub agent: AgentSection,
+    pub replay: ReplaySection,
+    pub params: ParamsSection,
+    pub checkpoint: CheckpointSection,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            run_dir: PathBuf::from("run"),
+            max_updates: 0,
+            log_every: 10,
+            freeze: Vec::new(),
+            init_checkpoint: None,
+            agent: AgentSection::default(),
+            replay: ReplaySection::default(),
+            params: ParamsSection::default(),
+            checkpoint: CheckpointSection::default(),
+        }
+    }
+}
+
+impl LearnerConfig {
+    pub fn from_toml_str(text: &str) -> Result<LearnerConfig, ConfigError> {
+        let config: LearnerConfig =
+            toml::from_str(text).map_err(|e| ConfigError::Toml(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn load(path: &Path) -> Result<LearnerConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text)
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field: &str, value: String, reason: &str| {
+            Err(ConfigError::BadValue {
+                field: field.into(),
+                value,
+                reason: reason.into(),
+            })
+        };
+        self.agent.agent_config()?;
+        if self.replay.batch_size == 0 || self.replay.seq_len == 0 {
+            return bad(
+                "replay.batch_size x replay.seq_len",
+                format!("{} x {}", self.replay.batch_size, self.replay.seq_len),
+                "both must be at least 1",
+            );
+        }
+        if self.params.publish_every == 0 {
+            return bad("params.publish_every", "0".into(), "must be at least 1");
+        }
+        if self.log_every == 0 {
+            return bad("log_every", "0".into(), "must be at least 1");
+        }
+        if !(self.checkpoint.every_minutes > 0.0) {
+            return bad(
+                "checkpoint.every_minutes",
+                self.checkpoint.every_minutes.to_string(),
+                "must be a positive number of minutes",
+            );
+        }
+        if self.checkpoint.keep == 0 {
+            return bad("checkpoint.keep", "0".into(), "keep at least 1 checkpoint");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_empty_file_takes_every_default() {
+        let config = LearnerConfig::from_toml_str("").unwrap();
+        assert_eq!(config, LearnerConfig::default());
+        assert_eq!(config.replay.batch_size, 16);
+        assert_eq!(config.replay.seq_len, 64);
+    }
+
+    #[test]
+    fn unknown_fields_and_bad_values_are_errors_that_name_them() {
+        let e = LearnerConfig::from_toml_str("[replay]\nbatchsize = 3").unwrap_err();
+        assert!(e.to_string().contains("batchsize"), "{e}");
+        let e = LearnerConfig::from_toml_str("[params]\npublish_every = 0").unwrap_err();
+        assert!(e.to_string().contains("params.publish_every"), "{e}");
+        let e = LearnerConfig::from_toml_str("[replay]\ntransport = \"udp\"").unwrap_err();
+        assert!(e.to_string().contains("udp"), "{e}");
+        let e = LearnerConfig::from_toml_str("[agent]\npreset = \"huge\"").unwrap_err();
+        assert!(e.to_string().contains("huge"), "{e}");
+    }
+}

@@ -1,0 +1,40 @@
+//! `hrl-learner` refuses bad configs with an error that names the problem, and changes
+//! nothing on disk.
+
+use std::process::Command;
+
+fn run(config: &str) -> (bool, String, tempfile::TempDir) {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("learner.toml");
+    std::fs::write(&path, config.replace("RUN", &tmp.path().join("run").display().to_string()))
+        .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_hrl-learner"))
+        .arg("--config")
+        .arg(&path)
+        .output()
+        .unwrap();
+    (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned(), tmp)
+}
+
+#[test]
+fn unknown_field_bad_value_and_unknown_preset_are_named() {
+    let (ok, err, tmp) = run("run_dir = \"RUN\"\n[replay]\ntabel = \"train\"");
+    assert!(!ok);
+    assert!(err.contains("tabel"), "{err}");
+    assert!(!tmp.path().join("run").exists(), "nothing created on a bad config");
+    let (ok, err, _) = run("[checkpoint]\nevery_minutes = -1");
+    assert!(!ok);
+    assert!(err.contains("checkpoint.every_minutes"), "{err}");
+    let (ok, err, _) = run("[agent]\npreset = \"tiny\"\noverrides = [\"rssm.detr=3\"]");
+    assert!(!ok);
+    assert!(err.contains("detr"), "{err}");
+}
+
+#[test]
+fn a_missing_init_checkpoint_is_an_error_that_names_the_file() {
+    let (ok, err, _) = run(
+        "run_dir = \"RUN\"\ninit_checkpoint = \"/nonexistent/step-1.ckpt\"\n[agent]\noverrides = [\"action_size=6\"]\n[params]\nshm_service = \"\"",
+    );
+    assert!(!ok);
+    assert!(err.contains("/nonexistent/step-1.ckpt"), "{err}");
+}
