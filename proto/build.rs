@@ -7,6 +7,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "proto/hrl/v1/health.proto",
             "proto/hrl/v1/replay.proto",
             "proto/hrl/v1/params.proto",
+            "proto/hrl/v1/jobs.proto",
         ],
         &["proto"],
     )?;

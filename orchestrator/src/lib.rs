@@ -1,4 +1,21 @@
-//! hrl-orchestrator: the gRPC control plane (JobService), the SQLite job store, the local and
-//! Kubernetes launchers, and the `hrl` command-line client.
+//! hrl-orchestrator: the gRPC control plane. It serves `hrl.v1.JobService` (behind a bearer
+//! token) and `hrl.v1.Health`, validates every job request, keeps jobs, events, metric rows
+//! and evaluation rows in a SQLite store (the source of truth), and starts and supervises
+//! each job's processes through a [`Launcher`](launcher::Launcher).
 //!
-//! Not implemented yet: this crate is the room for the control-plane issue (issue 6).
+//! Done: Train and FineTune jobs with the local launcher. Not yet: Evaluate (UNIMPLEMENTED),
+//! the Kubernetes launcher, the `hrl` CLI.
+
+pub mod auth;
+pub mod catalog;
+pub mod config;
+pub mod job_configs;
+pub mod launcher;
+pub mod service;
+pub mod store;
+pub mod validate;
+
+pub use config::OrchestratorConfig;
+pub use launcher::{Launcher, LocalLauncher};
+pub use service::{serve, JobService};
+pub use store::Store;

@@ -1,0 +1,117 @@
+//! `hrl-orchestrator`: the control-plane process. Thin on purpose: flags, logging, signals
+//! and wiring here; the service, store and launcher are in the library.
+//!
+//! On start it marks jobs that a previous run left PENDING or RUNNING as FAILED (their
+//! processes died with it and are not adopted), then prints `hrl-orchestrator listening on
+//! <address>` (the real port when the config says port 0). SIGINT or SIGTERM stop it
+//! gracefully: the server stops accepting calls, every running job's processes get SIGTERM
+//! and the jobs are marked FAILED with the reason, exit 0.
+
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Parser, ValueEnum};
+use hrl_orchestrator::{JobService, Launcher, LocalLauncher, OrchestratorConfig, Store};
+use tracing::info;
+
+/// What a job left unfinished by a previous orchestrator run is marked FAILED with.
+const RESTART_REASON: &str = "orchestrator restarted; processes were not adopted";
+const SHUTDOWN_REASON: &str = "orchestrator stopped while the job ran";
+
+/// Orchestrator for hrl: serves JobService and runs the jobs' processes.
+#[derive(Parser, Debug)]
+#[command(name = "hrl-orchestrator", version)]
+struct Args {
+    /// TOML config (see orchestrator/README.md).
+    #[arg(long)]
+    config: PathBuf,
+    /// Log line format on stderr.
+    #[arg(long, value_enum, default_value_t = LogFormat::Text)]
+    log_format: LogFormat,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    init_logging(args.log_format);
+    let config = OrchestratorConfig::load(&args.config)
+        .with_context(|| format!("loading {}", args.config.display()))?;
+    let token = config.resolve_token()?;
+    let jobs_dir = config.data_dir.join("jobs");
+    std::fs::create_dir_all(&jobs_dir)
+        .with_context(|| format!("creating {}", jobs_dir.display()))?;
+    let store_path = config.data_dir.join("orchestrator.sqlite");
+    let store = Arc::new(
+        Store::open(&store_path).with_context(|| format!("opening {}", store_path.display()))?,
+    );
+    let failed = store.fail_unfinished(RESTART_REASON)?;
+    if !failed.is_empty() {
+        info!(?failed, "marked jobs of the previous run failed");
+    }
+    let launcher = Arc::new(LocalLauncher::new(
+        store.clone(),
+        config.local.clone(),
+        config.run.clone(),
+    ));
+    let cancel_wait = Duration::from_secs_f64(config.local.stop_timeout_secs * 2.0 + 10.0);
+    let service = JobService::new(store, launcher.clone(), jobs_dir, cancel_wait);
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the runtime")?;
+    runtime.block_on(async {
+        let listener = tokio::net::TcpListener::bind(&config.listen)
+            .await
+            .with_context(|| format!("cannot listen on {}", config.listen))?;
+        let address = listener.local_addr()?;
+        let mut stdout = std::io::stdout().lock();
+        writeln!(stdout, "hrl-orchestrator listening on {address}")?;
+        stdout.flush()?;
+        drop(stdout);
+        hrl_orchestrator::serve(listener, service, &token, stop_signal()).await?;
+        anyhow::Ok(())
+    })?;
+    info!("stopping the jobs' processes");
+    launcher.shutdown(SHUTDOWN_REASON);
+    println!("hrl-orchestrator stopped");
+    Ok(())
+}
+
+/// Completes on SIGINT or SIGTERM.
+async fn stop_signal() {
+    use tokio::signal::unix::{signal, SignalKind};
+    let (Ok(mut interrupt), Ok(mut terminate)) = (
+        signal(SignalKind::interrupt()),
+        signal(SignalKind::terminate()),
+    ) else {
+        return std::future::pending().await;
+    };
+    let name = tokio::select! {
+        _ = interrupt.recv() => "SIGINT",
+        _ = terminate.recv() => "SIGTERM",
+    };
+    info!(signal = name, "shutting down");
+}
+
+fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_writer(std::io::stderr);
+    match format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().with_current_span(true).init(),
+    }
+}

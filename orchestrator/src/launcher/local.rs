@@ -1,0 +1,525 @@
+//! The local launcher: a job's replay, learner and actors as processes on this host, one
+//! supervisor thread per job.
+//!
+//! The supervisor starts the processes in order (replay, then the learner once replay says
+//! it is listening, then the actors once the learner is), restarts one that exits before its
+//! job is done after a backoff that doubles with each restart, and fails the job when one
+//! process has used up `restart_limit` restarts. The job succeeds when the learner exits 0
+//! after printing its `done` line; then the actors and replay are stopped with SIGTERM.
+//!
+//! Children get SIGTERM when their supervisor thread ends (`PR_SET_PDEATHSIG`), so an
+//! orchestrator that dies leaves no process of a job behind; on restart it marks such jobs
+//! FAILED instead of adopting them.
+
+use std::collections::HashMap;
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use hrl_proto::v1 as pb;
+use tracing::{info, warn};
+
+use super::metrics_tail::MetricsTail;
+use super::{LaunchError, Launcher};
+use crate::config::{LocalConfig, RunShape};
+use crate::job_configs::{self, JobLayout};
+use crate::store::Store;
+use crate::validate::TrainPlan;
+
+/// How often the supervisor looks at its processes and the metrics file.
+const POLL: Duration = Duration::from_millis(200);
+
+const LEARNER_DONE: &str = "hrl-learner done at step";
+
+/// Why a supervisor is asked to stop.
+#[derive(Clone, Debug)]
+enum StopRequest {
+    Cancel,
+    Shutdown(String),
+}
+
+struct JobHandle {
+    stop: Arc<Mutex<Option<StopRequest>>>,
+    thread: JoinHandle<()>,
+}
+
+pub struct LocalLauncher {
+    store: Arc<Store>,
+    config: LocalConfig,
+    shape: RunShape,
+    bin_dir: PathBuf,
+    jobs: Mutex<HashMap<String, JobHandle>>,
+    shutting_down: AtomicBool,
+}
+
+impl LocalLauncher {
+    /// `bin_dir` empty: the directory of the running executable.
+    pub fn new(store: Arc<Store>, config: LocalConfig, shape: RunShape) -> LocalLauncher {
+        let bin_dir = if config.bin_dir.as_os_str().is_empty() {
+            std::env::current_exe()
+                .ok()
+                .and_then(|exe| exe.parent().map(Path::to_path_buf))
+                .unwrap_or_default()
+        } else {
+            config.bin_dir.clone()
+        };
+        LocalLauncher {
+            store,
+            config,
+            shape,
+            bin_dir,
+            jobs: Mutex::new(HashMap::new()),
+            shutting_down: AtomicBool::new(false),
+        }
+    }
+
+    fn write_configs(
+        &self,
+        layout: &JobLayout,
+        plan: &TrainPlan,
+    ) -> Result<Vec<Spec>, LaunchError> {
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| LaunchError::Io { path, source }
+        };
+        for dir in [layout.configs(), layout.logs(), layout.learner_run_dir()] {
+            std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        }
+        let write = |name: &str, text: String| -> Result<PathBuf, LaunchError> {
+            let path = layout.configs().join(name);
+            std::fs::write(&path, text).map_err(io(&path))?;
+            Ok(path)
+        };
+        let mut specs = vec![
+            Spec {
+                name: "replay".into(),
+                binary: self.bin_dir.join("hrl-replay"),
+                config: write(
+                    "replay.toml",
+                    job_configs::replay_toml(layout, &self.shape, plan),
+                )?,
+                ready: "hrl-replay listening on ".into(),
+                after: None,
+            },
+            Spec {
+                name: "learner".into(),
+                binary: self.bin_dir.join("hrl-learner"),
+                config: write(
+                    "learner.toml",
+                    job_configs::learner_toml(layout, &self.shape, plan),
+                )?,
+                ready: "hrl-learner listening on ".into(),
+                after: Some(0),
+            },
+        ];
+        for id in 1..=plan.actors {
+            let name = format!("actor-{id}");
+            specs.push(Spec {
+                binary: self.bin_dir.join("hrl-actor"),
+                config: write(
+                    &format!("{name}.toml"),
+                    job_configs::actor_toml(layout, &self.shape, plan, id),
+                )?,
+                name,
+                ready: "hrl-actor listening on ".into(),
+                after: Some(1),
+            });
+        }
+        Ok(specs)
+    }
+}
+
+impl Launcher for LocalLauncher {
+    fn launch(&self, job: &str, plan: TrainPlan) -> Result<(), LaunchError> {
+        let record = self.store.get_job(job)?;
+        let dir = record
+            .map(|j| PathBuf::from(j.work_dir))
+            .unwrap_or_default();
+        let layout = JobLayout::new(&dir, job);
+        let specs = self.write_configs(&layout, &plan)?;
+        let stop = Arc::new(Mutex::new(None));
+        let supervisor = Supervisor {
+            job: job.to_string(),
+            store: self.store.clone(),
+            config: self.config.clone(),
+            layout,
+            processes: specs.into_iter().map(Managed::new).collect(),
+            stop: stop.clone(),
+            metrics: None,
+        };
+        let thread = std::thread::Builder::new()
+            .name(format!("supervise {job}"))
+            .spawn(move || supervisor.run())
+            .map_err(|source| LaunchError::Io {
+                path: dir.clone(),
+                source,
+            })?;
+        let mut jobs = self.jobs.lock().unwrap_or_else(|e| e.into_inner());
+        jobs.retain(|_, handle| !handle.thread.is_finished());
+        jobs.insert(job.to_string(), JobHandle { stop, thread });
+        Ok(())
+    }
+
+    fn cancel(&self, job: &str) -> bool {
+        let jobs = self.jobs.lock().unwrap_or_else(|e| e.into_inner());
+        match jobs.get(job) {
+            Some(handle) if !handle.thread.is_finished() => {
+                let mut stop = handle.stop.lock().unwrap_or_else(|e| e.into_inner());
+                stop.get_or_insert(StopRequest::Cancel);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    fn shutdown(&self, reason: &str) {
+        self.shutting_down.store(true, Ordering::SeqCst);
+        let handles: Vec<JobHandle> = {
+            let mut jobs = self.jobs.lock().unwrap_or_else(|e| e.into_inner());
+            jobs.drain().map(|(_, handle)| handle).collect()
+        };
+        for handle in &handles {
+            let mut stop = handle.stop.lock().unwrap_or_else(|e| e.into_inner());
+            stop.get_or_insert(StopRequest::Shutdown(reason.to_string()));
+        }
+        for handle in handles {
+            let _ = handle.thread.join();
+        }
+    }
+}
+
+/// What to start for one process of a job.
+struct Spec {
+    name: String,
+    binary: PathBuf,
+    config: PathBuf,
+    /// The stdout line prefix that says the process is ready.
+    ready: String,
+    /// Index of the process that must be ready before this one starts.
+    after: Option<usize>,
+}
+
+/// A started process: its child and its stdout lines.
+struct Running {
+    child: Child,
+    lines: mpsc::Receiver<String>,
+    started: Instant,
+    ready: bool,
+    done: bool,
+}
+
+struct Managed {
+    spec: Spec,
+    running: Option<Running>,
+    restarts: u32,
+    /// When it may (re)start; None after it finished for good.
+    start_at: Option<Instant>,
+}
+
+impl Managed {
+    fn new(spec: Spec) -> Managed {
+        Managed {
+            spec,
+            running: None,
+            restarts: 0,
+            start_at: Some(Instant::now()),
+        }
+    }
+
+    fn is_ready(&self) -> bool {
+        self.running.as_ref().is_some_and(|r| r.ready)
+    }
+}
+
+enum Outcome {
+    Succeeded,
+    Failed(String),
+    Cancelled,
+}
+
+struct Supervisor {
+    job: String,
+    store: Arc<Store>,
+    config: LocalConfig,
+    layout: JobLayout,
+    processes: Vec<Managed>,
+    stop: Arc<Mutex<Option<StopRequest>>>,
+    metrics: Option<MetricsTail>,
+}
+
+impl Supervisor {
+    fn run(mut self) {
+        let _span = tracing::info_span!("job", job = %self.job).entered();
+        self.metrics = Some(MetricsTail::new(self.layout.metrics()));
+        let outcome = self.supervise();
+        self.stop_all();
+        self.tail_metrics();
+        let (state, reason) = match outcome {
+            Outcome::Succeeded => (pb::JobState::Succeeded, String::new()),
+            Outcome::Failed(reason) => (pb::JobState::Failed, reason),
+            Outcome::Cancelled => (pb::JobState::Cancelled, "cancelled by request".to_string()),
+        };
+        info!(?state, %reason, "job finished");
+        self.record(|store, job| store.set_state(job, state, &reason).map(drop));
+    }
+
+    /// Runs the job until it succeeds, fails, or is asked to stop.
+    fn supervise(&mut self) -> Outcome {
+        let mut running_recorded = false;
+        loop {
+            if let Some(request) = self.stop.lock().unwrap_or_else(|e| e.into_inner()).clone() {
+                return match request {
+                    StopRequest::Cancel => Outcome::Cancelled,
+                    StopRequest::Shutdown(reason) => Outcome::Failed(reason),
+                };
+            }
+            for index in 0..self.processes.len() {
+                if let Some(outcome) = self.step_process(index) {
+                    return outcome;
+                }
+            }
+            if !running_recorded && self.processes.iter().any(|p| p.running.is_some()) {
+                self.record(|store, job| store.set_state(job, pb::JobState::Running, "").map(drop));
+                running_recorded = true;
+            }
+            self.tail_metrics();
+            std::thread::sleep(POLL);
+        }
+    }
+
+    /// Starts, watches or restarts process `index`; Some when the job is over.
+    fn step_process(&mut self, index: usize) -> Option<Outcome> {
+        let dependency_ready = self.processes[index]
+            .spec
+            .after
+            .is_none_or(|after| self.processes[after].is_ready());
+        let process = &mut self.processes[index];
+        let Some(running) = process.running.as_mut() else {
+            let due = process.start_at.is_some_and(|at| Instant::now() >= at);
+            if due && dependency_ready {
+                if let Err(reason) = self.start(index) {
+                    return Some(Outcome::Failed(reason));
+                }
+            }
+            return None;
+        };
+        while let Ok(line) = running.lines.try_recv() {
+            if !running.ready && line.starts_with(&process.spec.ready) {
+                running.ready = true;
+            }
+            if line.starts_with(LEARNER_DONE) {
+                running.done = true;
+            }
+        }
+        let exit = match running.child.try_wait() {
+            Ok(Some(status)) => Some((status.to_string(), status.success())),
+            Ok(None) => None,
+            Err(e) => Some((format!("an unknown status ({e})"), false)),
+        };
+        let start_timeout = Duration::from_secs_f64(self.config.start_timeout_secs);
+        let exit = exit.or_else(|| {
+            (!running.ready && running.started.elapsed() > start_timeout).then(|| {
+                let _ = running.child.kill();
+                let _ = running.child.wait();
+                let reason = format!(
+                    "no '{}' line within {start_timeout:?} (killed)",
+                    process.spec.ready.trim()
+                );
+                (reason, false)
+            })
+        });
+        let (exit, success) = exit?;
+        let finished = process.running.take().expect("checked above");
+        // Drain what it printed last (the done line can race with the exit).
+        let done = finished.done
+            || finished
+                .lines
+                .try_iter()
+                .any(|l| l.starts_with(LEARNER_DONE));
+        let name = process.spec.name.clone();
+        self.record_process(index, 0, false);
+        if name == "learner" && success && done {
+            self.record(|store, job| {
+                store.add_event(
+                    job,
+                    "process_exited",
+                    "learner finished its updates (exit 0)",
+                )
+            });
+            self.processes[index].start_at = None;
+            return Some(Outcome::Succeeded);
+        }
+        let log = self.log_path(&name);
+        self.record(|store, job| {
+            store.add_event(job, "process_exited", &format!("{name} exited with {exit}"))
+        });
+        let process = &mut self.processes[index];
+        if process.restarts >= self.config.restart_limit {
+            return Some(Outcome::Failed(format!(
+                "{name} exited with {exit} after {} restarts (restart limit {}); see {}",
+                process.restarts,
+                self.config.restart_limit,
+                log.display()
+            )));
+        }
+        process.restarts += 1;
+        let backoff = Duration::from_secs_f64(
+            self.config.restart_backoff_secs * 2f64.powi(process.restarts as i32 - 1),
+        );
+        process.start_at = Some(Instant::now() + backoff);
+        let message = format!(
+            "{name}: restart {} of {} in {backoff:?}",
+            process.restarts, self.config.restart_limit
+        );
+        warn!("{message}");
+        self.record(|store, job| store.add_event(job, "process_restarting", &message));
+        None
+    }
+
+    /// Spawns process `index`, its stderr appended to `logs/<name>.log`.
+    fn start(&mut self, index: usize) -> Result<(), String> {
+        let spec = &self.processes[index].spec;
+        let name = spec.name.clone();
+        let log = self.log_path(&name);
+        let stdout_log = self.layout.logs().join(format!("{name}.stdout.log"));
+        let open = |path: &Path| {
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(path)
+                .map_err(|e| format!("cannot open {}: {e}", path.display()))
+        };
+        let stderr = open(&log)?;
+        let mut stdout_file = open(&stdout_log)?;
+        let mut command = Command::new(&spec.binary);
+        command
+            .arg("--config")
+            .arg(&spec.config)
+            .current_dir(&self.layout.dir)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(stderr);
+        // SAFETY: prctl(PR_SET_PDEATHSIG) is async-signal-safe and touches no memory of the
+        // parent; it is the only call made between fork and exec.
+        unsafe {
+            command.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let mut child = command
+            .spawn()
+            .map_err(|e| format!("cannot start {}: {e}", spec.binary.display()))?;
+        let stdout = child.stdout.take().expect("piped stdout");
+        let (sender, lines) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                let _ = writeln!(stdout_file, "{line}");
+                if sender.send(line).is_err() {
+                    return;
+                }
+            }
+        });
+        let pid = child.id();
+        info!(process = %name, pid, "started");
+        self.processes[index].running = Some(Running {
+            child,
+            lines,
+            started: Instant::now(),
+            ready: false,
+            done: false,
+        });
+        self.record_process(index, pid as i64, true);
+        self.record(|store, job| {
+            store.add_event(
+                job,
+                "process_started",
+                &format!("{name} started (pid {pid})"),
+            )
+        });
+        Ok(())
+    }
+
+    /// SIGTERM to every running process (replay last, so that actors can flush to it), then
+    /// SIGKILL to any still running after `stop_timeout_secs`.
+    fn stop_all(&mut self) {
+        let timeout = Duration::from_secs_f64(self.config.stop_timeout_secs);
+        let replay_last = [false, true];
+        for replay_round in replay_last {
+            let indices: Vec<usize> = (0..self.processes.len())
+                .filter(|&i| (self.processes[i].spec.name == "replay") == replay_round)
+                .filter(|&i| self.processes[i].running.is_some())
+                .collect();
+            for &i in &indices {
+                let running = self.processes[i].running.as_ref().expect("filtered");
+                // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
+                unsafe {
+                    libc::kill(running.child.id() as i32, libc::SIGTERM);
+                }
+            }
+            let deadline = Instant::now() + timeout;
+            for &i in &indices {
+                let mut running = self.processes[i].running.take().expect("filtered");
+                let status = loop {
+                    match running.child.try_wait() {
+                        Ok(Some(status)) => break status.to_string(),
+                        Ok(None) if Instant::now() < deadline => std::thread::sleep(POLL / 4),
+                        _ => {
+                            let _ = running.child.kill();
+                            let _ = running.child.wait();
+                            break format!("SIGKILL after {timeout:?}");
+                        }
+                    }
+                };
+                let name = self.processes[i].spec.name.clone();
+                self.record_process(i, 0, false);
+                self.record(|store, job| {
+                    store.add_event(job, "process_stopped", &format!("{name} stopped: {status}"))
+                });
+            }
+        }
+    }
+
+    fn tail_metrics(&mut self) {
+        let Some(tail) = self.metrics.as_mut() else {
+            return;
+        };
+        for record in tail.poll() {
+            let (job, store) = (&self.job, &self.store);
+            if let Err(e) =
+                store.put_metric(job, "learner", record.step, record.time_ms, &record.values)
+            {
+                warn!("cannot record a metric row: {e}");
+            }
+        }
+    }
+
+    fn log_path(&self, name: &str) -> PathBuf {
+        self.layout.logs().join(format!("{name}.log"))
+    }
+
+    fn record_process(&self, index: usize, pid: i64, running: bool) {
+        let process = &self.processes[index];
+        let row = pb::JobProcess {
+            name: process.spec.name.clone(),
+            pid,
+            restarts: process.restarts,
+            running,
+        };
+        self.record(|store, job| store.set_process(job, &row));
+    }
+
+    /// A store write; a failure is logged (the processes go on; the next write may succeed).
+    fn record(&self, write: impl FnOnce(&Store, &str) -> Result<(), crate::store::StoreError>) {
+        if let Err(e) = write(&self.store, &self.job) {
+            warn!("job store write failed: {e}");
+        }
+    }
+}

@@ -1,0 +1,38 @@
+//! Launchers start and supervise the processes of a job. Every launcher writes what it sees
+//! (state changes, process starts and exits, metric rows) to the [`Store`](crate::store::Store);
+//! the API reads only the store.
+//!
+//! `local` runs the processes on this host; a Kubernetes launcher is the next one.
+
+pub mod local;
+mod metrics_tail;
+
+use thiserror::Error;
+
+use crate::validate::TrainPlan;
+
+pub use local::LocalLauncher;
+
+#[derive(Debug, Error)]
+pub enum LaunchError {
+    #[error("cannot prepare {path}: {source}")]
+    Io {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("job store: {0}")]
+    Store(#[from] crate::store::StoreError),
+}
+
+pub trait Launcher: Send + Sync {
+    /// Starts the processes of `job` (a PENDING job of the store) and returns at once; the
+    /// job becomes RUNNING when they start and ends SUCCEEDED, FAILED or CANCELLED.
+    fn launch(&self, job: &str, plan: TrainPlan) -> Result<(), LaunchError>;
+
+    /// Asks every process of `job` to stop gracefully; the job becomes CANCELLED once they
+    /// have stopped. False if this launcher is not running the job.
+    fn cancel(&self, job: &str) -> bool;
+
+    /// Stops every job this launcher runs (each FAILED with `reason`) and waits for them.
+    fn shutdown(&self, reason: &str);
+}

@@ -1,0 +1,493 @@
+//! `hrl.v1.JobService` and `hrl.v1.Health`: one handler per method, validation first, then
+//! the effect. Handlers read and write only the [`Store`] and ask the [`Launcher`] to start or
+//! stop processes.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use hrl_proto::v1 as pb;
+use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tonic::{Request, Response, Status};
+use tracing::warn;
+
+use crate::auth::BearerAuth;
+use crate::launcher::Launcher;
+use crate::store::{Store, StoreError};
+use crate::validate::validate;
+
+/// How often WatchJob looks for new rows.
+const WATCH_POLL: Duration = Duration::from_millis(250);
+
+impl From<StoreError> for Status {
+    fn from(e: StoreError) -> Status {
+        Status::internal(e.to_string())
+    }
+}
+
+fn is_final(state: i32) -> bool {
+    [
+        pb::JobState::Succeeded,
+        pb::JobState::Failed,
+        pb::JobState::Cancelled,
+    ]
+    .iter()
+    .any(|s| *s as i32 == state)
+}
+
+pub struct JobService {
+    store: Arc<Store>,
+    launcher: Arc<dyn Launcher>,
+    /// `<data_dir>/jobs`: the parent of every job's working directory.
+    jobs_dir: std::path::PathBuf,
+    /// How long CancelJob waits for the job's processes to stop.
+    cancel_wait: Duration,
+}
+
+impl JobService {
+    pub fn new(
+        store: Arc<Store>,
+        launcher: Arc<dyn Launcher>,
+        jobs_dir: std::path::PathBuf,
+        cancel_wait: Duration,
+    ) -> JobService {
+        JobService {
+            store,
+            launcher,
+            jobs_dir,
+            cancel_wait,
+        }
+    }
+
+    fn job(&self, id: &str) -> Result<pb::Job, Status> {
+        if id.is_empty() {
+            return Err(Status::invalid_argument("job_id: missing"));
+        }
+        self.store
+            .get_job(id)?
+            .ok_or_else(|| Status::not_found(format!("job_id: no job '{id}'")))
+    }
+}
+
+#[tonic::async_trait]
+impl pb::job_service_server::JobService for JobService {
+    #[tracing::instrument(skip_all)]
+    async fn submit_job(
+        &self,
+        request: Request<pb::SubmitJobRequest>,
+    ) -> Result<Response<pb::Job>, Status> {
+        let spec = request.into_inner().spec;
+        let plan = validate(spec.as_ref())?;
+        let spec = spec.expect("validated");
+        let jobs_dir = self.jobs_dir.clone();
+        let id = self
+            .store
+            .insert_job(&spec, |id| jobs_dir.join(id).display().to_string())?;
+        if let Err(e) = self.launcher.launch(&id, plan) {
+            warn!(job = %id, "launch failed: {e}");
+            self.store
+                .set_state(&id, pb::JobState::Failed, &format!("launch failed: {e}"))?;
+        }
+        Ok(Response::new(self.job(&id)?))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn get_job(
+        &self,
+        request: Request<pb::GetJobRequest>,
+    ) -> Result<Response<pb::Job>, Status> {
+        Ok(Response::new(self.job(&request.into_inner().job_id)?))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn list_jobs(
+        &self,
+        request: Request<pb::ListJobsRequest>,
+    ) -> Result<Response<pb::ListJobsResponse>, Status> {
+        let state = pb::JobState::try_from(request.into_inner().state)
+            .map_err(|_| Status::invalid_argument("state: not a JobState value"))?;
+        Ok(Response::new(pb::ListJobsResponse {
+            jobs: self.store.list_jobs(state)?,
+        }))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn cancel_job(
+        &self,
+        request: Request<pb::CancelJobRequest>,
+    ) -> Result<Response<pb::Job>, Status> {
+        let id = request.into_inner().job_id;
+        let job = self.job(&id)?;
+        if is_final(job.state) {
+            return Err(Status::failed_precondition(format!(
+                "job_id: '{id}' has already finished ({})",
+                pb::JobState::try_from(job.state)
+                    .unwrap_or_default()
+                    .as_str_name()
+            )));
+        }
+        if !self.launcher.cancel(&id) {
+            // No supervisor holds it (it never started): nothing to stop.
+            self.store
+                .set_state(&id, pb::JobState::Cancelled, "cancelled by request")?;
+        }
+        let deadline = tokio::time::Instant::now() + self.cancel_wait;
+        loop {
+            let job = self.job(&id)?;
+            if is_final(job.state) || tokio::time::Instant::now() >= deadline {
+                return Ok(Response::new(job));
+            }
+            tokio::time::sleep(WATCH_POLL).await;
+        }
+    }
+
+    type WatchJobStream = ReceiverStream<Result<pb::JobUpdate, Status>>;
+
+    #[tracing::instrument(skip_all)]
+    async fn watch_job(
+        &self,
+        request: Request<pb::WatchJobRequest>,
+    ) -> Result<Response<Self::WatchJobStream>, Status> {
+        let id = request.into_inner().job_id;
+        let first = self.job(&id)?;
+        let store = self.store.clone();
+        let (sender, receiver) = tokio::sync::mpsc::channel(64);
+        tokio::spawn(async move {
+            use pb::job_update::Update;
+            let send = |update| {
+                sender.send(Ok(pb::JobUpdate {
+                    update: Some(update),
+                }))
+            };
+            let mut state = first.state;
+            if send(Update::Job(first)).await.is_err() {
+                return;
+            }
+            let (mut last_event, mut last_metric) = (0, 0);
+            loop {
+                // Read the state first: rows written before a final state are then all seen.
+                let job = match store.get_job(&id) {
+                    Ok(Some(job)) => job,
+                    Ok(None) => return,
+                    Err(e) => {
+                        let _ = sender.send(Err(e.into())).await;
+                        return;
+                    }
+                };
+                let rows = store
+                    .events_after(&id, last_event)
+                    .and_then(|e| Ok((e, store.metrics_after(&id, last_metric)?)));
+                let (events, metrics) = match rows {
+                    Ok(rows) => rows,
+                    Err(e) => {
+                        let _ = sender.send(Err(e.into())).await;
+                        return;
+                    }
+                };
+                for event in events {
+                    last_event = event.id;
+                    if send(Update::Event(event)).await.is_err() {
+                        return;
+                    }
+                }
+                for metric in metrics {
+                    last_metric = metric.id;
+                    if send(Update::Metric(metric)).await.is_err() {
+                        return;
+                    }
+                }
+                let finished = is_final(job.state);
+                if job.state != state || finished {
+                    state = job.state;
+                    if send(Update::Job(job)).await.is_err() || finished {
+                        return;
+                    }
+                }
+                tokio::time::sleep(WATCH_POLL).await;
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(receiver)))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn get_evaluation(
+        &self,
+        request: Request<pb::GetEvaluationRequest>,
+    ) -> Result<Response<pb::EvaluationTable>, Status> {
+        let id = request.into_inner().job_id;
+        self.job(&id)?;
+        Ok(Response::new(pb::EvaluationTable {
+            rows: self.store.evaluations(&id)?,
+            job_id: id,
+        }))
+    }
+}
+
+/// `hrl.v1.Health` of the orchestrator: SERVING until shutdown begins.
+pub struct Health {
+    stopping: Arc<AtomicBool>,
+}
+
+#[tonic::async_trait]
+impl pb::health_server::Health for Health {
+    async fn check(
+        &self,
+        _request: Request<pb::HealthCheckRequest>,
+    ) -> Result<Response<pb::HealthCheckResponse>, Status> {
+        let stopping = self.stopping.load(Ordering::SeqCst);
+        let (status, detail) = if stopping {
+            (
+                pb::health_check_response::Status::NotServing,
+                "shutting down",
+            )
+        } else {
+            (pb::health_check_response::Status::Serving, "")
+        };
+        Ok(Response::new(pb::HealthCheckResponse {
+            status: status as i32,
+            component: "orchestrator".into(),
+            detail: detail.into(),
+        }))
+    }
+}
+
+/// Serves JobService (behind the bearer token) and Health on `listener` until `shutdown`
+/// completes.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    service: JobService,
+    token: &str,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<(), tonic::transport::Error> {
+    let stopping = Arc::new(AtomicBool::new(false));
+    let health = Health {
+        stopping: stopping.clone(),
+    };
+    let job_service =
+        pb::job_service_server::JobServiceServer::with_interceptor(service, BearerAuth::new(token));
+    tonic::transport::Server::builder()
+        .add_service(pb::health_server::HealthServer::new(health))
+        .add_service(job_service)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async move {
+            shutdown.await;
+            stopping.store(true, Ordering::SeqCst);
+        })
+        .await
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Mutex;
+
+    use super::*;
+    use crate::launcher::LaunchError;
+    use crate::validate::TrainPlan;
+    use pb::job_service_client::JobServiceClient;
+    use tonic::transport::Channel;
+
+    /// Records launches; starts nothing.
+    #[derive(Default)]
+    struct RecordingLauncher {
+        launched: Mutex<Vec<(String, TrainPlan)>>,
+    }
+
+    impl Launcher for RecordingLauncher {
+        fn launch(&self, job: &str, plan: TrainPlan) -> Result<(), LaunchError> {
+            self.launched.lock().unwrap().push((job.to_string(), plan));
+            Ok(())
+        }
+        fn cancel(&self, _job: &str) -> bool {
+            false
+        }
+        fn shutdown(&self, _reason: &str) {}
+    }
+
+    const TOKEN: &str = "test-token";
+
+    struct Fixture {
+        store: Arc<Store>,
+        launcher: Arc<RecordingLauncher>,
+        channel: Channel,
+        _stop: tokio::sync::oneshot::Sender<()>,
+    }
+
+    async fn fixture() -> Fixture {
+        let store = Arc::new(Store::in_memory().unwrap());
+        let launcher = Arc::new(RecordingLauncher::default());
+        let service = JobService::new(
+            store.clone(),
+            launcher.clone(),
+            "/data/jobs".into(),
+            Duration::from_secs(1),
+        );
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let address = listener.local_addr().unwrap();
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        tokio::spawn(serve(listener, service, TOKEN, async {
+            let _ = stopped.await;
+        }));
+        let channel = Channel::from_shared(format!("http://{address}"))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        Fixture {
+            store,
+            launcher,
+            channel,
+            _stop: stop,
+        }
+    }
+
+    type Authed = JobServiceClient<
+        tonic::service::interceptor::InterceptedService<
+            Channel,
+            Box<dyn FnMut(Request<()>) -> Result<Request<()>, Status> + Send>,
+        >,
+    >;
+
+    fn client(channel: &Channel, token: &str) -> Authed {
+        let value: tonic::metadata::MetadataValue<_> = format!("Bearer {token}").parse().unwrap();
+        let add: Box<dyn FnMut(Request<()>) -> Result<Request<()>, Status> + Send> =
+            Box::new(move |mut request: Request<()>| {
+                request
+                    .metadata_mut()
+                    .insert("authorization", value.clone());
+                Ok(request)
+            });
+        JobServiceClient::with_interceptor(channel.clone(), add)
+    }
+
+    fn train(steps: i64) -> pb::SubmitJobRequest {
+        pb::SubmitJobRequest {
+            spec: Some(pb::JobSpec {
+                kind: Some(pb::job_spec::Kind::Train(pb::TrainJob {
+                    agent: "dreamerv3".into(),
+                    task: "walker_speed".into(),
+                    preset: "tiny".into(),
+                    steps,
+                    actors: 1,
+                    ..Default::default()
+                })),
+            }),
+        }
+    }
+
+    fn counts(store: &Store) -> [i64; 4] {
+        ["jobs", "events", "metrics", "processes"].map(|t| store.count(t).unwrap())
+    }
+
+    #[tokio::test]
+    async fn calls_without_the_right_token_are_refused_and_change_nothing() {
+        let f = fixture().await;
+        let before = counts(&f.store);
+        let mut anonymous = JobServiceClient::new(f.channel.clone());
+        let status = anonymous.submit_job(train(10)).await.unwrap_err();
+        assert_eq!(status.code(), tonic::Code::Unauthenticated, "{status:?}");
+        assert!(status.message().contains("authorization"), "{status:?}");
+        let status = anonymous
+            .list_jobs(pb::ListJobsRequest::default())
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), tonic::Code::Unauthenticated);
+        let status = client(&f.channel, "wrong")
+            .submit_job(train(10))
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), tonic::Code::Unauthenticated);
+        assert_eq!(status.message(), "wrong bearer token");
+        assert_eq!(counts(&f.store), before);
+        assert!(f.launcher.launched.lock().unwrap().is_empty());
+
+        // Health needs no token.
+        let mut health = pb::health_client::HealthClient::new(f.channel.clone());
+        let reply = health
+            .check(pb::HealthCheckRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            reply.status,
+            pb::health_check_response::Status::Serving as i32
+        );
+        assert_eq!(reply.component, "orchestrator");
+    }
+
+    #[tokio::test]
+    async fn invalid_requests_name_the_field_and_leave_the_store_unchanged() {
+        let f = fixture().await;
+        let mut jobs = client(&f.channel, TOKEN);
+        let before = counts(&f.store);
+        let cases = [
+            (train(0), tonic::Code::InvalidArgument, "train.steps"),
+            (train(-3), tonic::Code::InvalidArgument, "train.steps"),
+            (
+                pb::SubmitJobRequest { spec: None },
+                tonic::Code::InvalidArgument,
+                "spec",
+            ),
+            (
+                pb::SubmitJobRequest {
+                    spec: Some(pb::JobSpec {
+                        kind: Some(pb::job_spec::Kind::Finetune(pb::FineTuneJob {
+                            checkpoint: "/no/such/step-1.ckpt".into(),
+                            task: "walker_speed".into(),
+                            freeze: vec!["wm".into()],
+                            steps: 5,
+                            ..Default::default()
+                        })),
+                    }),
+                },
+                tonic::Code::NotFound,
+                "finetune.checkpoint",
+            ),
+        ];
+        for (request, code, field) in cases {
+            let status = jobs.submit_job(request).await.unwrap_err();
+            assert_eq!(status.code(), code, "{status:?}");
+            assert!(
+                status.message().starts_with(&format!("{field}: ")),
+                "{status:?}"
+            );
+        }
+        let status = jobs
+            .get_job(pb::GetJobRequest {
+                job_id: "job-99".into(),
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), tonic::Code::NotFound);
+        assert_eq!(
+            counts(&f.store),
+            before,
+            "refused requests changed the store"
+        );
+        assert!(f.launcher.launched.lock().unwrap().is_empty());
+
+        // A valid one is stored PENDING and handed to the launcher.
+        let job = jobs.submit_job(train(10)).await.unwrap().into_inner();
+        assert_eq!(job.id, "job-1");
+        assert_eq!(job.state, pb::JobState::Pending as i32);
+        assert_eq!(job.work_dir, "/data/jobs/job-1");
+        assert_eq!(f.store.count("jobs").unwrap(), before[0] + 1);
+        let launched = f.launcher.launched.lock().unwrap().clone();
+        assert_eq!(launched.len(), 1);
+        assert_eq!(
+            (launched[0].0.as_str(), launched[0].1.max_updates),
+            ("job-1", 10)
+        );
+        let listed = jobs
+            .list_jobs(pb::ListJobsRequest::default())
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            listed
+                .jobs
+                .iter()
+                .map(|j| j.id.as_str())
+                .collect::<Vec<_>>(),
+            ["job-1"]
+        );
+    }
+}

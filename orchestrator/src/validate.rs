@@ -1,0 +1,533 @@
+//! Validation of a submitted job: every field is checked before anything is stored or
+//! started, and a refusal names the field and what it accepts. A valid request becomes a
+//! [`TrainPlan`], everything a launcher needs to start the job's processes.
+
+use std::path::{Path, PathBuf};
+
+use hrl_agent::{AgentConfig, AgentKind};
+use hrl_proto::v1 as pb;
+use thiserror::Error;
+
+use crate::catalog::{self, TaskInfo};
+
+/// Most actor processes one job may ask for.
+pub const MAX_ACTORS: i32 = 64;
+
+/// Agent-config fields a job sets itself (from the task and the job's seed).
+const JOB_SET_FIELDS: &[&str] = &["agent", "action_size", "proprio_size", "seed"];
+
+#[derive(Debug, Error, PartialEq)]
+pub enum ValidationError {
+    #[error("{field}: {message}")]
+    Invalid { field: String, message: String },
+    #[error("{field}: {message}")]
+    NotFound { field: String, message: String },
+    #[error("{0}")]
+    Unimplemented(String),
+}
+
+impl ValidationError {
+    fn invalid(field: &str, message: impl Into<String>) -> ValidationError {
+        ValidationError::Invalid {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+}
+
+impl From<ValidationError> for tonic::Status {
+    fn from(e: ValidationError) -> tonic::Status {
+        match &e {
+            ValidationError::Invalid { .. } => tonic::Status::invalid_argument(e.to_string()),
+            ValidationError::NotFound { .. } => tonic::Status::not_found(e.to_string()),
+            ValidationError::Unimplemented(_) => tonic::Status::unimplemented(e.to_string()),
+        }
+    }
+}
+
+/// A training run to start: Train from scratch, or FineTune from `init_checkpoint`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainPlan {
+    pub agent: AgentKind,
+    pub task: &'static TaskInfo,
+    /// The learner's and actors' `[agent]` section.
+    pub preset: String,
+    pub overrides: Vec<String>,
+    /// The learner's `max_updates`: total updates, counting those of `init_checkpoint`.
+    pub max_updates: u64,
+    pub actors: u32,
+    pub seed: u64,
+    pub init_checkpoint: Option<PathBuf>,
+    pub freeze: Vec<String>,
+}
+
+/// Checks `spec`; a valid one becomes the plan of its processes.
+pub fn validate(spec: Option<&pb::JobSpec>) -> Result<TrainPlan, ValidationError> {
+    match spec.and_then(|s| s.kind.as_ref()) {
+        None => Err(ValidationError::invalid(
+            "spec",
+            "missing; set one of spec.train, spec.evaluate, spec.finetune",
+        )),
+        Some(pb::job_spec::Kind::Train(train)) => validate_train(train),
+        Some(pb::job_spec::Kind::Finetune(finetune)) => validate_finetune(finetune),
+        Some(pb::job_spec::Kind::Evaluate(evaluate)) => validate_evaluate(evaluate),
+    }
+}
+
+fn validate_train(train: &pb::TrainJob) -> Result<TrainPlan, ValidationError> {
+    let agent = catalog::agent_kind(&train.agent).ok_or_else(|| {
+        ValidationError::invalid(
+            "train.agent",
+            format!(
+                "unknown agent '{}'; known: dreamerv3, director",
+                train.agent
+            ),
+        )
+    })?;
+    let task = trainable_task("train.task", &train.task)?;
+    let presets = AgentConfig::preset_names();
+    if !presets.contains(&train.preset) {
+        return Err(ValidationError::invalid(
+            "train.preset",
+            format!(
+                "unknown preset '{}'; known: {}",
+                train.preset,
+                presets.join(", ")
+            ),
+        ));
+    }
+    let max_updates = positive_steps("train.steps", train.steps)?;
+    let actors = actor_count("train.actors", train.actors, false)?;
+    for text in &train.overrides {
+        let field = text.split('=').next().unwrap_or_default().trim();
+        if JOB_SET_FIELDS.contains(&field) {
+            return Err(ValidationError::invalid(
+                "train.overrides",
+                format!(
+                    "'{text}' sets a field the job sets itself; use train.agent, train.task or train.seed"
+                ),
+            ));
+        }
+    }
+    let mut overrides = vec![
+        format!("agent=\"{}\"", agent.name()),
+        format!("action_size={}", task.action_size),
+        format!("proprio_size={}", task.proprio_size),
+        format!("seed={}", train.seed),
+    ];
+    overrides.extend(train.overrides.iter().cloned());
+    AgentConfig::preset(&train.preset, &overrides)
+        .map_err(|e| ValidationError::invalid("train.overrides", e.to_string()))?;
+    Ok(TrainPlan {
+        agent,
+        task,
+        preset: train.preset.clone(),
+        overrides,
+        max_updates,
+        actors,
+        seed: train.seed,
+        init_checkpoint: None,
+        freeze: Vec::new(),
+    })
+}
+
+fn validate_finetune(finetune: &pb::FineTuneJob) -> Result<TrainPlan, ValidationError> {
+    let checkpoint = Checkpoint::read("finetune.checkpoint", &finetune.checkpoint)?;
+    let task = trainable_task("finetune.task", &finetune.task)?;
+    let config = &checkpoint.config;
+    if (config.action_size, config.proprio_size) != (task.action_size, task.proprio_size) {
+        return Err(ValidationError::invalid(
+            "finetune.task",
+            format!(
+                "'{}' has {} actions and proprio size {}, but the checkpoint's agent has {} and {}",
+                task.name,
+                task.action_size,
+                task.proprio_size,
+                config.action_size,
+                config.proprio_size
+            ),
+        ));
+    }
+    let components = config.agent.components();
+    for name in &finetune.freeze {
+        if !components.contains(&name.as_str()) {
+            return Err(ValidationError::invalid(
+                "finetune.freeze",
+                format!(
+                    "unknown component '{name}'; a {} agent has: {}",
+                    config.agent.name(),
+                    components.join(", ")
+                ),
+            ));
+        }
+    }
+    let steps = positive_steps("finetune.steps", finetune.steps)?;
+    let actors = actor_count("finetune.actors", finetune.actors, true)?;
+    let mut overrides = overrides_of(config);
+    overrides.push(format!("seed={}", finetune.seed));
+    Ok(TrainPlan {
+        agent: config.agent,
+        task,
+        preset: BASE_PRESET.into(),
+        overrides,
+        max_updates: checkpoint.step + steps,
+        actors,
+        seed: finetune.seed,
+        init_checkpoint: Some(checkpoint.path),
+        freeze: finetune.freeze.clone(),
+    })
+}
+
+fn validate_evaluate(evaluate: &pb::EvaluateJob) -> Result<TrainPlan, ValidationError> {
+    Checkpoint::read("evaluate.checkpoint", &evaluate.checkpoint)?;
+    if catalog::task(&evaluate.suite).is_none() {
+        return Err(ValidationError::invalid(
+            "evaluate.suite",
+            format!(
+                "unknown task '{}'; known: {}",
+                evaluate.suite,
+                catalog::task_names()
+            ),
+        ));
+    }
+    if evaluate.episodes < 1 {
+        return Err(ValidationError::invalid(
+            "evaluate.episodes",
+            format!("{} episodes; must be at least 1", evaluate.episodes),
+        ));
+    }
+    Err(ValidationError::Unimplemented(
+        "Evaluate jobs are not implemented yet: hrl-actor cannot load a checkpoint's weights \
+         without a learner, nor run a fixed number of episodes per suite entry and report \
+         them (issue 6)"
+            .into(),
+    ))
+}
+
+fn trainable_task(field: &str, name: &str) -> Result<&'static TaskInfo, ValidationError> {
+    match catalog::task(name) {
+        Some(task) if task.trainable => Ok(task),
+        Some(task) => Err(ValidationError::invalid(
+            field,
+            format!(
+                "'{}' is an evaluation-only task; tasks with a training distribution: {}",
+                task.name,
+                catalog::trainable_task_names()
+            ),
+        )),
+        None => Err(ValidationError::invalid(
+            field,
+            format!("unknown task '{name}'; known: {}", catalog::task_names()),
+        )),
+    }
+}
+
+fn positive_steps(field: &str, steps: i64) -> Result<u64, ValidationError> {
+    if steps < 1 {
+        return Err(ValidationError::invalid(
+            field,
+            format!("{steps} learner updates; must be at least 1"),
+        ));
+    }
+    Ok(steps as u64)
+}
+
+fn actor_count(field: &str, actors: i32, zero_is_one: bool) -> Result<u32, ValidationError> {
+    match actors {
+        0 if zero_is_one => Ok(1),
+        1..=MAX_ACTORS => Ok(actors as u32),
+        _ => Err(ValidationError::invalid(
+            field,
+            format!("{actors} actors; must be between 1 and {MAX_ACTORS}"),
+        )),
+    }
+}
+
+/// The preset that FineTune's overrides start from; every field is overridden.
+const BASE_PRESET: &str = "tiny";
+
+/// A readable checkpoint: its agent config and the learner step it was saved at.
+struct Checkpoint {
+    path: PathBuf,
+    config: AgentConfig,
+    step: u64,
+}
+
+impl Checkpoint {
+    fn read(field: &str, path: &str) -> Result<Checkpoint, ValidationError> {
+        if path.is_empty() {
+            return Err(ValidationError::invalid(
+                field,
+                "missing; give the path of a step-N.ckpt file",
+            ));
+        }
+        let path = PathBuf::from(path);
+        if !path.is_file() {
+            return Err(ValidationError::NotFound {
+                field: field.into(),
+                message: format!("no checkpoint file at {}", path.display()),
+            });
+        }
+        let config = hrl_agent::read_checkpoint_config(&path).map_err(|e| {
+            ValidationError::invalid(
+                field,
+                format!("{} is not a checkpoint: {e}", path.display()),
+            )
+        })?;
+        let step = checkpoint_step(&path).ok_or_else(|| {
+            ValidationError::invalid(
+                field,
+                format!("{} has no 'step' counter in its metadata", path.display()),
+            )
+        })?;
+        Ok(Checkpoint { path, config, step })
+    }
+}
+
+/// The `step` metadata counter of a checkpoint file.
+fn checkpoint_step(path: &Path) -> Option<u64> {
+    let bytes = std::fs::read(path).ok()?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).ok()?;
+    header.metadata().as_ref()?.get("step")?.parse().ok()
+}
+
+/// Dotted overrides that turn [`BASE_PRESET`] into exactly `config`: one per leaf field.
+pub fn overrides_of(config: &AgentConfig) -> Vec<String> {
+    fn leaves(prefix: &str, value: &toml::Value, out: &mut Vec<String>) {
+        match value {
+            toml::Value::Table(table) => {
+                for (key, value) in table {
+                    let name = if prefix.is_empty() {
+                        key.clone()
+                    } else {
+                        format!("{prefix}.{key}")
+                    };
+                    leaves(&name, value, out);
+                }
+            }
+            leaf => out.push(format!("{prefix}={leaf}")),
+        }
+    }
+    let mut out = Vec::new();
+    if let Ok(value) = toml::Value::try_from(config) {
+        leaves("", &value, &mut out);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn train() -> pb::TrainJob {
+        pb::TrainJob {
+            agent: "dreamerv3".into(),
+            task: "walker_speed".into(),
+            preset: "tiny".into(),
+            overrides: Vec::new(),
+            steps: 10,
+            actors: 1,
+            seed: 5,
+        }
+    }
+
+    fn spec(kind: pb::job_spec::Kind) -> pb::JobSpec {
+        pb::JobSpec { kind: Some(kind) }
+    }
+
+    fn field_of(e: ValidationError) -> String {
+        match e {
+            ValidationError::Invalid { field, .. } | ValidationError::NotFound { field, .. } => {
+                field
+            }
+            ValidationError::Unimplemented(m) => panic!("unimplemented: {m}"),
+        }
+    }
+
+    #[test]
+    fn a_valid_train_job_gets_the_task_sizes_and_seed() {
+        let plan = validate(Some(&spec(pb::job_spec::Kind::Train(train())))).unwrap();
+        assert_eq!(plan.task.name, "walker_speed");
+        assert_eq!(plan.max_updates, 10);
+        assert_eq!(plan.actors, 1);
+        let config = AgentConfig::preset(&plan.preset, &plan.overrides).unwrap();
+        assert_eq!(
+            (config.action_size, config.proprio_size, config.seed),
+            (6, 0, 5)
+        );
+    }
+
+    #[test]
+    fn every_bad_train_field_is_named() {
+        let cases: Vec<(&str, pb::TrainJob)> = vec![
+            (
+                "train.agent",
+                pb::TrainJob {
+                    agent: "dreamer".into(),
+                    ..train()
+                },
+            ),
+            (
+                "train.task",
+                pb::TrainJob {
+                    task: "walker_sped".into(),
+                    ..train()
+                },
+            ),
+            (
+                "train.task",
+                pb::TrainJob {
+                    task: "ant_lmaze".into(),
+                    ..train()
+                },
+            ),
+            (
+                "train.preset",
+                pb::TrainJob {
+                    preset: "huge".into(),
+                    ..train()
+                },
+            ),
+            (
+                "train.steps",
+                pb::TrainJob {
+                    steps: 0,
+                    ..train()
+                },
+            ),
+            (
+                "train.steps",
+                pb::TrainJob {
+                    steps: -5,
+                    ..train()
+                },
+            ),
+            (
+                "train.actors",
+                pb::TrainJob {
+                    actors: -1,
+                    ..train()
+                },
+            ),
+            (
+                "train.overrides",
+                pb::TrainJob {
+                    overrides: vec!["rssm.detr=3".into()],
+                    ..train()
+                },
+            ),
+            (
+                "train.overrides",
+                pb::TrainJob {
+                    overrides: vec!["action_size=3".into()],
+                    ..train()
+                },
+            ),
+        ];
+        for (field, job) in cases {
+            let e = validate(Some(&spec(pb::job_spec::Kind::Train(job.clone())))).unwrap_err();
+            let message = e.to_string();
+            assert_eq!(field_of(e), field, "{job:?}: {message}");
+        }
+        let e = validate(Some(&spec(pb::job_spec::Kind::Train(pb::TrainJob {
+            task: "walker_sped".into(),
+            ..train()
+        }))))
+        .unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("known: walker_speed, quadruped_speed"),
+            "{e}"
+        );
+        assert_eq!(field_of(validate(None).unwrap_err()), "spec");
+    }
+
+    #[test]
+    fn a_missing_checkpoint_is_not_found_and_names_the_field() {
+        let finetune = pb::FineTuneJob {
+            checkpoint: "/nonexistent/step-3.ckpt".into(),
+            task: "walker_speed".into(),
+            freeze: vec!["wm".into()],
+            steps: 5,
+            ..Default::default()
+        };
+        let e = validate(Some(&spec(pb::job_spec::Kind::Finetune(finetune)))).unwrap_err();
+        assert!(
+            matches!(&e, ValidationError::NotFound { field, .. } if field == "finetune.checkpoint"),
+            "{e}"
+        );
+        assert_eq!(tonic::Status::from(e).code(), tonic::Code::NotFound);
+        let evaluate = pb::EvaluateJob {
+            checkpoint: "/nonexistent/step-3.ckpt".into(),
+            suite: "walker_speed".into(),
+            episodes: 1,
+        };
+        let e = validate(Some(&spec(pb::job_spec::Kind::Evaluate(evaluate)))).unwrap_err();
+        assert_eq!(field_of(e), "evaluate.checkpoint");
+    }
+
+    #[test]
+    fn finetune_of_a_real_checkpoint_checks_task_and_freeze_and_keeps_its_config() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("step-0.ckpt");
+        let config =
+            AgentConfig::preset("tiny", &["action_size=6", "proprio_size=0", "seed=2"]).unwrap();
+        hrl_agent::build(config.clone())
+            .unwrap()
+            .save(&path)
+            .unwrap();
+        let finetune = |task: &str, freeze: &[&str]| pb::FineTuneJob {
+            checkpoint: path.display().to_string(),
+            task: task.into(),
+            freeze: freeze.iter().map(|f| f.to_string()).collect(),
+            steps: 7,
+            actors: 0,
+            seed: 2,
+        };
+        let plan = validate(Some(&spec(pb::job_spec::Kind::Finetune(finetune(
+            "walker_speed",
+            &["wm"],
+        )))))
+        .unwrap();
+        assert_eq!(plan.init_checkpoint.as_deref(), Some(path.as_path()));
+        assert_eq!(plan.freeze, ["wm"]);
+        assert_eq!((plan.max_updates, plan.actors), (7, 1));
+        assert_eq!(
+            AgentConfig::preset(&plan.preset, &plan.overrides).unwrap(),
+            config
+        );
+
+        let e = validate(Some(&spec(pb::job_spec::Kind::Finetune(finetune(
+            "walker_speed",
+            &["worker"],
+        )))))
+        .unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("a dreamerv3 agent has: wm, actor, critic"),
+            "{e}"
+        );
+        assert_eq!(field_of(e), "finetune.freeze");
+        let e = validate(Some(&spec(pb::job_spec::Kind::Finetune(finetune(
+            "quadruped_speed",
+            &[],
+        )))))
+        .unwrap_err();
+        assert_eq!(field_of(e), "finetune.task");
+        let evaluate = pb::EvaluateJob {
+            checkpoint: path.display().to_string(),
+            suite: "walker_speed".into(),
+            episodes: 2,
+        };
+        let e = validate(Some(&spec(pb::job_spec::Kind::Evaluate(evaluate)))).unwrap_err();
+        assert_eq!(tonic::Status::from(e).code(), tonic::Code::Unimplemented);
+    }
+
+    #[test]
+    fn overrides_of_a_config_rebuild_it_exactly() {
+        let config =
+            AgentConfig::preset("small", &["action_size=12", "seed=9", "freeze=[\"wm\"]"]).unwrap();
+        let rebuilt = AgentConfig::preset(BASE_PRESET, &overrides_of(&config)).unwrap();
+        assert_eq!(rebuilt, config);
+    }
+}

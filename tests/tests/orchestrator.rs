@@ -1,0 +1,351 @@
+//! The control plane end to end: the real `hrl-orchestrator` binary, driven only through its
+//! gRPC API over a socket, launching real `hrl-replay`, `hrl-learner` and `hrl-actor`
+//! processes for Train jobs (walker_speed, tiny preset).
+//!
+//! Waits are bounds on events (a state change, a metric row), never timing assertions.
+
+use std::collections::BTreeSet;
+use std::time::Duration;
+
+use hrl_e2e::{write_config, Proc};
+use hrl_proto::v1 as pb;
+use pb::job_service_client::JobServiceClient;
+use tonic::transport::Channel;
+use tonic::{Code, Request, Status};
+
+const TOKEN: &str = "e2e-token";
+const LONG: Duration = Duration::from_secs(400);
+
+/// Adds `authorization: Bearer <token>` to every call.
+#[derive(Clone)]
+struct Bearer(tonic::metadata::MetadataValue<tonic::metadata::Ascii>);
+
+impl tonic::service::Interceptor for Bearer {
+    fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
+        request
+            .metadata_mut()
+            .insert("authorization", self.0.clone());
+        Ok(request)
+    }
+}
+
+type Jobs = JobServiceClient<tonic::service::interceptor::InterceptedService<Channel, Bearer>>;
+
+fn client(channel: &Channel, token: &str) -> Jobs {
+    let value = format!("Bearer {token}").parse().unwrap();
+    JobServiceClient::with_interceptor(channel.clone(), Bearer(value))
+}
+
+fn train(task: &str, steps: i64) -> pb::SubmitJobRequest {
+    pb::SubmitJobRequest {
+        spec: Some(pb::JobSpec {
+            kind: Some(pb::job_spec::Kind::Train(pb::TrainJob {
+                agent: "dreamerv3".into(),
+                task: task.into(),
+                preset: "tiny".into(),
+                overrides: Vec::new(),
+                steps,
+                actors: 1,
+                seed: 3,
+            })),
+        }),
+    }
+}
+
+fn state(job: &pb::Job) -> pb::JobState {
+    pb::JobState::try_from(job.state).unwrap()
+}
+
+/// Whether a process with this pid exists (kill(pid, 0) succeeds).
+fn alive(pid: i64) -> bool {
+    // SAFETY: signal 0 only checks for existence; it has no memory-safety preconditions.
+    unsafe { libc::kill(pid as i32, 0) == 0 }
+}
+
+async fn get(jobs: &mut Jobs, id: &str) -> pb::Job {
+    jobs.get_job(pb::GetJobRequest { job_id: id.into() })
+        .await
+        .unwrap()
+        .into_inner()
+}
+
+/// Polls GetJob every 200 ms until `condition` holds (panics after `limit`).
+async fn until(
+    jobs: &mut Jobs,
+    id: &str,
+    what: &str,
+    mut condition: impl FnMut(&pb::Job) -> bool,
+) -> pb::Job {
+    let deadline = tokio::time::Instant::now() + LONG;
+    loop {
+        let job = get(jobs, id).await;
+        if condition(&job) {
+            return job;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "never happened within {LONG:?}: {what}; {job:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// One orchestrator, two Train jobs. Calls without the token and invalid requests are refused
+/// and change nothing. Job A (12 updates) is watched from submission: it goes RUNNING, its
+/// learner is killed with SIGKILL midway and restarted by the supervisor, and the job ends
+/// SUCCEEDED with one metric row per update. Job B is cancelled once its three processes run:
+/// CancelJob returns it CANCELLED and none of its pids is alive any more.
+#[test]
+fn train_job_succeeds_with_metrics_through_a_learner_kill_and_cancel_stops_every_process() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = write_config(
+        tmp.path(),
+        "orchestrator.toml",
+        &format!(
+            r#"listen = "127.0.0.1:0"
+data_dir = "{dir}/data"
+token = "{TOKEN}"
+
+[local]
+restart_limit = 2
+restart_backoff_secs = 0.5
+stop_timeout_secs = 60.0
+
+[run]
+batch_size = 4
+seq_len = 16
+chunk_steps = 16
+samples_per_insert = 4.0
+tolerance = 512.0
+min_size = 128
+publish_every = 5
+"#,
+            dir = tmp.path().display()
+        ),
+    );
+    let mut orchestrator = Proc::spawn("hrl-orchestrator", "orchestrator", &config, tmp.path());
+    let address = orchestrator.address("hrl-orchestrator");
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let channel = Channel::from_shared(format!("http://{address}"))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let mut jobs = client(&channel, TOKEN);
+        let list = |jobs: &mut Jobs| {
+            let mut jobs = jobs.clone();
+            async move {
+                jobs.list_jobs(pb::ListJobsRequest::default())
+                    .await
+                    .unwrap()
+                    .into_inner()
+                    .jobs
+            }
+        };
+
+        // Refused: no token, a wrong token; then invalid requests. Nothing is stored.
+        let mut anonymous = JobServiceClient::new(channel.clone());
+        let status = anonymous
+            .submit_job(train("walker_speed", 12))
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), Code::Unauthenticated, "{status:?}");
+        let status = anonymous
+            .list_jobs(pb::ListJobsRequest::default())
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), Code::Unauthenticated, "{status:?}");
+        let status = client(&channel, "not-the-token")
+            .submit_job(train("walker_speed", 12))
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), Code::Unauthenticated, "{status:?}");
+        for (request, field) in [
+            (train("walker_sped", 12), "train.task"),
+            (train("walker_speed", -4), "train.steps"),
+        ] {
+            let status = jobs.submit_job(request).await.unwrap_err();
+            assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+            assert!(status.message().starts_with(field), "{status:?}");
+        }
+        assert!(
+            list(&mut jobs).await.is_empty(),
+            "refused requests stored a job"
+        );
+        let mut health = pb::health_client::HealthClient::new(channel.clone());
+        let reply = health
+            .check(pb::HealthCheckRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(reply.component, "orchestrator");
+
+        // Job A: watched from submission to the end.
+        let a = jobs
+            .submit_job(train("walker_speed", 12))
+            .await
+            .unwrap()
+            .into_inner();
+        let mut watch_client = jobs.clone();
+        let a_id = a.id.clone();
+        let watch = tokio::spawn(async move {
+            let mut stream = watch_client
+                .watch_job(pb::WatchJobRequest { job_id: a_id })
+                .await
+                .unwrap()
+                .into_inner();
+            let mut updates = Vec::new();
+            while let Some(update) = stream.message().await.unwrap() {
+                updates.push(update.update.unwrap());
+            }
+            updates
+        });
+        let running = until(&mut jobs, &a.id, "job A runs its learner", |j| {
+            j.processes.iter().any(|p| p.name == "learner" && p.running)
+        })
+        .await;
+        assert_eq!(state(&running), pb::JobState::Running);
+
+        // Job B: cancelled once its replay, learner and actor run.
+        let b = jobs
+            .submit_job(train("walker_speed", 100_000))
+            .await
+            .unwrap()
+            .into_inner();
+        let b_running = until(&mut jobs, &b.id, "job B runs three processes", |j| {
+            j.processes
+                .iter()
+                .filter(|p| p.running && p.pid > 0)
+                .count()
+                == 3
+        })
+        .await;
+        let pids: Vec<i64> = b_running.processes.iter().map(|p| p.pid).collect();
+        assert!(pids.iter().all(|&pid| alive(pid)), "{b_running:?}");
+        let cancelled = jobs
+            .cancel_job(pb::CancelJobRequest {
+                job_id: b.id.clone(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(state(&cancelled), pb::JobState::Cancelled, "{cancelled:?}");
+        assert_eq!(cancelled.reason, "cancelled by request");
+        assert!(
+            cancelled.processes.iter().all(|p| !p.running && p.pid == 0),
+            "{cancelled:?}"
+        );
+        for pid in &pids {
+            assert!(
+                !alive(*pid),
+                "pid {pid} of the cancelled job is still alive"
+            );
+        }
+        let status = jobs
+            .cancel_job(pb::CancelJobRequest {
+                job_id: b.id.clone(),
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), Code::FailedPrecondition, "{status:?}");
+
+        // Kill job A's learner midway; the supervisor restarts it.
+        let midway = until(&mut jobs, &a.id, "job A's learner reaches update 3", |j| {
+            j.step >= 3
+        })
+        .await;
+        let learner = midway
+            .processes
+            .iter()
+            .find(|p| p.name == "learner")
+            .unwrap();
+        assert!(
+            midway.step < 12,
+            "the learner finished before it could be killed: {midway:?}"
+        );
+        // SAFETY: kill(2) with a pid the orchestrator reported; no memory-safety preconditions.
+        unsafe {
+            libc::kill(learner.pid as i32, libc::SIGKILL);
+        }
+        let done = until(&mut jobs, &a.id, "job A finishes", |j| {
+            [pb::JobState::Succeeded, pb::JobState::Failed].contains(&state(j))
+        })
+        .await;
+        assert_eq!(state(&done), pb::JobState::Succeeded, "{done:?}");
+        assert_eq!(done.step, 12);
+        let restarted = done.processes.iter().find(|p| p.name == "learner").unwrap();
+        assert_eq!(restarted.restarts, 1, "{done:?}");
+        assert!(done.processes.iter().all(|p| !p.running), "{done:?}");
+
+        // What WatchJob streamed: RUNNING before SUCCEEDED, the restart, one row per update.
+        let updates = watch.await.unwrap();
+        let states: Vec<pb::JobState> = updates
+            .iter()
+            .filter_map(|u| match u {
+                pb::job_update::Update::Job(job) => Some(state(job)),
+                _ => None,
+            })
+            .collect();
+        assert!(states.contains(&pb::JobState::Running), "{states:?}");
+        assert_eq!(states.last(), Some(&pb::JobState::Succeeded), "{states:?}");
+        let events: Vec<String> = updates
+            .iter()
+            .filter_map(|u| match u {
+                pb::job_update::Update::Event(e) => Some(e.message.clone()),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            events
+                .iter()
+                .any(|e| e.starts_with("learner: restart 1 of 2")),
+            "{events:?}"
+        );
+        let metrics: Vec<&pb::MetricRow> = updates
+            .iter()
+            .filter_map(|u| match u {
+                pb::job_update::Update::Metric(m) => Some(m),
+                _ => None,
+            })
+            .collect();
+        let steps: BTreeSet<i64> = metrics.iter().map(|m| m.step).collect();
+        assert_eq!(steps, (1..=12).collect::<BTreeSet<_>>(), "{events:?}");
+        let last = metrics.iter().filter(|m| m.step == 12).last().unwrap();
+        assert!(last.values["model_loss"].is_finite(), "{last:?}");
+        assert_eq!(done.metric_rows, 12);
+        let checkpoints = std::path::Path::new(&done.work_dir).join("learner/checkpoints");
+        let steps: Vec<u64> = std::fs::read_dir(&checkpoints)
+            .unwrap()
+            .filter_map(|e| {
+                let name = e.ok()?.file_name().into_string().ok()?;
+                name.strip_prefix("step-")?
+                    .strip_suffix(".ckpt")?
+                    .parse()
+                    .ok()
+            })
+            .collect();
+        assert!(steps.contains(&12), "{}: {steps:?}", checkpoints.display());
+
+        let listed = list(&mut jobs).await;
+        let listed: Vec<(String, pb::JobState)> =
+            listed.iter().map(|j| (j.id.clone(), state(j))).collect();
+        assert_eq!(
+            listed,
+            [
+                (a.id.clone(), pb::JobState::Succeeded),
+                (b.id.clone(), pb::JobState::Cancelled)
+            ]
+        );
+    });
+    assert!(
+        orchestrator.terminate(Duration::from_secs(120)).success(),
+        "{}",
+        orchestrator.log_text()
+    );
+}
