@@ -1,9 +1,12 @@
-//! Milliseconds per training update of the flat agent at batch 16 x 64, split into world
-//! model and actor-critic, with FLOPs per update counted from the layer shapes and the
-//! achieved rate as a fraction of an fp32 matmul peak measured in the same run.
+//! Milliseconds per training update at batch 16 x 64: the flat agent split into world model
+//! and actor-critic, with FLOPs per update counted from the layer shapes and the achieved
+//! rate as a fraction of an fp32 matmul peak measured in the same run; then Director split
+//! into world model, goal VAE, imagination (the hierarchy's rollout, shared by worker and
+//! manager), worker and manager updates.
 //!
-//! `cargo bench -p hrl-agent --bench train_step [-- PRESET... [--updates N] [--batch BxT]]`
-//! (presets default to `tiny small`; `HRL_BENCH_DEVICE=cuda:0` for a GPU).
+//! `cargo bench -p hrl-agent --bench train_step [-- PRESET... [--updates N] [--batch BxT]
+//! [--agent dreamerv3|director]]` (presets default to `tiny small`, both agents;
+//! `HRL_BENCH_DEVICE=cuda:0` for a GPU).
 //!
 //! FLOPs count matmuls and convolutions only (2 per multiply-add); norms, activations and
 //! losses are left out. A trained layer's backward pass is counted as twice its forward
@@ -151,6 +154,7 @@ fn varied_batch(b: usize, t: usize, action_size: usize) -> Batch {
 fn main() {
     let mut presets = Vec::new();
     let mut updates = 3usize;
+    let mut agents = vec!["dreamerv3".to_string(), "director".to_string()];
     let (mut b, mut t) = (16usize, 64usize);
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
@@ -167,6 +171,7 @@ fn main() {
                 let (x, y) = v.split_once('x').expect("--batch BxT");
                 (b, t) = (x.parse().expect("B"), y.parse().expect("T"));
             }
+            "--agent" => agents = vec![args.next().expect("--agent dreamerv3|director")],
             other => presets.push(other.to_string()),
         }
     }
@@ -184,11 +189,20 @@ fn main() {
     );
     let peak = matmul_peak(tch_device);
     println!("fp32 matmul peak (1024^3 loop): {peak:.1} GFLOP/s\n");
+    if agents.iter().any(|a| a == "dreamerv3") {
+        flat_table(&presets, &device, updates, b, t, peak);
+    }
+    if agents.iter().any(|a| a == "director") {
+        director_table(&presets, &device, updates, b, t);
+    }
+}
+
+fn flat_table(presets: &[String], device: &str, updates: usize, b: usize, t: usize, peak: f64) {
     println!(
         "| preset | world model ms | actor-critic ms | update ms | GFLOP/update (wm + ac) | GFLOP/s | of matmul peak |"
     );
     println!("|---|---|---|---|---|---|---|");
-    for preset in &presets {
+    for preset in presets {
         let config = AgentConfig::preset(
             preset,
             &["action_size=6".to_string(), format!("device={device}")],
@@ -218,5 +232,48 @@ fn main() {
             ac_flops / 1e9,
             100.0 * rate / peak
         );
+    }
+}
+
+/// Mean milliseconds of each phase over `updates` timed updates (after one warm-up).
+fn director_table(presets: &[String], device: &str, updates: usize, b: usize, t: usize) {
+    const PHASES: [&str; 5] = [
+        "time_world_model_ms",
+        "time_goal_vae_ms",
+        "time_imagination_ms",
+        "time_worker_ms",
+        "time_manager_ms",
+    ];
+    println!("\nDirector (goal horizon 8, imagination horizon 16):\n");
+    println!(
+        "| preset | world model ms | goal VAE ms | imagination ms | worker ms | manager ms | update ms |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for preset in presets {
+        let config = AgentConfig::preset(
+            preset,
+            &[
+                "agent=\"director\"".to_string(),
+                "action_size=6".to_string(),
+                format!("device={device}"),
+            ],
+        )
+        .unwrap();
+        let mut agent = build(config).unwrap();
+        let batch = varied_batch(b, t, 6);
+        agent.train(&batch).unwrap();
+        let mut sums = [0.0; PHASES.len()];
+        let mut total_ms = 0.0;
+        for _ in 0..updates {
+            let start = Instant::now();
+            let metrics = agent.train(&batch).unwrap();
+            total_ms += start.elapsed().as_secs_f64() * 1e3;
+            for (sum, phase) in sums.iter_mut().zip(PHASES) {
+                *sum += metrics[phase];
+            }
+        }
+        let k = updates as f64;
+        let cells: Vec<String> = sums.iter().map(|s| format!("{:.0}", s / k)).collect();
+        println!("| {preset} | {} | {:.0} |", cells.join(" | "), total_ms / k);
     }
 }

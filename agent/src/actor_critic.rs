@@ -244,12 +244,15 @@ impl ActorCritic {
         if let Some(opt) = optimizers.critic {
             let states = traj.feat.narrow(0, 0, h).detach();
             let logits = critic_logits.narrow(0, 0, h);
-            let slow_mean = tch::no_grad(|| self.slow_critic.value(&states));
-            let bins = &self.critic.bins;
-            let target = ret.detach();
-            let per_state = bins.loss(&logits, &target)
-                + bins.loss(&logits, &slow_mean) * self.critic_config.slow_regularizer;
-            let critic_loss = (per_state * weight.detach()).mean(Kind::Float);
+            let critic_loss = critic_loss(
+                &self.critic,
+                &self.slow_critic,
+                &logits,
+                &states,
+                &ret,
+                &weight,
+                self.critic_config.slow_regularizer,
+            );
             log.mean("critic_loss", &critic_loss);
             let step = opt.minimize(&critic_loss, false);
             grad_norms.push(("critic_grad_norm", step.grad_norm));
@@ -261,14 +264,42 @@ impl ActorCritic {
     /// The reference's `SlowUpdater`: a full copy on the first critic update, then
     /// `slow += fraction * (critic - slow)` every `slow_period` updates.
     fn update_slow_critic(&mut self) {
-        let c = &self.critic_config;
-        if self.critic_updates == 0 {
-            self.slow_critic.params.copy_from(&self.critic.params);
-        } else if self.critic_updates.is_multiple_of(c.slow_period) {
-            self.slow_critic
-                .params
-                .lerp_toward(&self.critic.params, c.slow_fraction);
-        }
+        follow_critic(
+            &self.slow_critic,
+            &self.critic,
+            self.critic_updates,
+            &self.critic_config,
+        );
         self.critic_updates += 1;
+    }
+}
+
+/// The critic's loss on states `[T, N, F]` (detached) with logits `logits` (`[T, N, bins]`):
+/// two-hot regression on `target` (`[T, N]`, detached here) plus the regulariser toward the
+/// slow critic's mean, weighted per state by `weight` (detached here) and averaged.
+pub fn critic_loss(
+    critic: &Critic,
+    slow_critic: &Critic,
+    logits: &Tensor,
+    states: &Tensor,
+    target: &Tensor,
+    weight: &Tensor,
+    slow_regularizer: f64,
+) -> Tensor {
+    let slow_mean = tch::no_grad(|| slow_critic.value(states));
+    let bins = &critic.bins;
+    let target = target.detach();
+    let per_state = bins.loss(logits, &target) + bins.loss(logits, &slow_mean) * slow_regularizer;
+    (per_state * weight.detach()).mean(Kind::Float)
+}
+
+/// Moves `slow` after the critic update number `updates` (0-based): a full copy on the
+/// first, then `slow += fraction * (critic - slow)` every `slow_period` updates.
+pub fn follow_critic(slow: &Critic, critic: &Critic, updates: u64, config: &CriticConfig) {
+    if updates == 0 {
+        slow.params.copy_from(&critic.params);
+    } else if updates.is_multiple_of(config.slow_period) {
+        slow.params
+            .lerp_toward(&critic.params, config.slow_fraction);
     }
 }

@@ -7,8 +7,9 @@ use tch::Tensor;
 
 use crate::batch::{Batch, Obs};
 use crate::config::{AgentConfig, AgentKind};
+use crate::director::Director;
 use crate::dreamer::DreamerV3;
-use crate::error::{AgentError, BatchError, ConfigError};
+use crate::error::{AgentError, BatchError};
 use crate::metrics::Metrics;
 
 /// How `Agent::policy` picks actions.
@@ -119,7 +120,7 @@ pub trait Agent: Send {
 pub fn build(config: AgentConfig) -> Result<Box<dyn Agent>, AgentError> {
     match config.agent {
         AgentKind::Dreamerv3 => Ok(Box::new(DreamerV3::new(config)?)),
-        AgentKind::Director => Err(ConfigError::AgentNotImplemented { agent: "director" }.into()),
+        AgentKind::Director => Ok(Box::new(Director::new(config)?)),
     }
 }
 

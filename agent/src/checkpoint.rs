@@ -13,6 +13,8 @@ use safetensors::tensor::{Dtype, SafeTensors, View};
 use tch::{Device, Kind, Tensor};
 
 use crate::error::CheckpointError;
+use crate::optim::Adam;
+use crate::params::ParamSet;
 
 /// Format tag of checkpoints (`Agent::save`).
 pub const CHECKPOINT_FORMAT: &str = "hrl-agent-checkpoint/1";
@@ -22,6 +24,25 @@ pub const PARAMS_FORMAT: &str = "hrl-agent-params/1";
 const KEY_FORMAT: &str = "format";
 const KEY_AGENT: &str = "agent";
 const KEY_CRC: &str = "crc32";
+
+/// The tensors of `set` named `prefix/name` (shallow clones: loading into them loads the set).
+pub fn prefixed(prefix: &str, set: &ParamSet) -> Vec<(String, Tensor)> {
+    set.named()
+        .iter()
+        .map(|(n, t)| (format!("{prefix}/{n}"), t.shallow_clone()))
+        .collect()
+}
+
+/// Adam's moments of `set`, named `opt/prefix/{m,v}/name`.
+pub fn optimizer_tensors(prefix: &str, set: &ParamSet, opt: &Adam) -> Vec<(String, Tensor)> {
+    let mut out = Vec::new();
+    for (moment, tensors) in [("m", &opt.m), ("v", &opt.v)] {
+        for ((name, _), t) in set.named().iter().zip(tensors) {
+            out.push((format!("opt/{prefix}/{moment}/{name}"), t.shallow_clone()));
+        }
+    }
+    out
+}
 
 /// A named tensor's bytes, ready for safetensors.
 struct Blob {

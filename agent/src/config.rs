@@ -76,6 +76,9 @@ pub struct AgentConfig {
     pub critic_opt: OptimizerConfig,
     pub imagination: ImaginationConfig,
     pub return_norm: ReturnNormConfig,
+    /// The hierarchy of the Director agent (unused by the flat agent).
+    #[serde(default)]
+    pub director: DirectorConfig,
 }
 
 /// CNN image encoder (4 stride-2 convs for 64x64) and MLP for symlog'd proprio.
@@ -217,6 +220,113 @@ pub struct ReturnNormConfig {
     pub min_range: f64,
 }
 
+/// A weight steered so that the mean of the term it weighs approaches `target`
+/// (the reference's `AutoAdapt`, `impl: mult`): each update multiplies the weight by
+/// `1 + rate` or divides it by `1 + rate` when the mean is outside
+/// `[target / (1 + tolerance), target * (1 + tolerance)]`, then clips it to `[min, max]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AutoAdaptConfig {
+    pub target: f64,
+    pub min: f64,
+    pub max: f64,
+    pub rate: f64,
+    pub tolerance: f64,
+}
+
+/// Director's hierarchy (reference `director/configs.yaml`). The worker uses the `actor`,
+/// `critic`, `actor_opt` and `critic_opt` sections; the manager's two critics (extrinsic and
+/// exploration reward) use `critic` and `critic_opt`; every critic has its own return
+/// normaliser (`return_norm`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DirectorConfig {
+    /// Steps between two manager decisions (K), in imagination and when acting.
+    pub goal_horizon: usize,
+    /// The skill code: `skill_latents` one-hot categoricals of `skill_classes` classes.
+    pub skill_latents: usize,
+    pub skill_classes: usize,
+    /// Imagined steps after each start state.
+    pub imag_horizon: usize,
+    /// Per-step discount of the worker and per-block discount of the manager.
+    pub discount: f64,
+    pub lambda: f64,
+    /// Goal autoencoder: deterministic state -> skill logits, and skill -> state.
+    pub goal_encoder: MlpConfig,
+    pub goal_decoder: MlpConfig,
+    /// KL (to the uniform prior, in nats) weight of the goal autoencoder.
+    pub vae_kl: AutoAdaptConfig,
+    pub vae_opt: OptimizerConfig,
+    /// The manager's skill policy on `[deter, stoch]`.
+    pub manager: MlpConfig,
+    /// Uniform mixing of the manager's categoricals.
+    pub manager_unimix: f64,
+    /// Weight of the manager's entropy bonus, steered toward a normalised entropy (0: the
+    /// policy is deterministic, 1: uniform) per skill latent.
+    pub manager_entropy: AutoAdaptConfig,
+    pub manager_opt: OptimizerConfig,
+    /// Weights of the manager's reward streams: task reward and exploration reward (the goal
+    /// autoencoder's reconstruction error of the state).
+    pub extrinsic_weight: f64,
+    pub exploration_weight: f64,
+}
+
+impl Default for DirectorConfig {
+    fn default() -> Self {
+        DirectorConfig {
+            goal_horizon: 8,
+            skill_latents: 8,
+            skill_classes: 8,
+            imag_horizon: 16,
+            discount: 0.99,
+            lambda: 0.95,
+            goal_encoder: MlpConfig {
+                layers: 2,
+                units: 512,
+            },
+            goal_decoder: MlpConfig {
+                layers: 2,
+                units: 512,
+            },
+            vae_kl: AutoAdaptConfig {
+                target: 10.0,
+                min: 1e-5,
+                max: 1.0,
+                rate: 0.1,
+                tolerance: 0.1,
+            },
+            vae_opt: OptimizerConfig {
+                lr: 1e-4,
+                eps: 1e-6,
+                clip: 100.0,
+                beta1: 0.9,
+                beta2: 0.999,
+            },
+            manager: MlpConfig {
+                layers: 2,
+                units: 512,
+            },
+            manager_unimix: 0.01,
+            manager_entropy: AutoAdaptConfig {
+                target: 0.5,
+                min: 1e-5,
+                max: 100.0,
+                rate: 0.1,
+                tolerance: 0.1,
+            },
+            manager_opt: OptimizerConfig {
+                lr: 1e-4,
+                eps: 1e-6,
+                clip: 100.0,
+                beta1: 0.9,
+                beta2: 0.999,
+            },
+            extrinsic_weight: 1.0,
+            exploration_weight: 0.1,
+        }
+    }
+}
+
 impl Default for AgentConfig {
     fn default() -> Self {
         AgentConfig {
@@ -311,6 +421,7 @@ impl Default for AgentConfig {
                 high_percentile: 95.0,
                 min_range: 1.0,
             },
+            director: DirectorConfig::default(),
         }
     }
 }
@@ -524,10 +635,83 @@ impl AgentConfig {
                 "lr and eps must be > 0",
             )?;
         }
+        self.validate_director(&check)?;
         crate::freeze::FreezeMask::new(self.agent, &self.freeze)?;
         Ok(())
     }
+
+    fn validate_director(&self, check: &Check) -> Result<(), ConfigError> {
+        let d = &self.director;
+        check(
+            d.goal_horizon >= 1,
+            "director.goal_horizon",
+            d.goal_horizon.to_string(),
+            "must be >= 1 (steps between manager decisions; 1 lets the manager pick a goal every step)",
+        )?;
+        for (field, v) in [
+            ("director.skill_latents", d.skill_latents),
+            ("director.imag_horizon", d.imag_horizon),
+            ("director.goal_encoder.units", d.goal_encoder.units),
+            ("director.goal_decoder.units", d.goal_decoder.units),
+            ("director.manager.units", d.manager.units),
+        ] {
+            check(v > 0, field, v.to_string(), "must be > 0")?;
+        }
+        check(
+            d.skill_classes >= 2,
+            "director.skill_classes",
+            d.skill_classes.to_string(),
+            "must be >= 2",
+        )?;
+        check(
+            d.discount > 0.0 && d.discount <= 1.0,
+            "director.discount",
+            d.discount.to_string(),
+            "must be in (0, 1]",
+        )?;
+        check(
+            (0.0..=1.0).contains(&d.lambda),
+            "director.lambda",
+            d.lambda.to_string(),
+            "must be in [0, 1]",
+        )?;
+        check(
+            (0.0..1.0).contains(&d.manager_unimix),
+            "director.manager_unimix",
+            d.manager_unimix.to_string(),
+            "must be in [0, 1)",
+        )?;
+        for (field, a) in [
+            ("director.vae_kl", &d.vae_kl),
+            ("director.manager_entropy", &d.manager_entropy),
+        ] {
+            check(
+                0.0 < a.min && a.min <= a.max && a.rate >= 0.0 && a.tolerance >= 0.0,
+                field,
+                format!(
+                    "min {} max {} rate {} tolerance {}",
+                    a.min, a.max, a.rate, a.tolerance
+                ),
+                "must satisfy 0 < min <= max, rate >= 0 and tolerance >= 0",
+            )?;
+        }
+        for (field, opt) in [
+            ("director.vae_opt.lr", &d.vae_opt),
+            ("director.manager_opt.lr", &d.manager_opt),
+        ] {
+            check(
+                opt.lr > 0.0 && opt.eps > 0.0,
+                field,
+                format!("{} (eps {})", opt.lr, opt.eps),
+                "lr and eps must be > 0",
+            )?;
+        }
+        Ok(())
+    }
 }
+
+/// `check(ok, field, value, reason)`: a `BadValue` error unless `ok`.
+type Check = dyn Fn(bool, &'static str, String, &str) -> Result<(), ConfigError>;
 
 fn parse_table(text: &str) -> Result<toml::Table, ConfigError> {
     text.parse::<toml::Table>().map_err(|e| ConfigError::Toml {
@@ -747,6 +931,42 @@ mod tests {
     fn config_round_trips_through_toml() {
         let c = AgentConfig::preset("tiny", &["action_size=3", "proprio_size=5"]).unwrap();
         assert_eq!(AgentConfig::from_toml_str(&c.to_toml_string()).unwrap(), c);
+    }
+
+    #[test]
+    fn director_defaults_follow_the_reference_and_tiny_sizes_are_small() {
+        let d = AgentConfig::default().director;
+        assert_eq!(
+            (
+                d.goal_horizon,
+                d.skill_latents,
+                d.skill_classes,
+                d.imag_horizon
+            ),
+            (8, 8, 8, 16)
+        );
+        assert_eq!((d.discount, d.lambda), (0.99, 0.95));
+        assert_eq!(
+            (d.vae_kl.target, d.vae_kl.min, d.vae_kl.max),
+            (10.0, 1e-5, 1.0)
+        );
+        assert_eq!(d.manager_entropy.target, 0.5);
+        assert_eq!((d.extrinsic_weight, d.exploration_weight), (1.0, 0.1));
+        let tiny = AgentConfig::preset::<&str>("tiny", &[]).unwrap().director;
+        assert_eq!(
+            (
+                tiny.goal_encoder.units,
+                tiny.goal_decoder.units,
+                tiny.manager.units
+            ),
+            (64, 64, 64)
+        );
+        // A config text without a [director] table (written before it existed) parses.
+        let mut table = to_table(&AgentConfig::default());
+        table.remove("director");
+        let text = toml::to_string(&table).unwrap();
+        let parsed: AgentConfig = toml::from_str(&text).unwrap();
+        assert_eq!(parsed.director, DirectorConfig::default());
     }
 
     #[test]

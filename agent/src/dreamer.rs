@@ -13,14 +13,15 @@ use tch::{Device, Kind, Tensor};
 use crate::actor_critic::{ActorCritic, ActorCriticOptimizers};
 use crate::agent::{Agent, PolicyMode, PolicyState};
 use crate::batch::{Batch, Obs, IMAGE_CHANNELS, IMAGE_SIZE};
-use crate::checkpoint::{self, Decoded, CHECKPOINT_FORMAT, PARAMS_FORMAT};
+use crate::checkpoint::{
+    self, optimizer_tensors, prefixed, Decoded, CHECKPOINT_FORMAT, PARAMS_FORMAT,
+};
 use crate::config::AgentConfig;
 use crate::error::AgentError;
 use crate::freeze::FreezeMask;
 use crate::metrics::{Metrics, ScalarLog};
 use crate::noise::Noise;
 use crate::optim::Adam;
-use crate::params::ParamSet;
 use crate::world_model::WorldModel;
 
 pub struct DreamerV3 {
@@ -34,24 +35,6 @@ pub struct DreamerV3 {
     critic_opt: Adam,
     step: u64,
     act_noise: Mutex<Noise>,
-}
-
-/// Prefixes `names` of `set` with `prefix/`.
-fn prefixed(prefix: &str, set: &ParamSet) -> Vec<(String, Tensor)> {
-    set.named()
-        .iter()
-        .map(|(n, t)| (format!("{prefix}/{n}"), t.shallow_clone()))
-        .collect()
-}
-
-fn optimizer_tensors(prefix: &str, set: &ParamSet, opt: &Adam) -> Vec<(String, Tensor)> {
-    let mut out = Vec::new();
-    for (moment, tensors) in [("m", &opt.m), ("v", &opt.v)] {
-        for ((name, _), t) in set.named().iter().zip(tensors) {
-            out.push((format!("opt/{prefix}/{moment}/{name}"), t.shallow_clone()));
-        }
-    }
-    out
 }
 
 impl DreamerV3 {

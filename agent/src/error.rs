@@ -31,8 +31,6 @@ pub enum ConfigError {
         agent: &'static str,
         allowed: Vec<&'static str>,
     },
-    #[error("agent '{agent}' is not implemented yet (it arrives with its own issue)")]
-    AgentNotImplemented { agent: &'static str },
 }
 
 /// A batch (or an observation for acting) whose contents do not fit its declared shape or

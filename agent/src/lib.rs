@@ -17,6 +17,7 @@ pub mod batch;
 pub mod categorical;
 pub mod checkpoint;
 pub mod config;
+pub mod director;
 pub mod dreamer;
 pub mod error;
 pub mod freeze;
@@ -32,7 +33,8 @@ pub mod world_model;
 
 pub use agent::{build, read_checkpoint_config, Agent, PolicyMode, PolicyState};
 pub use batch::{Batch, BatchTensors, Obs, IMAGE_CHANNELS, IMAGE_SIZE};
-pub use config::{AgentConfig, AgentKind, TaskConditioning};
+pub use config::{AgentConfig, AgentKind, DirectorConfig, TaskConditioning};
+pub use director::Director;
 pub use dreamer::DreamerV3;
 pub use error::{AgentError, BatchError, CheckpointError, ConfigError};
 pub use freeze::FreezeMask;

@@ -1,12 +1,12 @@
 //! The `Agent` API of the flat agent with the tiny preset: freeze masks, checkpoint resume,
 //! parameter blobs, acting, and bad input that must leave the agent unchanged.
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+mod common;
 
+use common::api::{assert_unchanged, batch, changed, obs, snapshot, TempDir};
 use hrl_agent::{
     build, read_checkpoint_config, Agent, AgentConfig, AgentError, Batch, BatchError,
-    CheckpointError, Obs, PolicyMode,
+    CheckpointError, PolicyMode,
 };
 
 fn config(extra: &[&str]) -> AgentConfig {
@@ -17,81 +17,6 @@ fn config(extra: &[&str]) -> AgentConfig {
 
 fn agent(extra: &[&str]) -> Box<dyn Agent> {
     build(config(extra)).unwrap()
-}
-
-/// A batch with varied content: moving blobs in the images, rewards, an episode boundary.
-fn batch(b: usize, t: usize, salt: u32) -> Batch {
-    let mut batch = Batch::zeros(b, t, 3, 2);
-    for (i, px) in batch.image.iter_mut().enumerate() {
-        *px = ((i as u32).wrapping_mul(2654435761).wrapping_add(salt) >> 24) as u8;
-    }
-    for (i, v) in batch.proprio.iter_mut().enumerate() {
-        *v = ((i as f32) * 0.1 + salt as f32).sin();
-    }
-    for (i, v) in batch.action.iter_mut().enumerate() {
-        *v = ((i as f32) * 0.7 + salt as f32).cos();
-    }
-    for (i, v) in batch.reward.iter_mut().enumerate() {
-        *v = ((i % 5) as f32) * 0.5;
-    }
-    batch.is_first[t / 2] = 1;
-    batch.is_terminal[t / 2 - 1] = 1;
-    batch.is_last[t / 2 - 1] = 1;
-    for row in 0..b {
-        for step in 0..t {
-            if batch.is_first[row * t + step] == 1 {
-                batch.action[(row * t + step) * 2] = 0.0;
-                batch.action[(row * t + step) * 2 + 1] = 0.0;
-            }
-        }
-    }
-    batch
-}
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let dir = std::env::temp_dir().join(format!("hrl-agent-{name}-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-    fn path(&self, file: &str) -> PathBuf {
-        self.0.join(file)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// Every tensor of a checkpoint, by name, as raw bytes.
-fn tensors_of(path: &Path) -> BTreeMap<String, Vec<u8>> {
-    let bytes = std::fs::read(path).unwrap();
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    st.tensors()
-        .into_iter()
-        .map(|(name, view)| (name, view.data().to_vec()))
-        .collect()
-}
-
-fn snapshot(agent: &dyn Agent, dir: &TempDir, name: &str) -> BTreeMap<String, Vec<u8>> {
-    let path = dir.path(name);
-    agent.save(&path).unwrap();
-    tensors_of(&path)
-}
-
-/// Names with `prefix` whose bytes differ between two snapshots, and how many have it.
-fn changed(
-    before: &BTreeMap<String, Vec<u8>>,
-    after: &BTreeMap<String, Vec<u8>>,
-    prefix: &str,
-) -> (usize, usize) {
-    let names: Vec<_> = before.keys().filter(|n| n.starts_with(prefix)).collect();
-    let changed = names.iter().filter(|n| before[**n] != after[**n]).count();
-    (changed, names.len())
 }
 
 #[test]
@@ -200,16 +125,6 @@ fn resume_from_checkpoint_gives_the_same_next_losses_as_the_uninterrupted_run() 
         assert_eq!(after[key], after2[key], "{key} two updates after resume");
     }
     assert_eq!(read_checkpoint_config(&path).unwrap(), *run.config());
-}
-
-fn assert_unchanged(
-    agent: &dyn Agent,
-    dir: &TempDir,
-    before: &BTreeMap<String, Vec<u8>>,
-    step: u64,
-) {
-    assert_eq!(&snapshot(agent, dir, "check.ckpt"), before, "agent changed");
-    assert_eq!(agent.step(), step);
 }
 
 #[test]
@@ -361,18 +276,6 @@ fn truncated_or_corrupted_checkpoint_is_an_error_and_changes_nothing() {
     assert_eq!(target.step(), 1);
 }
 
-fn obs(n: usize, salt: u8, first: u8) -> Obs {
-    Obs {
-        n,
-        image: (0..n * 64 * 64 * 3)
-            .map(|i| (i as u8).wrapping_mul(31).wrapping_add(salt))
-            .collect(),
-        proprio: (0..n * 3).map(|i| i as f32 * 0.1).collect(),
-        reward: vec![0.5; n],
-        is_first: vec![first; n],
-    }
-}
-
 #[test]
 fn policy_returns_bounded_actions_and_is_first_resets_the_state() {
     let agent = agent(&[]);
@@ -467,17 +370,6 @@ fn params_blob_carries_the_acting_weights_to_another_agent() {
         "{err}"
     );
     assert!(actor.load_params(&blob[..blob.len() / 2]).is_err());
-}
-
-#[test]
-fn director_is_not_built_yet_and_says_so() {
-    let err = build(AgentConfig::preset("tiny", &["agent=\"director\"", "action_size=2"]).unwrap())
-        .err()
-        .unwrap();
-    assert_eq!(
-        err.to_string(),
-        "agent 'director' is not implemented yet (it arrives with its own issue)"
-    );
 }
 
 #[test]

@@ -1,13 +1,5 @@
-//! Learning test: the flat agent (tiny preset) learns a 2-D point-reach task from pixels.
-//!
-//! The task: a red square (the agent) and a green square (the target) on a 64x64 frame.
-//! The 2-D action in [-1, 1] moves the agent by `SPEED * action`; the reward on arriving at
-//! a step is `-distance(agent, target)`; episodes last `EPISODE` steps from random start and
-//! target positions, so the policy has to read both positions from the pixels.
-//!
-//! The test fills an in-memory buffer of whole episodes itself (replay comes with the data
-//! plane): `ENVS` envs step once per update, each update trains on a `BATCH` of sequences,
-//! and every `EVAL_EVERY` updates the greedy policy is evaluated on `EVAL_EPISODES` episodes.
+//! Learning test: the flat agent (tiny preset) learns the 2-D point-reach task from pixels
+//! (the task and the training loop: `common/point_reach.rs`).
 //!
 //! Stated result: the greedy return reaches at least halfway from the random policy's
 //! (-8.81) to the oracle's (-0.51, straight at the target at full speed), i.e. -4.66,
@@ -15,216 +7,13 @@
 //! 1050 (-4.40) in 242 s; the curve (update -> greedy return): 50 -13.1, 200 -10.4,
 //! 400 -8.1, 600 -8.5, 800 -6.3, 900 -5.1, 1000 -4.8, 1050 -4.4.
 
-use hrl_agent::{build, Agent, AgentConfig, Batch, Obs, PolicyMode};
+mod common;
 
-const SIZE: usize = 64;
-const SQUARE: usize = 16;
-const SPEED: f32 = 0.2;
-const EPISODE: usize = 16;
-const ENVS: usize = 4;
-const BATCH: (usize, usize) = (16, 16);
+use common::point_reach::train_until_solved;
+use hrl_agent::{build, AgentConfig};
+
 const MAX_UPDATES: usize = 1400;
 const EVAL_EVERY: usize = 50;
-const EVAL_EPISODES: usize = 32;
-
-/// Tiny deterministic generator for the task (independent of the agent's).
-struct Lcg(u64);
-
-impl Lcg {
-    fn next(&mut self) -> f32 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 40) as f32) / (1u64 << 24) as f32
-    }
-}
-
-struct PointReach {
-    rng: Lcg,
-    agent: [f32; 2],
-    target: [f32; 2],
-    t: usize,
-}
-
-impl PointReach {
-    fn new(seed: u64) -> PointReach {
-        PointReach {
-            rng: Lcg(seed.wrapping_mul(0x9E3779B97F4A7C15) | 1),
-            agent: [0.5; 2],
-            target: [0.5; 2],
-            t: 0,
-        }
-    }
-
-    fn distance(&self) -> f32 {
-        ((self.agent[0] - self.target[0]).powi(2) + (self.agent[1] - self.target[1]).powi(2)).sqrt()
-    }
-
-    fn reset(&mut self) {
-        self.agent = [self.rng.next(), self.rng.next()];
-        self.target = [self.rng.next(), self.rng.next()];
-        self.t = 0;
-    }
-
-    /// Moves, returns `(reward, done)`.
-    fn step(&mut self, action: &[f32]) -> (f32, bool) {
-        for (p, a) in self.agent.iter_mut().zip(action) {
-            *p = (*p + SPEED * a.clamp(-1.0, 1.0)).clamp(0.0, 1.0);
-        }
-        self.t += 1;
-        (-self.distance(), self.t >= EPISODE)
-    }
-
-    fn render(&self, frame: &mut [u8]) {
-        for px in frame.chunks_exact_mut(3) {
-            px.copy_from_slice(&[24, 24, 24]);
-        }
-        let mut draw = |pos: [f32; 2], colour: [u8; 3]| {
-            let x0 = (pos[0] * (SIZE - SQUARE) as f32).round() as usize;
-            let y0 = (pos[1] * (SIZE - SQUARE) as f32).round() as usize;
-            for y in y0..y0 + SQUARE {
-                for x in x0..x0 + SQUARE {
-                    let i = (y * SIZE + x) * 3;
-                    frame[i..i + 3].copy_from_slice(&colour);
-                }
-            }
-        };
-        draw(self.target, [40, 220, 40]);
-        draw(self.agent, [230, 40, 40]);
-    }
-
-    /// The return of moving straight at the target at full speed (an upper reference).
-    fn oracle_action(&self) -> [f32; 2] {
-        let d = [
-            self.target[0] - self.agent[0],
-            self.target[1] - self.agent[1],
-        ];
-        let scale = |v: f32| (v / SPEED).clamp(-1.0, 1.0);
-        [scale(d[0]), scale(d[1])]
-    }
-}
-
-/// One stored episode: `EPISODE + 1` steps (the reset step first).
-#[derive(Default)]
-struct Episode {
-    image: Vec<u8>,
-    action: Vec<f32>,
-    reward: Vec<f32>,
-}
-
-impl Episode {
-    fn push(&mut self, env: &PointReach, action_that_led_here: [f32; 2], reward: f32) {
-        let start = self.image.len();
-        self.image.resize(start + SIZE * SIZE * 3, 0);
-        env.render(&mut self.image[start..]);
-        self.action.extend(action_that_led_here);
-        self.reward.push(reward);
-    }
-
-    fn len(&self) -> usize {
-        self.reward.len()
-    }
-}
-
-fn sample_batch(episodes: &[Episode], rng: &mut Lcg) -> Batch {
-    let (b, t) = BATCH;
-    let mut batch = Batch::zeros(b, t, 0, 2);
-    let frame = SIZE * SIZE * 3;
-    for row in 0..b {
-        let ep = &episodes[((rng.next() * episodes.len() as f32) as usize).min(episodes.len() - 1)];
-        let start = ((rng.next() * (ep.len() - t + 1) as f32) as usize).min(ep.len() - t);
-        let base = row * t;
-        batch.image[base * frame..(base + t) * frame]
-            .copy_from_slice(&ep.image[start * frame..(start + t) * frame]);
-        batch.action[base * 2..(base + t) * 2]
-            .copy_from_slice(&ep.action[start * 2..(start + t) * 2]);
-        batch.reward[base..base + t].copy_from_slice(&ep.reward[start..start + t]);
-        for step in 0..t {
-            batch.is_first[base + step] = (start + step == 0) as u8;
-            batch.is_last[base + step] = (start + step == EPISODE) as u8;
-        }
-    }
-    batch
-}
-
-/// A vector of envs driven by a policy, collecting finished episodes.
-struct Collector {
-    envs: Vec<PointReach>,
-    current: Vec<Episode>,
-    obs: Obs,
-}
-
-impl Collector {
-    fn new(n: usize, seed: u64) -> Collector {
-        let mut envs: Vec<PointReach> = (0..n)
-            .map(|i| PointReach::new(seed * 1000 + i as u64))
-            .collect();
-        let mut current: Vec<Episode> = (0..n).map(|_| Episode::default()).collect();
-        let mut obs = Obs {
-            n,
-            image: vec![0; n * SIZE * SIZE * 3],
-            proprio: Vec::new(),
-            reward: vec![0.0; n],
-            is_first: vec![1; n],
-        };
-        for (i, env) in envs.iter_mut().enumerate() {
-            env.reset();
-            current[i].push(env, [0.0; 2], 0.0);
-            env.render(&mut obs.image[i * SIZE * SIZE * 3..(i + 1) * SIZE * SIZE * 3]);
-        }
-        Collector { envs, current, obs }
-    }
-
-    /// Steps every env with its action; returns finished episodes and their returns.
-    fn step(&mut self, actions: &[[f32; 2]]) -> Vec<(Episode, f32)> {
-        let mut done_episodes = Vec::new();
-        let frame = SIZE * SIZE * 3;
-        for (i, env) in self.envs.iter_mut().enumerate() {
-            let (reward, done) = env.step(&actions[i]);
-            self.current[i].push(env, actions[i], reward);
-            self.obs.reward[i] = reward;
-            self.obs.is_first[i] = 0;
-            if done {
-                let episode = std::mem::take(&mut self.current[i]);
-                let ret = episode.reward.iter().sum();
-                done_episodes.push((episode, ret));
-                env.reset();
-                self.current[i].push(env, [0.0; 2], 0.0);
-                self.obs.reward[i] = 0.0;
-                self.obs.is_first[i] = 1;
-            }
-            env.render(&mut self.obs.image[i * frame..(i + 1) * frame]);
-        }
-        done_episodes
-    }
-}
-
-fn pairs(flat: &[f32]) -> Vec<[f32; 2]> {
-    flat.chunks_exact(2).map(|c| [c[0], c[1]]).collect()
-}
-
-/// Mean return of `EVAL_EPISODES` episodes under `act` (given the collector's envs).
-fn evaluate(seed: u64, mut act: impl FnMut(&Collector) -> Vec<[f32; 2]>) -> f32 {
-    let mut collector = Collector::new(EVAL_EPISODES, seed);
-    let mut returns = Vec::new();
-    while returns.len() < EVAL_EPISODES {
-        let actions = act(&collector);
-        returns.extend(collector.step(&actions).into_iter().map(|(_, r)| r));
-    }
-    returns.iter().take(EVAL_EPISODES).sum::<f32>() / EVAL_EPISODES as f32
-}
-
-fn agent_return(agent: &dyn Agent, seed: u64) -> f32 {
-    let mut state = agent.initial_state(EVAL_EPISODES);
-    evaluate(seed, |c| {
-        pairs(
-            &agent
-                .policy(&c.obs, &mut state, PolicyMode::Greedy)
-                .unwrap(),
-        )
-    })
-}
 
 #[test]
 #[ignore = "4 min idle, 12 min loaded on 2 cores: outside `make test` until the tiny update is faster; run with `cargo nextest run -p hrl-agent --run-ignored all --test point_reach`"]
@@ -242,58 +31,18 @@ fn flat_agent_learns_point_reach_from_pixels() {
     )
     .unwrap();
     let mut agent = build(config).unwrap();
-    let mut rng = Lcg(7);
-
-    let random_return = evaluate(99, |c| {
-        (0..c.envs.len())
-            .map(|_| [rng.next() * 2.0 - 1.0, rng.next() * 2.0 - 1.0])
-            .collect()
-    });
-    let oracle_return = evaluate(99, |c| {
-        c.envs.iter().map(PointReach::oracle_action).collect()
-    });
-    // Solved: at least halfway from the random policy's return to the oracle's.
-    let threshold = random_return + 0.5 * (oracle_return - random_return);
-    println!(
-        "random return {random_return:.2}, oracle {oracle_return:.2}, threshold {threshold:.2}"
+    let outcome = train_until_solved(
+        agent.as_mut(),
+        MAX_UPDATES,
+        EVAL_EVERY,
+        &["image_loss", "reward_loss", "actor_loss"],
     );
-
-    let mut episodes = Vec::new();
-    let mut collector = Collector::new(ENVS, 1);
-    while episodes.len() < 8 {
-        let actions: Vec<[f32; 2]> = (0..ENVS)
-            .map(|_| [rng.next() * 2.0 - 1.0, rng.next() * 2.0 - 1.0])
-            .collect();
-        episodes.extend(collector.step(&actions).into_iter().map(|(e, _)| e));
-    }
-    let mut state = agent.initial_state(ENVS);
-    let mut curve = Vec::new();
-    let started = std::time::Instant::now();
-    for update in 1..=MAX_UPDATES {
-        let actions = agent
-            .policy(&collector.obs, &mut state, PolicyMode::Sample)
-            .unwrap();
-        episodes.extend(collector.step(&pairs(&actions)).into_iter().map(|(e, _)| e));
-        let metrics = agent.train(&sample_batch(&episodes, &mut rng)).unwrap();
-        if update % EVAL_EVERY == 0 {
-            let ret = agent_return(agent.as_ref(), 99);
-            println!(
-                "update {update:4} ({:5.1}s): greedy return {ret:7.2}, image_loss {:.1}, reward_loss {:.3}, actor_loss {:.3}",
-                started.elapsed().as_secs_f64(),
-                metrics["image_loss"],
-                metrics["reward_loss"],
-                metrics["actor_loss"]
-            );
-            curve.push((update, ret));
-            if ret >= threshold {
-                break;
-            }
-        }
-    }
-    println!("curve (update, greedy return): {curve:?}");
-    let best = curve.iter().map(|(_, r)| *r).fold(f32::MIN, f32::max);
+    let best = outcome.best();
     assert!(
-        best >= threshold,
-        "not solved in {MAX_UPDATES} updates: best greedy return {best:.2} < {threshold:.2} (random {random_return:.2}, oracle {oracle_return:.2})"
+        best >= outcome.threshold,
+        "not solved in {MAX_UPDATES} updates: best greedy return {best:.2} < {:.2} (random {:.2}, oracle {:.2})",
+        outcome.threshold,
+        outcome.random_return,
+        outcome.oracle_return
     );
 }

@@ -1,0 +1,523 @@
+//! Director: the hierarchical agent on the shared world model (reference
+//! `danijar/director`, `hierarchy.py`, `jointly: new`), behind the same `Agent` trait as the
+//! flat agent.
+//!
+//! One update: a world-model step on the batch (`wm`); a goal-autoencoder step on the
+//! batch's detached posterior deterministic states (`vae`); then one imagined rollout of
+//! `imag_horizon` steps from every posterior state under the hierarchy (`imagination.rs`),
+//! on which the worker (`worker`) and the manager (`manager`) each take a step. A frozen
+//! component computes no gradient and takes no step; its weights, optimizer state and
+//! statistics (return normalisers, adaptive weights) stay bit-identical.
+//!
+//! Acting: the policy state carries, besides `deter`, `stoch` and `action`, the current
+//! `goal` and `goal_step` (steps since the episode started, reset by `is_first`); the manager
+//! picks a new skill when `goal_step % goal_horizon == 0`, exactly as in imagination.
+
+pub mod auto_adapt;
+pub mod cosine;
+pub mod goal_vae;
+pub mod imagination;
+pub mod manager;
+pub mod value;
+pub mod worker;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Mutex;
+
+use tch::{Device, Kind, Tensor};
+
+use crate::agent::{Agent, PolicyMode, PolicyState};
+use crate::batch::{Batch, Obs, IMAGE_CHANNELS, IMAGE_SIZE};
+use crate::checkpoint::{
+    self, optimizer_tensors, prefixed, Decoded, CHECKPOINT_FORMAT, PARAMS_FORMAT,
+};
+use crate::config::AgentConfig;
+use crate::error::{AgentError, BatchError};
+use crate::freeze::FreezeMask;
+use crate::metrics::{Metrics, ScalarLog};
+use crate::noise::Noise;
+use crate::optim::Adam;
+use crate::rssm::Latent;
+use crate::world_model::WorldModel;
+
+use goal_vae::GoalVae;
+use imagination::{HierarchyRollout, Imagine};
+use manager::{Manager, ManagerRewards};
+use value::ValueStream;
+use worker::Worker;
+
+pub struct Director {
+    config: AgentConfig,
+    device: Device,
+    freeze: FreezeMask,
+    wm: WorldModel,
+    wm_opt: Adam,
+    vae: GoalVae,
+    vae_opt: Adam,
+    manager: Manager,
+    worker: Worker,
+    step: u64,
+    act_noise: Mutex<Noise>,
+}
+
+fn value_tensors(prefix: &str, stream: &ValueStream) -> Vec<(String, Tensor)> {
+    let mut all = prefixed(&format!("{prefix}/critic"), &stream.critic.params);
+    all.extend(prefixed(
+        &format!("{prefix}/slow_critic"),
+        &stream.slow_critic.params,
+    ));
+    all.push((
+        format!("{prefix}/return_norm/low"),
+        stream.return_norm.low.shallow_clone(),
+    ));
+    all.push((
+        format!("{prefix}/return_norm/high"),
+        stream.return_norm.high.shallow_clone(),
+    ));
+    all.extend(optimizer_tensors(
+        &format!("{prefix}/critic"),
+        &stream.critic.params,
+        &stream.opt,
+    ));
+    all
+}
+
+impl Director {
+    pub fn new(config: AgentConfig) -> Result<Director, AgentError> {
+        config.validate()?;
+        let device = config.tch_device()?;
+        let freeze = FreezeMask::new(config.agent, &config.freeze)?;
+        let mut init = Noise::for_init(config.seed);
+        let wm = WorldModel::new(&config, &mut init);
+        let feat = wm.rssm.feat_size();
+        let deter = wm.rssm.deter_size();
+        let vae = GoalVae::new(&config, deter, &mut init, device);
+        let manager = Manager::new(&config, feat, &mut init, device);
+        let worker = Worker::new(&config, feat, deter, &mut init, device);
+        Ok(Director {
+            wm_opt: Adam::new(&config.model_opt, &wm.params),
+            vae_opt: Adam::new(&config.director.vae_opt, &vae.params),
+            act_noise: Mutex::new(Noise::for_acting(config.seed, 0)),
+            config,
+            device,
+            freeze,
+            wm,
+            vae,
+            manager,
+            worker,
+            step: 0,
+        })
+    }
+
+    /// Every tensor a checkpoint holds, in a fixed order. Names start with the component
+    /// (`wm/`, `vae/`, `manager/`, `worker/`), optimizer moments with `opt/<component>/`.
+    fn checkpoint_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut all = prefixed("wm", &self.wm.params);
+        all.extend(optimizer_tensors("wm", &self.wm.params, &self.wm_opt));
+        all.extend(prefixed("vae", &self.vae.params));
+        all.push((
+            "vae/kl_weight".into(),
+            self.vae.kl_weight.weight.shallow_clone(),
+        ));
+        all.extend(optimizer_tensors("vae", &self.vae.params, &self.vae_opt));
+        let m = &self.manager;
+        all.extend(prefixed("manager/policy", &m.policy.params));
+        all.push((
+            "manager/entropy_weight".into(),
+            m.entropy_weight.weight.shallow_clone(),
+        ));
+        all.extend(optimizer_tensors(
+            "manager/policy",
+            &m.policy.params,
+            &m.policy_opt,
+        ));
+        all.extend(value_tensors("manager/extrinsic", &m.extrinsic));
+        all.extend(value_tensors("manager/exploration", &m.exploration));
+        let w = &self.worker;
+        all.extend(prefixed("worker/actor", &w.actor.params));
+        all.extend(optimizer_tensors(
+            "worker/actor",
+            &w.actor.params,
+            &w.actor_opt,
+        ));
+        all.extend(value_tensors("worker/goal", &w.value));
+        all
+    }
+
+    /// The tensors acting needs: encoder, RSSM, goal decoder, skill policy and worker actor.
+    fn acting_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut all: Vec<_> = prefixed("wm", &self.wm.params)
+            .into_iter()
+            .filter(|(n, _)| n.starts_with("wm/enc") || n.starts_with("wm/rssm/"))
+            .collect();
+        all.extend(
+            prefixed("vae", &self.vae.params)
+                .into_iter()
+                .filter(|(n, _)| n.starts_with("vae/dec/")),
+        );
+        all.extend(prefixed("manager/policy", &self.manager.policy.params));
+        all.extend(prefixed("worker/actor", &self.worker.actor.params));
+        all
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        let (m, w) = (&self.manager, &self.worker);
+        vec![
+            ("step", self.step),
+            ("opt/wm/step", self.wm_opt.step),
+            ("opt/vae/step", self.vae_opt.step),
+            ("opt/manager/policy/step", m.policy_opt.step),
+            ("opt/manager/extrinsic/step", m.extrinsic.opt.step),
+            ("opt/manager/exploration/step", m.exploration.opt.step),
+            ("opt/worker/actor/step", w.actor_opt.step),
+            ("opt/worker/goal/step", w.value.opt.step),
+            ("manager/extrinsic/critic_updates", m.extrinsic.updates),
+            ("manager/exploration/critic_updates", m.exploration.updates),
+            ("worker/goal/critic_updates", w.value.updates),
+        ]
+    }
+
+    fn metadata(&self) -> BTreeMap<String, String> {
+        let position = self.act_noise.lock().expect("acting noise lock").position();
+        let mut meta: BTreeMap<String, String> = self
+            .counters()
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        meta.insert("seed".into(), self.config.seed.to_string());
+        meta.insert("act_noise_position".into(), position.to_string());
+        meta.insert("config".into(), self.config.to_toml_string());
+        meta
+    }
+
+    fn restore(&mut self, decoded: &Decoded) -> Result<(), AgentError> {
+        let tensors = self.checkpoint_tensors();
+        decoded.check(&tensors)?;
+        let keys: Vec<&'static str> = self.counters().into_iter().map(|(k, _)| k).collect();
+        let values = keys
+            .iter()
+            .map(|k| decoded.number::<u64>(k))
+            .collect::<Result<Vec<u64>, _>>()?;
+        let seed: u64 = decoded.number("seed")?;
+        let position: u128 = decoded.number("act_noise_position")?;
+        // Everything checked: from here on nothing fails.
+        decoded.copy_into(&tensors);
+        let (m, w) = (&mut self.manager, &mut self.worker);
+        let slots: [&mut u64; 11] = [
+            &mut self.step,
+            &mut self.wm_opt.step,
+            &mut self.vae_opt.step,
+            &mut m.policy_opt.step,
+            &mut m.extrinsic.opt.step,
+            &mut m.exploration.opt.step,
+            &mut w.actor_opt.step,
+            &mut w.value.opt.step,
+            &mut m.extrinsic.updates,
+            &mut m.exploration.updates,
+            &mut w.value.updates,
+        ];
+        for (slot, value) in slots.into_iter().zip(values) {
+            *slot = value;
+        }
+        self.config.seed = seed;
+        *self.act_noise.lock().expect("acting noise lock") = Noise::for_acting(seed, position);
+        Ok(())
+    }
+
+    /// An imagined rollout under the hierarchy from `start` (see `imagination.rs`).
+    fn imagine(&self, start: &Latent, start_cont: &Tensor, noise: &mut Noise) -> HierarchyRollout {
+        let d = &self.config.director;
+        Imagine {
+            wm: &self.wm,
+            vae: &self.vae,
+            manager: &self.manager.policy,
+            worker: &self.worker,
+            goal_horizon: d.goal_horizon as i64,
+            horizon: d.imag_horizon as i64,
+            discount: d.discount,
+        }
+        .rollout(start, start_cont, noise)
+    }
+}
+
+impl Agent for Director {
+    fn train(&mut self, batch: &Batch) -> Result<Metrics, AgentError> {
+        batch.validate_for(&self.config)?;
+        let data = batch.to_tensors(self.device);
+        let mut noise = Noise::for_update(self.config.seed, self.step);
+        let mut log = ScalarLog::default();
+        let mut grad_norms = Vec::new();
+        let mut timings = Vec::new();
+
+        let started = std::time::Instant::now();
+        let post = if self.freeze.is_frozen("wm") {
+            let out = tch::no_grad(|| self.wm.loss(&data, &mut noise));
+            log.append(out.metrics);
+            out.post
+        } else {
+            let out = self.wm.loss(&data, &mut noise);
+            let step = self.wm_opt.minimize(&out.loss, false);
+            grad_norms.push(("model_grad_norm", step.grad_norm));
+            log.append(out.metrics);
+            out.post.detach()
+        };
+        timings.push(("time_world_model_ms", started.elapsed()));
+
+        let start = post.flatten_batch();
+        let n = start.deter.size()[0];
+        let vae_uniform = noise.uniform(&self.vae.noise_shape(n), self.device);
+        if !self.freeze.is_frozen("vae") {
+            let started = std::time::Instant::now();
+            let loss = self.vae.loss(&start.deter, &vae_uniform, &mut log);
+            let step = self.vae_opt.minimize(&loss, false);
+            grad_norms.push(("vae_grad_norm", step.grad_norm));
+            timings.push(("time_goal_vae_ms", started.elapsed()));
+        }
+
+        let train_manager = !self.freeze.is_frozen("manager");
+        let train_worker = !self.freeze.is_frozen("worker");
+        if train_manager || train_worker {
+            let d = self.config.director.clone();
+            let started = std::time::Instant::now();
+            let start_cont = 1.0 - data.is_terminal.flatten(0, 1);
+            // Without a worker update nothing needs the graph through the rollout.
+            let grad_guard = (!train_worker).then(tch::no_grad_guard);
+            let rollout = self.imagine(&start, &start_cont, &mut noise);
+            drop(grad_guard);
+            let h = d.imag_horizon as i64;
+            let later = rollout.traj.feat.narrow(0, 1, h).detach();
+            let expl_uniform = noise.uniform(&[h, n, self.vae.noise_shape(n)[1]], self.device);
+            let rewards = tch::no_grad(|| ManagerRewards {
+                extrinsic: self.wm.reward(&later),
+                exploration: self
+                    .vae
+                    .exploration_reward(&rollout.traj.deter().narrow(0, 1, h), &expl_uniform),
+            });
+            log.mean("imag_extrinsic_reward", &rewards.extrinsic);
+            log.mean("imag_exploration_reward", &rewards.exploration);
+            timings.push(("time_imagination_ms", started.elapsed()));
+            if train_worker {
+                let started = std::time::Instant::now();
+                grad_norms.extend(self.worker.train(&rollout, d.discount, d.lambda, &mut log));
+                timings.push(("time_worker_ms", started.elapsed()));
+            }
+            if train_manager {
+                let started = std::time::Instant::now();
+                grad_norms.extend(
+                    self.manager
+                        .train(&rollout, &rewards, d.discount, d.lambda, &mut log),
+                );
+                timings.push(("time_manager_ms", started.elapsed()));
+            }
+        }
+        self.step += 1;
+        let mut metrics = Metrics::new();
+        log.write_into(&mut metrics);
+        for (name, norm) in grad_norms {
+            metrics.insert(name.to_string(), norm);
+        }
+        // Each phase ends by reading its gradient norm, so these are device times too.
+        for (name, elapsed) in timings {
+            metrics.insert(name.to_string(), elapsed.as_secs_f64() * 1e3);
+        }
+        Ok(metrics)
+    }
+
+    fn initial_state(&self, n: usize) -> PolicyState {
+        let zeros = |size: i64| Tensor::zeros([n as i64, size], (Kind::Float, self.device));
+        let mut state = PolicyState::new(n);
+        state.set("deter", zeros(self.wm.rssm.deter_size()));
+        state.set("stoch", zeros(self.wm.rssm.stoch_size()));
+        state.set("action", zeros(self.config.action_size as i64));
+        state.set("goal", zeros(self.wm.rssm.deter_size()));
+        state.set(
+            "goal_step",
+            Tensor::zeros([n as i64], (Kind::Float, self.device)),
+        );
+        state
+    }
+
+    fn policy(
+        &self,
+        obs: &Obs,
+        state: &mut PolicyState,
+        mode: PolicyMode,
+    ) -> Result<Vec<f32>, AgentError> {
+        obs.validate_for(&self.config)?;
+        let n = obs.n as i64;
+        let a = self.config.action_size as i64;
+        if state.n() != obs.n {
+            return Err(BatchError::Size {
+                field: "policy state n",
+                expected: obs.n,
+                actual: state.n(),
+            }
+            .into());
+        }
+        let d = self.wm.rssm.deter_size();
+        let deter = state.expect("deter", &[d])?;
+        let stoch = state.expect("stoch", &[self.wm.rssm.stoch_size()])?;
+        let prev_action = state.expect("action", &[a])?;
+        let prev_goal = state.expect("goal", &[d])?;
+        let goal_step = state.expect("goal_step", &[])?;
+        let _guard = tch::no_grad_guard();
+        let dev = self.device;
+        let s = IMAGE_SIZE as i64;
+        let image = Tensor::from_slice(&obs.image)
+            .view([n, s, s, IMAGE_CHANNELS as i64])
+            .to_device(dev);
+        let proprio = Tensor::from_slice(&obs.proprio)
+            .view([n, self.config.proprio_size as i64])
+            .to_device(dev);
+        let reward = Tensor::from_slice(&obs.reward).to_device(dev);
+        let is_first = Tensor::from_slice(&obs.is_first)
+            .to_device(dev)
+            .to_kind(Kind::Float);
+        let (uniform, skill_uniform, normal) = {
+            let mut noise = self.act_noise.lock().expect("acting noise lock");
+            (
+                noise.uniform(&self.wm.rssm.noise_shape(n), dev),
+                noise.uniform(&self.manager.policy.noise_shape(n), dev),
+                noise.normal(&[n, a], dev),
+            )
+        };
+        let embed = self.wm.embed(&image, &proprio, &reward);
+        let latent = self
+            .wm
+            .rssm
+            .obs_step(deter, stoch, prev_action, &embed, &is_first, &uniform);
+        let feat = latent.feat();
+        let greedy = mode == PolicyMode::Greedy;
+        // The step within the episode restarts at is_first; the manager decides at
+        // multiples of the goal horizon (the rule of `imagination::manager_decides`).
+        let step: Tensor = goal_step * (1.0 - &is_first);
+        let decides = step
+            .fmod(self.config.director.goal_horizon as i64)
+            .eq(0.0)
+            .to_kind(Kind::Float)
+            .unsqueeze(-1);
+        let skill = self.manager.policy.act(&feat, &skill_uniform, greedy);
+        let new_goal = self.vae.decode(&skill);
+        let goal = &new_goal * &decides + prev_goal * (1.0 - &decides);
+        let (mean, std) = self.worker.dist(&feat, &goal);
+        let action = if greedy { mean } else { mean + std * normal };
+        let action = action.clamp(-1.0, 1.0);
+        let out = Vec::<f32>::try_from(action.to_device(Device::Cpu).flatten(0, -1))?;
+        state.set("deter", latent.deter);
+        state.set("stoch", latent.stoch);
+        state.set("action", action);
+        state.set("goal", goal);
+        state.set("goal_step", step + 1.0);
+        Ok(out)
+    }
+
+    fn save(&self, path: &Path) -> Result<(), AgentError> {
+        let bytes = checkpoint::encode(
+            CHECKPOINT_FORMAT,
+            self.config.agent.name(),
+            &self.checkpoint_tensors(),
+            self.metadata(),
+        );
+        Ok(checkpoint::write_file(path, &bytes)?)
+    }
+
+    fn load(&mut self, path: &Path) -> Result<(), AgentError> {
+        let bytes = checkpoint::read_file(path)?;
+        let decoded = checkpoint::decode(
+            &path.display().to_string(),
+            &bytes,
+            CHECKPOINT_FORMAT,
+            self.config.agent.name(),
+        )?;
+        self.restore(&decoded)
+    }
+
+    fn params(&self) -> Result<Vec<u8>, AgentError> {
+        let meta = BTreeMap::from([("step".to_string(), self.step.to_string())]);
+        Ok(checkpoint::encode(
+            PARAMS_FORMAT,
+            self.config.agent.name(),
+            &self.acting_tensors(),
+            meta,
+        ))
+    }
+
+    fn load_params(&mut self, blob: &[u8]) -> Result<(), AgentError> {
+        let decoded = checkpoint::decode(
+            "parameter blob",
+            blob,
+            PARAMS_FORMAT,
+            self.config.agent.name(),
+        )?;
+        let tensors = self.acting_tensors();
+        decoded.check(&tensors)?;
+        decoded.copy_into(&tensors);
+        Ok(())
+    }
+
+    fn config(&self) -> &AgentConfig {
+        &self.config
+    }
+
+    fn step(&self) -> u64 {
+        self.step
+    }
+
+    fn set_freeze_mask(&mut self, components: &[&str]) -> Result<(), AgentError> {
+        let mask = FreezeMask::new(self.config.agent, components)?;
+        self.config.freeze = mask.names();
+        self.freeze = mask;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::batch::Batch;
+
+    /// Steps of an imagined rollout at which the goal differs from the previous step's.
+    fn imagined_goal_changes(goal_horizon: usize) -> (Vec<i64>, Vec<i64>) {
+        let config = AgentConfig::preset(
+            "tiny",
+            &[
+                "agent=\"director\"",
+                "action_size=2",
+                &format!("director.goal_horizon={goal_horizon}"),
+            ],
+        )
+        .unwrap();
+        let agent = Director::new(config).unwrap();
+        let batch = Batch::zeros(2, 3, 0, 2).to_tensors(Device::Cpu);
+        let mut noise = Noise::for_update(0, 0);
+        let start = agent
+            .wm
+            .loss(&batch, &mut noise)
+            .post
+            .flatten_batch()
+            .detach();
+        let start_cont = Tensor::ones([6], (Kind::Float, Device::Cpu));
+        let rollout = tch::no_grad(|| agent.imagine(&start, &start_cont, &mut noise));
+        let h = agent.config.director.imag_horizon as i64;
+        assert_eq!(rollout.goals.size(), [h + 1, 6, 64]);
+        assert_eq!(rollout.skills.size()[0], rollout.decisions.len() as i64);
+        let changes = (0..=h)
+            .filter(|&t| t == 0 || !rollout.goals.get(t).equal(&rollout.goals.get(t - 1)))
+            .collect();
+        (rollout.decisions, changes)
+    }
+
+    #[test]
+    fn manager_picks_a_goal_only_at_multiples_of_the_goal_horizon_in_imagination() {
+        let every: Vec<i64> = (0..=16).collect();
+        assert_eq!(imagined_goal_changes(1), (every.clone(), every));
+        assert_eq!(imagined_goal_changes(8), (vec![0, 8, 16], vec![0, 8, 16]));
+        assert_eq!(
+            imagined_goal_changes(5),
+            (vec![0, 5, 10, 15], vec![0, 5, 10, 15])
+        );
+        // Longer than the rollout: one decision, at the start.
+        assert_eq!(imagined_goal_changes(40), (vec![0], vec![0]));
+    }
+}

@@ -1,0 +1,126 @@
+//! The worker (reference `hierarchy.py: worker`, `worker_inputs: [deter, stoch, goal]`,
+//! `worker_rews: {goal: 1}`): the flat agent's bounded Gaussian actor on `[deter, stoch,
+//! goal]`, rewarded by `cosine_max(goal, deter)` and trained like the flat actor, by
+//! backpropagating normalised lambda-returns through the dynamics, with its own critic.
+//!
+//! Each goal block of the rollout is its own sub-trajectory: the returns of block j are
+//! computed against goal j only, and bootstrap from the value of the block's last state under
+//! goal j (the reference's "bootstrap sub trajectory against current not next goal").
+
+use tch::{Kind, Tensor};
+
+use crate::actor_critic::Actor;
+use crate::config::AgentConfig;
+use crate::director::cosine::cosine_max;
+use crate::director::imagination::HierarchyRollout;
+use crate::director::value::ValueStream;
+use crate::metrics::ScalarLog;
+use crate::noise::Noise;
+use crate::optim::Adam;
+use crate::returns::lambda_returns;
+
+pub struct Worker {
+    entropy_scale: f64,
+    action_size: i64,
+    pub actor: Actor,
+    pub actor_opt: Adam,
+    /// The goal-reward critic on `[deter, stoch, goal]`.
+    pub value: ValueStream,
+}
+
+impl Worker {
+    pub fn new(
+        config: &AgentConfig,
+        feat_size: i64,
+        goal_size: i64,
+        noise: &mut Noise,
+        device: tch::Device,
+    ) -> Worker {
+        let inputs = feat_size + goal_size;
+        let actor = Actor::new(
+            &config.actor,
+            inputs,
+            config.action_size as i64,
+            noise,
+            device,
+        );
+        Worker {
+            entropy_scale: config.actor.entropy,
+            action_size: config.action_size as i64,
+            actor_opt: Adam::new(&config.actor_opt, &actor.params),
+            value: ValueStream::new(config, inputs, noise, device),
+            actor,
+        }
+    }
+
+    pub fn actor_action_size(&self) -> i64 {
+        self.action_size
+    }
+
+    /// `(mean, std)` of the action for features `[.., F]` and goals `[.., D]` (both taken as
+    /// inputs only: no gradient flows into them).
+    pub fn dist(&self, feat: &Tensor, goal: &Tensor) -> (Tensor, Tensor) {
+        self.actor
+            .dist(&Tensor::cat(&[feat.detach(), goal.detach()], -1))
+    }
+
+    /// One actor and one critic update on a rollout whose graph reaches the worker's
+    /// actions (the rollout ran with gradients). Returns the gradient norms.
+    pub fn train(
+        &mut self,
+        rollout: &HierarchyRollout,
+        discount: f64,
+        lambda: f64,
+        log: &mut ScalarLog,
+    ) -> Vec<(&'static str, f64)> {
+        let traj = &rollout.traj;
+        let deter = traj.deter();
+        let (mut rets, mut values, mut logits, mut inputs, mut rewards) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for &(start, len) in &rollout.blocks {
+            let goal = rollout.goals.get(start);
+            let feat = traj.feat.narrow(0, start, len + 1);
+            let goal_tiled = goal.unsqueeze(0).expand([len + 1, -1, -1], false);
+            let block_inputs = Tensor::cat(&[&feat, &goal_tiled], -1);
+            let block_logits = self.value.critic.logits(&block_inputs);
+            let value = self.value.critic.bins.decode(&block_logits);
+            let reward = cosine_max(
+                &goal_tiled.narrow(0, 1, len),
+                &deter.narrow(0, start + 1, len),
+            );
+            let disc = traj.cont.narrow(0, start + 1, len) * discount;
+            rets.push(lambda_returns(&reward, &value, &disc, lambda));
+            values.push(value.narrow(0, 0, len));
+            logits.push(block_logits.narrow(0, 0, len));
+            inputs.push(block_inputs.narrow(0, 0, len).detach());
+            rewards.push(reward);
+        }
+        let horizon = traj.feat.size()[0] - 1;
+        let ret = Tensor::cat(&rets, 0);
+        let value = Tensor::cat(&values, 0);
+        let (_, scale) = self.value.return_norm.update(&ret);
+        let weight = traj.weight.narrow(0, 0, horizon);
+        let entropy = Actor::entropy(&rollout.worker_std.narrow(0, 0, horizon));
+        let advantage = (&ret - &value) / &scale;
+        let actor_loss =
+            ((-&advantage - &entropy * self.entropy_scale) * &weight).mean(Kind::Float);
+        log.mean("worker_reward", &Tensor::cat(&rewards, 0));
+        log.mean("worker_return", &ret);
+        log.mean("worker_value", &value);
+        log.mean("worker_return_scale", &scale);
+        log.mean("worker_entropy", &entropy);
+        log.mean("worker_actor_loss", &actor_loss);
+        let actor_step = self.actor_opt.minimize(&actor_loss, true);
+        let (critic_loss, critic_norm) = self.value.train(
+            &Tensor::cat(&logits, 0),
+            &Tensor::cat(&inputs, 0),
+            &ret,
+            &weight,
+        );
+        log.mean("worker_critic_loss", &critic_loss);
+        vec![
+            ("worker_actor_grad_norm", actor_step.grad_norm),
+            ("worker_critic_grad_norm", critic_norm),
+        ]
+    }
+}
