@@ -26,7 +26,7 @@ use hrl_learner::{
 use hrl_replay::chunk::Task;
 use hrl_replay::{ChunkSink, GrpcChunkSink, ShmChunkSink, Shutdown, SinkError, SinkOptions, SinkStats};
 use thiserror::Error;
-use tracing::{info, warn};
+use tracing::{info, info_span, warn};
 
 use crate::chunker::{ChunkWriter, StepRecord};
 use crate::config::ActorConfig;
@@ -85,6 +85,7 @@ struct Episode {
 
 /// Runs the actor until `shutdown` or `max_env_steps`.
 pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, ActorError> {
+    let _span = info_span!("actor", actor_id = config.actor_id, task = %config.envs.task).entered();
     let io = |what, path: &std::path::Path| {
         let path = path.to_path_buf();
         move |source| ActorError::Io { what, path, source }

@@ -179,4 +179,17 @@ mod tests {
         let e = ActorConfig::from_toml_str("[envs]\ntaks = \"x\"").unwrap_err();
         assert!(e.to_string().contains("taks"), "{e}");
     }
+
+    #[test]
+    fn the_example_configs_in_configs_parse() {
+        for (text, transport) in [
+            (include_str!("../../configs/local-walker/actor-1.toml"), Transport::Shm),
+            (include_str!("../../configs/local-walker/actor-2.toml"), Transport::Grpc),
+        ] {
+            let config = ActorConfig::from_toml_str(text).unwrap();
+            assert_eq!(config.replay.transport, transport);
+            assert_eq!(config.params.transport, transport);
+            assert_eq!(config.envs.count, 2);
+        }
+    }
 }

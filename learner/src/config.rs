@@ -262,4 +262,12 @@ mod tests {
         let e = LearnerConfig::from_toml_str("[agent]\npreset = \"huge\"").unwrap_err();
         assert!(e.to_string().contains("huge"), "{e}");
     }
+
+    #[test]
+    fn the_example_config_in_configs_parses() {
+        let text = include_str!("../../configs/local-walker/learner.toml");
+        let config = LearnerConfig::from_toml_str(text).unwrap();
+        assert_eq!(config.agent.agent_config().unwrap().action_size, 6);
+        assert_eq!(config.replay.transport, Transport::Shm);
+    }
 }

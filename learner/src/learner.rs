@@ -128,7 +128,7 @@ impl Learner {
             address: listen.clone(),
             detail: e.to_string(),
         })?;
-        let params_service = pb::params_server::ParamsServer::new(publisher.grpc_service())
+        let params_service = pb::params_server::ParamsServer::new(publisher.grpc_service(shutdown.clone()))
             .max_encoding_message_size(MAX_PARAMS_BYTES);
         let health_service =
             pb::health_server::HealthServer::new(HealthGrpc::for_component("learner", shutdown.clone()));
@@ -195,6 +195,7 @@ impl Learner {
     /// Trains until `max_updates` or shutdown, then writes a final checkpoint and stops the
     /// gRPC server.
     pub fn run(mut self) -> Result<LearnerSummary, LearnerError> {
+        let _span = info_span!("learner", run_dir = %self.config.run_dir.display()).entered();
         let replay = &self.config.replay;
         let options = SourceOptions::new(replay.table.clone()).shape(replay.batch_size, replay.seq_len);
         let mut source: Box<dyn BatchSource> = match replay.transport {
@@ -272,7 +273,13 @@ impl Learner {
         self.publish()?;
         self.shutdown.trigger();
         if let Some(server) = self.server.take() {
-            let _ = self.runtime.block_on(server);
+            // Streams end on shutdown; the bound is for a client that never reads.
+            let drained = self
+                .runtime
+                .block_on(async { tokio::time::timeout(Duration::from_secs(10), server).await });
+            if drained.is_err() {
+                warn!("gRPC server did not drain within 10 s; exiting anyway");
+            }
         }
         Ok(LearnerSummary {
             step: self.agent.step(),

@@ -18,6 +18,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use hrl_proto::v1 as pb;
+use hrl_replay::Shutdown;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use thiserror::Error;
@@ -173,10 +174,12 @@ impl ParamsPublisher {
         }
     }
 
-    /// The `hrl.v1.Params` gRPC service over the same versions.
-    pub fn grpc_service(&self) -> ParamsGrpc {
+    /// The `hrl.v1.Params` gRPC service over the same versions; its streams end when
+    /// `shutdown` triggers (so that the server's graceful shutdown does not wait forever).
+    pub fn grpc_service(&self, shutdown: Shutdown) -> ParamsGrpc {
         ParamsGrpc {
             latest: self.latest.clone(),
+            shutdown,
         }
     }
 }
@@ -185,6 +188,7 @@ impl ParamsPublisher {
 #[derive(Clone)]
 pub struct ParamsGrpc {
     latest: Arc<watch::Sender<Option<ParamsUpdate>>>,
+    shutdown: Shutdown,
 }
 
 #[tonic::async_trait]
@@ -199,6 +203,7 @@ impl pb::params_server::Params for ParamsGrpc {
         let mut after = request.into_inner().after_version;
         let mut receiver = self.latest.subscribe();
         let (sender, stream) = mpsc::channel(1);
+        let shutdown = self.shutdown.clone();
         tokio::spawn(async move {
             loop {
                 let current = receiver.borrow_and_update().clone();
@@ -216,6 +221,7 @@ impl pb::params_server::Params for ParamsGrpc {
                 tokio::select! {
                     changed = receiver.changed() => if changed.is_err() { return },
                     _ = sender.closed() => return,
+                    _ = shutdown.wait() => return,
                 }
             }
         });

@@ -268,6 +268,8 @@ pub struct Run {
     pub dir: PathBuf,
     pub prefix: String,
     pub replay_port: u16,
+    /// The learner's gRPC port (Params, Health), fixed so that a restarted learner keeps it.
+    pub learner_port: u16,
     pub table: TableSpec,
 }
 
@@ -305,6 +307,7 @@ impl Run {
             dir: dir.to_path_buf(),
             prefix: unique(test),
             replay_port: free_port(),
+            learner_port: free_port(),
             table: TableSpec::default(),
         }
     }
@@ -367,9 +370,10 @@ seq_len = {t_len}
 
 [params]
 publish_every = 5
-grpc_listen = "127.0.0.1:0"
+grpc_listen = "127.0.0.1:{learner_port}"
 shm_service = "{prefix}/params"
 "#,
+            learner_port = self.learner_port,
             dir = self.dir.display(),
             agent = WALKER_AGENT,
             replay = self.replay_address(),

@@ -47,11 +47,12 @@ fn two_actors_feed_one_learner_over_shm_and_grpc_and_survive_an_actor_kill() {
         last_sequence(&replay_address, "train", 2).is_some()
     });
     remote.kill9();
-    let killed_at = last_sequence(&replay_address, "train", 2).unwrap();
     let step_at_kill = run.learner_step();
     eventually("the learner keeps training without the killed actor", LONG, || {
         run.learner_step() >= step_at_kill + 5
     });
+    // Read after the wait: a chunk in flight at the kill may land a moment after it.
+    let killed_at = last_sequence(&replay_address, "train", 2).unwrap();
     let mut remote = Proc::spawn("hrl-actor", "actor-2-restarted", &remote_config, tmp.path());
     remote.address("hrl-actor");
 
@@ -187,9 +188,14 @@ fn replay_and_learner_recover_from_kill_9() {
     });
     learner.kill9();
     let saved = *run.checkpoint_steps().last().unwrap();
+    let version_at_kill: u64 = std::fs::read_to_string(tmp.path().join("learner/params.version"))
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
     assert!(saved < max_updates);
     let mut learner = Proc::spawn("hrl-learner", "learner-restarted", &learner_config, tmp.path());
-    learner.address("hrl-learner");
+    assert_eq!(learner.address("hrl-learner"), learner_address);
     let done = numbers(&format!(
         "step {}",
         learner.wait_line("hrl-learner done at step", LONG)
@@ -206,6 +212,10 @@ fn replay_and_learner_recover_from_kill_9() {
     for (id, summary) in [(1, &summaries[0]), (2, &summaries[1])] {
         assert_eq!(summary["first_sequence"], 0);
         assert_acknowledged_are_stored(&replay_address, id, summary);
+        assert!(
+            summary["params_version"] > version_at_kill,
+            "actor {id} took params from the restarted learner: {summary:?}"
+        );
         acknowledged += summary["acknowledged"];
         buffered += summary["next_sequence"];
     }
