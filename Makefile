@@ -16,6 +16,8 @@ setup:
 	@bash scripts/setup.sh
 
 test: setup
+	# The e2e tests start the binaries; cargo test builds only those of crates with tests/.
+	cargo build --workspace --bins
 	cargo nextest run --workspace --no-fail-fast
 	MUJOCO_GL=egl $(PY) -m pytest -q envs/
 
