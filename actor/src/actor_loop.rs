@@ -24,7 +24,9 @@ use hrl_learner::{
     Transport,
 };
 use hrl_replay::chunk::Task;
-use hrl_replay::{ChunkSink, GrpcChunkSink, ShmChunkSink, Shutdown, SinkError, SinkOptions, SinkStats};
+use hrl_replay::{
+    ChunkSink, GrpcChunkSink, ShmChunkSink, Shutdown, SinkError, SinkOptions, SinkStats,
+};
 use thiserror::Error;
 use tracing::{info, info_span, warn};
 
@@ -54,6 +56,8 @@ pub enum ActorError {
         actual: usize,
         task: String,
     },
+    #[error("interrupted by a shutdown signal before the evaluation finished (nothing written)")]
+    Interrupted,
     #[error("{what} {path}: {source}")]
     Io {
         what: &'static str,
@@ -92,7 +96,8 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
     };
     std::fs::create_dir_all(&config.run_dir).map_err(io("creating", &config.run_dir))?;
     let episodes_path = config.run_dir.join("episodes.jsonl");
-    let mut episodes_log = MetricsLog::open(&episodes_path).map_err(io("opening", &episodes_path))?;
+    let mut episodes_log =
+        MetricsLog::open(&episodes_path).map_err(io("opening", &episodes_path))?;
 
     let spec = EnvSpec {
         name: config.envs.task.clone(),
@@ -109,7 +114,11 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
     let agent_config = agent_section.agent_config()?;
     for (field, configured, actual) in [
         ("action_size", agent_config.action_size, envs.action_size()),
-        ("proprio_size", agent_config.proprio_size, envs.proprio_size()),
+        (
+            "proprio_size",
+            agent_config.proprio_size,
+            envs.proprio_size(),
+        ),
     ] {
         if configured != actual {
             return Err(ActorError::Shape {
@@ -170,7 +179,11 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
         }
         if let Some(update) = params.poll()? {
             agent.load_params(&update.blob)?;
-            info!(version = update.version, learner_step = update.learner_step, "params swapped in");
+            info!(
+                version = update.version,
+                learner_step = update.learner_step,
+                "params swapped in"
+            );
             version = update.version;
         }
         let obs = Obs {
@@ -217,7 +230,15 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
             }
             if is_last {
                 finished += 1;
-                report_episode(&mut episodes_log, env_steps, i, total, version, &task, &buffers.metrics[i]);
+                report_episode(
+                    &mut episodes_log,
+                    env_steps,
+                    i,
+                    total,
+                    version,
+                    &task,
+                    &buffers.metrics[i],
+                );
             }
         }
         for rejection in sink.take_rejections() {
@@ -228,7 +249,14 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
         env_steps += n as u64;
         if env_steps % (100 * n as u64) == 0 {
             let rate = env_steps as f64 / started.elapsed().as_secs_f64().max(1e-9);
-            info!(env_steps, chunks, episodes = finished, steps_per_second = rate, params_version = version, "progress");
+            info!(
+                env_steps,
+                chunks,
+                episodes = finished,
+                steps_per_second = rate,
+                params_version = version,
+                "progress"
+            );
         }
     }
     let timeout = Duration::from_secs_f64(config.flush_timeout_secs);
@@ -260,7 +288,11 @@ fn send(
         match sink.send(table, chunk.clone()) {
             Ok(()) => return Ok(true),
             Err(SinkError::Backlog { .. }) if shutdown.is_triggered() => return Ok(false),
-            Err(SinkError::Backlog { unacked, last_error, .. }) => {
+            Err(SinkError::Backlog {
+                unacked,
+                last_error,
+                ..
+            }) => {
                 if !warned {
                     info!(unacked, %last_error, "waiting for replay to take chunks (train ratio)");
                     warned = true;
@@ -303,7 +335,13 @@ fn report_episode(
     task: &Task,
     metrics: &BTreeMap<String, f64>,
 ) {
-    info!(env, score = total.score, length = total.length, version, "episode");
+    info!(
+        env,
+        score = total.score,
+        length = total.length,
+        version,
+        "episode"
+    );
     let mut values: Vec<(String, f64)> = vec![
         ("env".into(), env as f64),
         ("score".into(), total.score),
@@ -312,7 +350,11 @@ fn report_episode(
     ];
     values.extend(task.params.iter().map(|(k, v)| (format!("task/{k}"), *v)));
     values.extend(metrics.iter().map(|(k, v)| (format!("metric/{k}"), *v)));
-    if let Err(e) = log.write("episode", env_steps, values.iter().map(|(k, v)| (k.as_str(), *v))) {
+    if let Err(e) = log.write(
+        "episode",
+        env_steps,
+        values.iter().map(|(k, v)| (k.as_str(), *v)),
+    ) {
         warn!(error = %e, "cannot write episodes.jsonl");
     }
 }

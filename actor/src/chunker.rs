@@ -53,7 +53,9 @@ impl ChunkWriter {
         action_size: usize,
         first_sequence: u64,
     ) -> ChunkWriter {
-        let base = first_sequence.saturating_add(1).saturating_mul(steps as u64);
+        let base = first_sequence
+            .saturating_add(1)
+            .saturating_mul(steps as u64);
         let streams = (0..num_envs)
             .map(|env| Stream {
                 chunk: empty_chunk(actor_id, env as u32, proprio_size, action_size, steps),
@@ -93,7 +95,9 @@ impl ChunkWriter {
         chunk.image.extend_from_slice(step.image);
         chunk.proprio.extend_from_slice(step.proprio);
         if step.is_first {
-            chunk.action.extend(std::iter::repeat_n(0.0, chunk.action_size));
+            chunk
+                .action
+                .extend(std::iter::repeat_n(0.0, chunk.action_size));
         } else {
             chunk.action.extend_from_slice(step.action);
         }
@@ -151,7 +155,13 @@ fn empty_chunk(
 mod tests {
     use super::*;
 
-    fn feed(writer: &mut ChunkWriter, env: usize, t: u64, first: bool, last: bool) -> Option<Chunk> {
+    fn feed(
+        writer: &mut ChunkWriter,
+        env: usize,
+        t: u64,
+        first: bool,
+        last: bool,
+    ) -> Option<Chunk> {
         let image = vec![t as u8; hrl_replay::chunk::IMAGE_BYTES];
         let task = Task {
             name: "walker_speed".into(),
@@ -189,7 +199,10 @@ mod tests {
             .iter()
             .map(|c| (c.env_index, c.sequence, c.first_env_step))
             .collect();
-        assert_eq!(ids, vec![(0, 10, 44), (1, 11, 44), (0, 12, 48), (1, 13, 48)]);
+        assert_eq!(
+            ids,
+            vec![(0, 10, 44), (1, 11, 44), (0, 12, 48), (1, 13, 48)]
+        );
         let c = &done[2];
         c.validate().unwrap();
         assert_eq!(c.reward, vec![4.0, 5.0, 6.0, 7.0]);

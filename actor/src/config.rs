@@ -183,8 +183,14 @@ mod tests {
     #[test]
     fn the_example_configs_in_configs_parse() {
         for (text, transport) in [
-            (include_str!("../../configs/local-walker/actor-1.toml"), Transport::Shm),
-            (include_str!("../../configs/local-walker/actor-2.toml"), Transport::Grpc),
+            (
+                include_str!("../../configs/local-walker/actor-1.toml"),
+                Transport::Shm,
+            ),
+            (
+                include_str!("../../configs/local-walker/actor-2.toml"),
+                Transport::Grpc,
+            ),
         ] {
             let config = ActorConfig::from_toml_str(text).unwrap();
             assert_eq!(config.replay.transport, transport);

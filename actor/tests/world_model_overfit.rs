@@ -26,13 +26,15 @@ fn walker_batch(b: usize, t: usize) -> Batch {
         };
         for row in 0..b {
             let at = row * t + step;
-            batch.image[at * IMAGE_BYTES..(at + 1) * IMAGE_BYTES].copy_from_slice(out.image_of(row));
+            batch.image[at * IMAGE_BYTES..(at + 1) * IMAGE_BYTES]
+                .copy_from_slice(out.image_of(row));
             batch.reward[at] = out.reward[row];
             batch.is_first[at] = out.is_first[row];
             batch.is_last[at] = out.is_last[row];
             batch.is_terminal[at] = out.is_terminal[row];
             if step > 0 {
-                batch.action[at * a..(at + 1) * a].copy_from_slice(&actions[row * a..(row + 1) * a]);
+                batch.action[at * a..(at + 1) * a]
+                    .copy_from_slice(&actions[row * a..(row + 1) * a]);
             }
         }
     }
@@ -46,7 +48,11 @@ fn world_model_image_loss_on_fixed_walker_frames_falls_by_80_percent() {
     // A larger model learning rate than DreamerV3's 1e-4: this test overfits one batch.
     let config = AgentConfig::preset(
         "tiny",
-        &["action_size=6", "model_opt.lr=1e-3", "freeze=[\"actor\", \"critic\"]"],
+        &[
+            "action_size=6",
+            "model_opt.lr=1e-3",
+            "freeze=[\"actor\", \"critic\"]",
+        ],
     )
     .unwrap();
     let mut agent = build(config).unwrap();
@@ -57,8 +63,18 @@ fn world_model_image_loss_on_fixed_walker_frames_falls_by_80_percent() {
     }
     let first = curve[0];
     let last = curve[curve.len() - 10..].iter().sum::<f64>() / 10.0;
-    let every_25: Vec<String> = curve.iter().step_by(10).map(|l| format!("{l:.1}")).collect();
-    println!("image_loss every 10 updates: {}; last 10 mean {last:.1}", every_25.join(", "));
+    let every_25: Vec<String> = curve
+        .iter()
+        .step_by(10)
+        .map(|l| format!("{l:.1}"))
+        .collect();
+    println!(
+        "image_loss every 10 updates: {}; last 10 mean {last:.1}",
+        every_25.join(", ")
+    );
     assert!(first.is_finite() && first > 0.0);
-    assert!(last <= 0.2 * first, "image loss fell from {first:.2} to {last:.2} only (< 80%)");
+    assert!(
+        last <= 0.2 * first,
+        "image loss fell from {first:.2} to {last:.2} only (< 80%)"
+    );
 }

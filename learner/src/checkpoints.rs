@@ -59,7 +59,11 @@ impl CheckpointDir {
             .filter_map(Result::ok)
             .filter_map(|entry| {
                 let name = entry.file_name().into_string().ok()?;
-                let step = name.strip_prefix(PREFIX)?.strip_suffix(SUFFIX)?.parse().ok()?;
+                let step = name
+                    .strip_prefix(PREFIX)?
+                    .strip_suffix(SUFFIX)?
+                    .parse()
+                    .ok()?;
                 Some((step, entry.path()))
             })
             .collect();
@@ -107,7 +111,11 @@ mod tests {
         for step in [5u64, 100, 20] {
             std::fs::write(dir.path_for(step), b"x").unwrap();
         }
-        std::fs::write(tmp.path().join("checkpoints/step-0000000200.ckpt.tmp"), b"torn").unwrap();
+        std::fs::write(
+            tmp.path().join("checkpoints/step-0000000200.ckpt.tmp"),
+            b"torn",
+        )
+        .unwrap();
         std::fs::write(tmp.path().join("checkpoints/notes.txt"), b"kept").unwrap();
         assert_eq!(dir.latest().unwrap().unwrap().0, 100);
         assert_eq!(dir.prune().unwrap(), 2); // step 5 and the .tmp

@@ -128,10 +128,13 @@ impl Learner {
             address: listen.clone(),
             detail: e.to_string(),
         })?;
-        let params_service = pb::params_server::ParamsServer::new(publisher.grpc_service(shutdown.clone()))
-            .max_encoding_message_size(MAX_PARAMS_BYTES);
-        let health_service =
-            pb::health_server::HealthServer::new(HealthGrpc::for_component("learner", shutdown.clone()));
+        let params_service =
+            pb::params_server::ParamsServer::new(publisher.grpc_service(shutdown.clone()))
+                .max_encoding_message_size(MAX_PARAMS_BYTES);
+        let health_service = pb::health_server::HealthServer::new(HealthGrpc::for_component(
+            "learner",
+            shutdown.clone(),
+        ));
         let stopping = shutdown.clone();
         let server = runtime.spawn(
             tonic::transport::Server::builder()
@@ -197,7 +200,8 @@ impl Learner {
     pub fn run(mut self) -> Result<LearnerSummary, LearnerError> {
         let _span = info_span!("learner", run_dir = %self.config.run_dir.display()).entered();
         let replay = &self.config.replay;
-        let options = SourceOptions::new(replay.table.clone()).shape(replay.batch_size, replay.seq_len);
+        let options =
+            SourceOptions::new(replay.table.clone()).shape(replay.batch_size, replay.seq_len);
         let mut source: Box<dyn BatchSource> = match replay.transport {
             Transport::Shm => Box::new(ShmBatchSource::new(&replay.shm_prefix, options)?),
             Transport::Grpc => Box::new(GrpcBatchSource::connect(&replay.address, options)?),
@@ -226,7 +230,11 @@ impl Learner {
             match source.next_batch_into(&mut batch, Duration::from_millis(500)) {
                 Ok(()) => {}
                 Err(SourceError::Timeout { .. }) => {
-                    self.maybe_checkpoint(&mut checkpoint_due, &mut checkpointed_step, &mut last_checkpoint)?;
+                    self.maybe_checkpoint(
+                        &mut checkpoint_due,
+                        &mut checkpointed_step,
+                        &mut last_checkpoint,
+                    )?;
                     continue;
                 }
                 Err(e) => return Err(e.into()),
@@ -255,7 +263,14 @@ impl Learner {
                     record.push(("replay_steps".into(), ratio.1));
                     record.push(("replay_inserted_steps".into(), ratio.2));
                 }
-                info!(step, loss = record.iter().find(|(n, _)| n == "model_loss").map(|(_, v)| *v), "update");
+                info!(
+                    step,
+                    loss = record
+                        .iter()
+                        .find(|(n, _)| n == "model_loss")
+                        .map(|(_, v)| *v),
+                    "update"
+                );
                 let values = record.iter().map(|(n, v)| (n.as_str(), *v));
                 self.metrics
                     .write("train", step, values)
@@ -265,7 +280,11 @@ impl Learner {
                         source,
                     })?;
             }
-            self.maybe_checkpoint(&mut checkpoint_due, &mut checkpointed_step, &mut last_checkpoint)?;
+            self.maybe_checkpoint(
+                &mut checkpoint_due,
+                &mut checkpointed_step,
+                &mut last_checkpoint,
+            )?;
         }
         if self.agent.step() != checkpointed_step || last_checkpoint.is_none() {
             last_checkpoint = Some(self.checkpoint()?);
@@ -315,11 +334,22 @@ impl Learner {
         self.runtime.block_on(async {
             let call = async {
                 let mut client = pb::replay_client::ReplayClient::connect(uri).await.ok()?;
-                let stats = client.stats(pb::StatsRequest::default()).await.ok()?.into_inner();
+                let stats = client
+                    .stats(pb::StatsRequest::default())
+                    .await
+                    .ok()?
+                    .into_inner();
                 let t = stats.tables.into_iter().find(|t| t.name == table)?;
-                Some((t.samples_per_insert, t.steps as f64, t.inserted_steps as f64))
+                Some((
+                    t.samples_per_insert,
+                    t.steps as f64,
+                    t.inserted_steps as f64,
+                ))
             };
-            tokio::time::timeout(Duration::from_secs(1), call).await.ok().flatten()
+            tokio::time::timeout(Duration::from_secs(1), call)
+                .await
+                .ok()
+                .flatten()
         })
     }
 }

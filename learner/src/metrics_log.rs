@@ -66,11 +66,18 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         let path = tmp.path().join("metrics.jsonl");
         let mut log = MetricsLog::open(&path).unwrap();
-        log.write("train", 10, [("loss", 1.5), ("bad", f64::NAN)]).unwrap();
+        log.write("train", 10, [("loss", 1.5), ("bad", f64::NAN)])
+            .unwrap();
         drop(log);
-        MetricsLog::open(&path).unwrap().write("train", 20, [("loss", 0.5)]).unwrap();
+        MetricsLog::open(&path)
+            .unwrap()
+            .write("train", 20, [("loss", 0.5)])
+            .unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
-        let lines: Vec<Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        let lines: Vec<Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
         assert_eq!(lines.len(), 2);
         assert_eq!(lines[0]["step"], 10);
         assert_eq!(lines[0]["loss"], 1.5);

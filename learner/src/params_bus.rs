@@ -76,7 +76,9 @@ type ParamsFactory = iceoryx2::service::port_factory::publish_subscribe::PortFac
 >;
 
 /// Opens (or creates) the params service with the settings both sides must agree on.
-fn open_service(service: &str) -> Result<(Node<ipc_threadsafe::Service>, ParamsFactory), ParamsError> {
+fn open_service(
+    service: &str,
+) -> Result<(Node<ipc_threadsafe::Service>, ParamsFactory), ParamsError> {
     let err = shm_error(service);
     let node = NodeBuilder::new()
         // The processes handle SIGINT/SIGTERM themselves (graceful shutdown).
@@ -125,7 +127,9 @@ impl ParamsPublisher {
                 .initial_max_slice_len(size_hint.max(1))
                 .allocation_strategy(AllocationStrategy::PowerOfTwo)
                 .create()
-                .map_err(|e| shm_error(shm_service)(format!("cannot create the publisher: {e:?}")))?;
+                .map_err(|e| {
+                    shm_error(shm_service)(format!("cannot create the publisher: {e:?}"))
+                })?;
             Some(ShmPublisher {
                 service: shm_service.to_string(),
                 _node: node,
@@ -296,12 +300,11 @@ impl GrpcParamsSource {
     /// `address`: `host:port` of the learner's gRPC server.
     pub fn connect(address: &str) -> Result<GrpcParamsSource, ParamsError> {
         let uri = format!("http://{address}");
-        let endpoint = tonic::transport::Endpoint::from_shared(uri).map_err(|e| {
-            ParamsError::Grpc {
+        let endpoint =
+            tonic::transport::Endpoint::from_shared(uri).map_err(|e| ParamsError::Grpc {
                 address: address.to_string(),
                 detail: e.to_string(),
-            }
-        })?;
+            })?;
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
@@ -338,7 +341,11 @@ async fn watch_loop(
 ) {
     let mut wait = Duration::from_millis(50);
     while !stop.load(Ordering::Relaxed) {
-        let after = latest.lock().expect("params lock").as_ref().map_or(0, |u| u.version);
+        let after = latest
+            .lock()
+            .expect("params lock")
+            .as_ref()
+            .map_or(0, |u| u.version);
         match watch_once(&endpoint, after, &latest, &stop).await {
             Ok(()) => wait = Duration::from_millis(50),
             Err(e) => {
@@ -357,8 +364,8 @@ async fn watch_once(
     stop: &AtomicBool,
 ) -> Result<(), String> {
     let channel = endpoint.connect().await.map_err(|e| e.to_string())?;
-    let mut client = pb::params_client::ParamsClient::new(channel)
-        .max_decoding_message_size(MAX_PARAMS_BYTES);
+    let mut client =
+        pb::params_client::ParamsClient::new(channel).max_decoding_message_size(MAX_PARAMS_BYTES);
     let mut stream = client
         .watch_params(pb::WatchParamsRequest { after_version })
         .await

@@ -6,14 +6,21 @@ use std::process::Command;
 fn run(config: &str) -> (bool, String, tempfile::TempDir) {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("learner.toml");
-    std::fs::write(&path, config.replace("RUN", &tmp.path().join("run").display().to_string()))
-        .unwrap();
+    std::fs::write(
+        &path,
+        config.replace("RUN", &tmp.path().join("run").display().to_string()),
+    )
+    .unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_hrl-learner"))
         .arg("--config")
         .arg(&path)
         .output()
         .unwrap();
-    (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned(), tmp)
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+        tmp,
+    )
 }
 
 #[test]
@@ -21,7 +28,10 @@ fn unknown_field_bad_value_and_unknown_preset_are_named() {
     let (ok, err, tmp) = run("run_dir = \"RUN\"\n[replay]\ntabel = \"train\"");
     assert!(!ok);
     assert!(err.contains("tabel"), "{err}");
-    assert!(!tmp.path().join("run").exists(), "nothing created on a bad config");
+    assert!(
+        !tmp.path().join("run").exists(),
+        "nothing created on a bad config"
+    );
     let (ok, err, _) = run("[checkpoint]\nevery_minutes = -1");
     assert!(!ok);
     assert!(err.contains("checkpoint.every_minutes"), "{err}");

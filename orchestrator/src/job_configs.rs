@@ -18,7 +18,7 @@
 use std::path::{Path, PathBuf};
 
 use crate::config::RunShape;
-use crate::validate::TrainPlan;
+use crate::validate::{EvalPlan, TrainPlan};
 
 /// Where one job's files are and which iceoryx2 prefix its services use.
 #[derive(Clone, Debug)]
@@ -49,6 +49,11 @@ impl JobLayout {
 
     pub fn metrics(&self) -> PathBuf {
         self.learner_run_dir().join("metrics.jsonl")
+    }
+
+    /// An Evaluate job's results (`hrl-eval`'s output).
+    pub fn evaluation(&self) -> PathBuf {
+        self.dir.join("evaluation.jsonl")
     }
 }
 
@@ -179,6 +184,25 @@ shm_service = {params}
     )
 }
 
+/// The evaluator of an Evaluate job: the checkpoint's agent on every entry of the suite.
+pub fn eval_toml(layout: &JobLayout, plan: &EvalPlan) -> String {
+    format!(
+        r#"checkpoint = {checkpoint}
+output = {output}
+suite = {suite}
+episodes = {episodes}
+seed = {seed}
+action_repeat = {repeat}
+"#,
+        checkpoint = path(&plan.checkpoint),
+        output = path(&layout.evaluation()),
+        suite = quoted(plan.task.name),
+        episodes = plan.episodes,
+        seed = plan.seed,
+        repeat = crate::catalog::action_repeat(plan.agent),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -196,7 +220,10 @@ mod tests {
                 ..Default::default()
             })),
         };
-        crate::validate::validate(Some(&spec)).unwrap()
+        match crate::validate::validate(Some(&spec)).unwrap() {
+            crate::validate::JobPlan::Train(plan) => plan,
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]

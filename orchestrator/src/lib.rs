@@ -3,12 +3,13 @@
 //! and evaluation rows in a SQLite store (the source of truth), and starts and supervises
 //! each job's processes through a [`Launcher`](launcher::Launcher).
 //!
-//! Done: Train and FineTune jobs with the local launcher. Not yet: Evaluate (UNIMPLEMENTED),
-//! the Kubernetes launcher, the `hrl` CLI.
+//! Done: Train, FineTune and Evaluate jobs with the local launcher, ScaleJob. Not yet: the
+//! Kubernetes launcher, the `hrl` CLI.
 
 pub mod auth;
 pub mod catalog;
 pub mod config;
+pub mod evaluation;
 pub mod job_configs;
 pub mod launcher;
 pub mod service;

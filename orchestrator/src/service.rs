@@ -12,9 +12,9 @@ use tonic::{Request, Response, Status};
 use tracing::warn;
 
 use crate::auth::BearerAuth;
-use crate::launcher::Launcher;
+use crate::launcher::{LaunchError, Launcher};
 use crate::store::{Store, StoreError};
-use crate::validate::validate;
+use crate::validate::{validate, validate_scale};
 
 /// How often WatchJob looks for new rows.
 const WATCH_POLL: Duration = Duration::from_millis(250);
@@ -210,6 +210,41 @@ impl pb::job_service_server::JobService for JobService {
     }
 
     #[tracing::instrument(skip_all)]
+    async fn scale_job(
+        &self,
+        request: Request<pb::ScaleJobRequest>,
+    ) -> Result<Response<pb::Job>, Status> {
+        let request = request.into_inner();
+        let job = self.job(&request.job_id)?;
+        let actors = validate_scale(request.actors)?;
+        if let Some(pb::job_spec::Kind::Evaluate(_)) =
+            job.spec.as_ref().and_then(|s| s.kind.as_ref())
+        {
+            return Err(Status::invalid_argument(format!(
+                "job_id: '{}' is an Evaluate job; it has no actors to scale",
+                job.id
+            )));
+        }
+        if is_final(job.state) {
+            return Err(Status::failed_precondition(format!(
+                "job_id: '{}' has already finished ({})",
+                job.id,
+                pb::JobState::try_from(job.state)
+                    .unwrap_or_default()
+                    .as_str_name()
+            )));
+        }
+        match self.launcher.scale(&job.id, actors) {
+            Ok(()) => {}
+            Err(e @ (LaunchError::NotRunning(_) | LaunchError::NotScalable(_))) => {
+                return Err(Status::failed_precondition(format!("job_id: {e}")))
+            }
+            Err(e) => return Err(Status::internal(e.to_string())),
+        }
+        Ok(Response::new(self.job(&job.id)?))
+    }
+
+    #[tracing::instrument(skip_all)]
     async fn get_evaluation(
         &self,
         request: Request<pb::GetEvaluationRequest>,
@@ -280,24 +315,26 @@ mod tests {
     use std::sync::Mutex;
 
     use super::*;
-    use crate::launcher::LaunchError;
-    use crate::validate::TrainPlan;
+    use crate::validate::JobPlan;
     use pb::job_service_client::JobServiceClient;
     use tonic::transport::Channel;
 
     /// Records launches; starts nothing.
     #[derive(Default)]
     struct RecordingLauncher {
-        launched: Mutex<Vec<(String, TrainPlan)>>,
+        launched: Mutex<Vec<(String, JobPlan)>>,
     }
 
     impl Launcher for RecordingLauncher {
-        fn launch(&self, job: &str, plan: TrainPlan) -> Result<(), LaunchError> {
+        fn launch(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError> {
             self.launched.lock().unwrap().push((job.to_string(), plan));
             Ok(())
         }
         fn cancel(&self, _job: &str) -> bool {
             false
+        }
+        fn scale(&self, job: &str, _actors: u32) -> Result<(), LaunchError> {
+            Err(LaunchError::NotRunning(job.to_string()))
         }
         fn shutdown(&self, _reason: &str) {}
     }
@@ -472,10 +509,10 @@ mod tests {
         assert_eq!(f.store.count("jobs").unwrap(), before[0] + 1);
         let launched = f.launcher.launched.lock().unwrap().clone();
         assert_eq!(launched.len(), 1);
-        assert_eq!(
-            (launched[0].0.as_str(), launched[0].1.max_updates),
-            ("job-1", 10)
-        );
+        let JobPlan::Train(plan) = &launched[0].1 else {
+            panic!("{launched:?}")
+        };
+        assert_eq!((launched[0].0.as_str(), plan.max_updates), ("job-1", 10));
         let listed = jobs
             .list_jobs(pb::ListJobsRequest::default())
             .await

@@ -501,20 +501,42 @@ impl Store {
             .map_err(sql("reading metrics"))
     }
 
-    pub fn add_evaluation(&self, job: &str, row: &pb::EvaluationRow) -> Result<()> {
+    /// Records a finished evaluation's rows in one transaction: all of them or none.
+    pub fn add_evaluations(&self, job: &str, rows: &[pb::EvaluationRow]) -> Result<()> {
         let Some(id) = parse_job_name(job) else {
             return Ok(());
         };
-        let task = row.task.clone().unwrap_or_default();
-        let params_text = serde_json::to_string(&task.params).unwrap_or_else(|_| "{}".into());
-        self.lock()
-            .execute(
-                "INSERT INTO evaluations (job_id, task, task_mode, task_params, episode, metric, value)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-                params![id, task.name, task.mode, params_text, row.episode, row.metric, row.value],
-            )
-            .map_err(sql("recording an evaluation row"))?;
-        Ok(())
+        let mut connection = self.lock();
+        let transaction = connection
+            .transaction()
+            .map_err(sql("recording evaluation rows"))?;
+        {
+            let mut insert = transaction
+                .prepare(
+                    "INSERT INTO evaluations (job_id, task, task_mode, task_params, episode, metric, value)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                )
+                .map_err(sql("recording evaluation rows"))?;
+            for row in rows {
+                let task = row.task.clone().unwrap_or_default();
+                let params_text =
+                    serde_json::to_string(&task.params).unwrap_or_else(|_| "{}".into());
+                insert
+                    .execute(params![
+                        id,
+                        task.name,
+                        task.mode,
+                        params_text,
+                        row.episode,
+                        row.metric,
+                        row.value
+                    ])
+                    .map_err(sql("recording an evaluation row"))?;
+            }
+        }
+        transaction
+            .commit()
+            .map_err(sql("recording evaluation rows"))
     }
 
     pub fn evaluations(&self, job: &str) -> Result<Vec<pb::EvaluationRow>> {

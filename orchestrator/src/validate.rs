@@ -22,8 +22,6 @@ pub enum ValidationError {
     Invalid { field: String, message: String },
     #[error("{field}: {message}")]
     NotFound { field: String, message: String },
-    #[error("{0}")]
-    Unimplemented(String),
 }
 
 impl ValidationError {
@@ -40,9 +38,37 @@ impl From<ValidationError> for tonic::Status {
         match &e {
             ValidationError::Invalid { .. } => tonic::Status::invalid_argument(e.to_string()),
             ValidationError::NotFound { .. } => tonic::Status::not_found(e.to_string()),
-            ValidationError::Unimplemented(_) => tonic::Status::unimplemented(e.to_string()),
         }
     }
+}
+
+/// What a valid job request becomes: the processes a launcher starts.
+#[derive(Clone, Debug, PartialEq)]
+pub enum JobPlan {
+    /// Train, or FineTune (a training run from `init_checkpoint`).
+    Train(TrainPlan),
+    Evaluate(EvalPlan),
+}
+
+impl JobPlan {
+    /// The actor processes it starts (an Evaluate job runs one evaluator, no actors).
+    pub fn actors(&self) -> u32 {
+        match self {
+            JobPlan::Train(plan) => plan.actors,
+            JobPlan::Evaluate(_) => 0,
+        }
+    }
+}
+
+/// A zero-shot evaluation: `episodes` episodes of every entry of `task`'s evaluation suite,
+/// acted by the agent of `checkpoint`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalPlan {
+    pub agent: AgentKind,
+    pub checkpoint: PathBuf,
+    pub task: &'static TaskInfo,
+    pub episodes: u32,
+    pub seed: u64,
 }
 
 /// A training run to start: Train from scratch, or FineTune from `init_checkpoint`.
@@ -62,16 +88,25 @@ pub struct TrainPlan {
 }
 
 /// Checks `spec`; a valid one becomes the plan of its processes.
-pub fn validate(spec: Option<&pb::JobSpec>) -> Result<TrainPlan, ValidationError> {
+pub fn validate(spec: Option<&pb::JobSpec>) -> Result<JobPlan, ValidationError> {
     match spec.and_then(|s| s.kind.as_ref()) {
         None => Err(ValidationError::invalid(
             "spec",
             "missing; set one of spec.train, spec.evaluate, spec.finetune",
         )),
-        Some(pb::job_spec::Kind::Train(train)) => validate_train(train),
-        Some(pb::job_spec::Kind::Finetune(finetune)) => validate_finetune(finetune),
-        Some(pb::job_spec::Kind::Evaluate(evaluate)) => validate_evaluate(evaluate),
+        Some(pb::job_spec::Kind::Train(train)) => validate_train(train).map(JobPlan::Train),
+        Some(pb::job_spec::Kind::Finetune(finetune)) => {
+            validate_finetune(finetune).map(JobPlan::Train)
+        }
+        Some(pb::job_spec::Kind::Evaluate(evaluate)) => {
+            validate_evaluate(evaluate).map(JobPlan::Evaluate)
+        }
     }
+}
+
+/// Checks a ScaleJob's actor count.
+pub fn validate_scale(actors: i32) -> Result<u32, ValidationError> {
+    actor_count("actors", actors, false)
 }
 
 fn validate_train(train: &pb::TrainJob) -> Result<TrainPlan, ValidationError> {
@@ -135,19 +170,7 @@ fn validate_finetune(finetune: &pb::FineTuneJob) -> Result<TrainPlan, Validation
     let checkpoint = Checkpoint::read("finetune.checkpoint", &finetune.checkpoint)?;
     let task = trainable_task("finetune.task", &finetune.task)?;
     let config = &checkpoint.config;
-    if (config.action_size, config.proprio_size) != (task.action_size, task.proprio_size) {
-        return Err(ValidationError::invalid(
-            "finetune.task",
-            format!(
-                "'{}' has {} actions and proprio size {}, but the checkpoint's agent has {} and {}",
-                task.name,
-                task.action_size,
-                task.proprio_size,
-                config.action_size,
-                config.proprio_size
-            ),
-        ));
-    }
+    check_shapes("finetune.task", task, config)?;
     let components = config.agent.components();
     for name in &finetune.freeze {
         if !components.contains(&name.as_str()) {
@@ -178,9 +201,12 @@ fn validate_finetune(finetune: &pb::FineTuneJob) -> Result<TrainPlan, Validation
     })
 }
 
-fn validate_evaluate(evaluate: &pb::EvaluateJob) -> Result<TrainPlan, ValidationError> {
-    Checkpoint::read("evaluate.checkpoint", &evaluate.checkpoint)?;
-    if catalog::task(&evaluate.suite).is_none() {
+/// Most episodes per suite entry of one Evaluate job.
+pub const MAX_EVAL_EPISODES: i32 = 100;
+
+fn validate_evaluate(evaluate: &pb::EvaluateJob) -> Result<EvalPlan, ValidationError> {
+    let checkpoint = Checkpoint::read("evaluate.checkpoint", &evaluate.checkpoint)?;
+    let Some(task) = catalog::task(&evaluate.suite) else {
         return Err(ValidationError::invalid(
             "evaluate.suite",
             format!(
@@ -189,19 +215,42 @@ fn validate_evaluate(evaluate: &pb::EvaluateJob) -> Result<TrainPlan, Validation
                 catalog::task_names()
             ),
         ));
-    }
-    if evaluate.episodes < 1 {
+    };
+    check_shapes("evaluate.suite", task, &checkpoint.config)?;
+    if !(1..=MAX_EVAL_EPISODES).contains(&evaluate.episodes) {
         return Err(ValidationError::invalid(
             "evaluate.episodes",
-            format!("{} episodes; must be at least 1", evaluate.episodes),
+            format!(
+                "{} episodes; must be between 1 and {MAX_EVAL_EPISODES}",
+                evaluate.episodes
+            ),
         ));
     }
-    Err(ValidationError::Unimplemented(
-        "Evaluate jobs are not implemented yet: hrl-actor cannot load a checkpoint's weights \
-         without a learner, nor run a fixed number of episodes per suite entry and report \
-         them (issue 6)"
-            .into(),
-    ))
+    Ok(EvalPlan {
+        agent: checkpoint.config.agent,
+        checkpoint: checkpoint.path,
+        task,
+        episodes: evaluate.episodes as u32,
+        seed: evaluate.seed,
+    })
+}
+
+/// The task's observation and action sizes must be those of the checkpoint's agent.
+fn check_shapes(field: &str, task: &TaskInfo, config: &AgentConfig) -> Result<(), ValidationError> {
+    if (config.action_size, config.proprio_size) != (task.action_size, task.proprio_size) {
+        return Err(ValidationError::invalid(
+            field,
+            format!(
+                "'{}' has {} actions and proprio size {}, but the checkpoint's agent has {} and {}",
+                task.name,
+                task.action_size,
+                task.proprio_size,
+                config.action_size,
+                config.proprio_size
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn trainable_task(field: &str, name: &str) -> Result<&'static TaskInfo, ValidationError> {
@@ -340,13 +389,19 @@ mod tests {
             ValidationError::Invalid { field, .. } | ValidationError::NotFound { field, .. } => {
                 field
             }
-            ValidationError::Unimplemented(m) => panic!("unimplemented: {m}"),
+        }
+    }
+
+    fn train_plan(plan: JobPlan) -> TrainPlan {
+        match plan {
+            JobPlan::Train(plan) => plan,
+            other => panic!("not a training plan: {other:?}"),
         }
     }
 
     #[test]
     fn a_valid_train_job_gets_the_task_sizes_and_seed() {
-        let plan = validate(Some(&spec(pb::job_spec::Kind::Train(train())))).unwrap();
+        let plan = train_plan(validate(Some(&spec(pb::job_spec::Kind::Train(train())))).unwrap());
         assert_eq!(plan.task.name, "walker_speed");
         assert_eq!(plan.max_updates, 10);
         assert_eq!(plan.actors, 1);
@@ -461,6 +516,7 @@ mod tests {
             checkpoint: "/nonexistent/step-3.ckpt".into(),
             suite: "walker_speed".into(),
             episodes: 1,
+            ..Default::default()
         };
         let e = validate(Some(&spec(pb::job_spec::Kind::Evaluate(evaluate)))).unwrap_err();
         assert_eq!(field_of(e), "evaluate.checkpoint");
@@ -484,11 +540,13 @@ mod tests {
             actors: 0,
             seed: 2,
         };
-        let plan = validate(Some(&spec(pb::job_spec::Kind::Finetune(finetune(
-            "walker_speed",
-            &["wm"],
-        )))))
-        .unwrap();
+        let plan = train_plan(
+            validate(Some(&spec(pb::job_spec::Kind::Finetune(finetune(
+                "walker_speed",
+                &["wm"],
+            )))))
+            .unwrap(),
+        );
         assert_eq!(plan.init_checkpoint.as_deref(), Some(path.as_path()));
         assert_eq!(plan.freeze, ["wm"]);
         assert_eq!((plan.max_updates, plan.actors), (7, 1));
@@ -514,13 +572,37 @@ mod tests {
         )))))
         .unwrap_err();
         assert_eq!(field_of(e), "finetune.task");
-        let evaluate = pb::EvaluateJob {
+        let evaluate = |suite: &str, episodes: i32| pb::EvaluateJob {
             checkpoint: path.display().to_string(),
-            suite: "walker_speed".into(),
-            episodes: 2,
+            suite: suite.into(),
+            episodes,
+            seed: 3,
         };
-        let e = validate(Some(&spec(pb::job_spec::Kind::Evaluate(evaluate)))).unwrap_err();
-        assert_eq!(tonic::Status::from(e).code(), tonic::Code::Unimplemented);
+        let plan = validate(Some(&spec(pb::job_spec::Kind::Evaluate(evaluate(
+            "walker_speed",
+            2,
+        )))))
+        .unwrap();
+        let JobPlan::Evaluate(plan) = plan else {
+            panic!("{plan:?}")
+        };
+        assert_eq!(
+            (plan.agent, plan.task.name, plan.episodes, plan.seed),
+            (hrl_agent::AgentKind::Dreamerv3, "walker_speed", 2, 3)
+        );
+        assert_eq!(plan.checkpoint, path);
+        for (suite, episodes, field) in [
+            ("ant_lmaze", 1, "evaluate.suite"),
+            ("walker_sped", 1, "evaluate.suite"),
+            ("walker_speed", 0, "evaluate.episodes"),
+            ("walker_speed", 101, "evaluate.episodes"),
+        ] {
+            let e = validate(Some(&spec(pb::job_spec::Kind::Evaluate(evaluate(
+                suite, episodes,
+            )))))
+            .unwrap_err();
+            assert_eq!(field_of(e), field, "{suite} {episodes}");
+        }
     }
 
     #[test]

@@ -44,7 +44,11 @@ print(f"{{{steps} / (time.perf_counter() - start):.1f}}")
         .env("PYTHONPATH", envs)
         .output()
         .expect("run the python baseline");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout).trim().parse().unwrap()
 }
 

@@ -143,7 +143,11 @@ impl Proc {
             }
             if Instant::now() > deadline {
                 self.kill9();
-                panic!("{} did not exit within {limit:?}; log:\n{}", self.name, tail(&self.log));
+                panic!(
+                    "{} did not exit within {limit:?}; log:\n{}",
+                    self.name,
+                    tail(&self.log)
+                );
             }
             std::thread::sleep(Duration::from_millis(50));
         }
@@ -198,7 +202,11 @@ pub fn table_stats(address: &str, table: &str) -> pb::TableStats {
         let mut client = pb::replay_client::ReplayClient::connect(format!("http://{address}"))
             .await
             .expect("connect to replay");
-        let stats = client.stats(pb::StatsRequest {}).await.expect("Stats").into_inner();
+        let stats = client
+            .stats(pb::StatsRequest {})
+            .await
+            .expect("Stats")
+            .into_inner();
         stats
             .tables
             .into_iter()
@@ -239,7 +247,10 @@ pub fn jsonl(path: &Path) -> Vec<serde_json::Value> {
 pub fn eventually(what: &str, limit: Duration, mut condition: impl FnMut() -> bool) {
     let deadline = Instant::now() + limit;
     while !condition() {
-        assert!(Instant::now() < deadline, "never happened within {limit:?}: {what}");
+        assert!(
+            Instant::now() < deadline,
+            "never happened within {limit:?}: {what}"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
 }
@@ -439,7 +450,10 @@ address = "{learner_address}"
             .filter_map(Result::ok)
             .filter_map(|e| {
                 let name = e.file_name().into_string().ok()?;
-                name.strip_prefix("step-")?.strip_suffix(".ckpt")?.parse().ok()
+                name.strip_prefix("step-")?
+                    .strip_suffix(".ckpt")?
+                    .parse()
+                    .ok()
             })
             .collect();
         steps.sort();

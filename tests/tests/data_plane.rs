@@ -42,15 +42,19 @@ fn two_actors_feed_one_learner_over_shm_and_grpc_and_survive_an_actor_kill() {
     local.address("hrl-actor");
     remote.address("hrl-actor");
 
-    eventually("the learner reaches update 10", LONG, || run.learner_step() >= 10);
+    eventually("the learner reaches update 10", LONG, || {
+        run.learner_step() >= 10
+    });
     eventually("replay holds chunks of the remote actor", LONG, || {
         last_sequence(&replay_address, "train", 2).is_some()
     });
     remote.kill9();
     let step_at_kill = run.learner_step();
-    eventually("the learner keeps training without the killed actor", LONG, || {
-        run.learner_step() >= step_at_kill + 5
-    });
+    eventually(
+        "the learner keeps training without the killed actor",
+        LONG,
+        || run.learner_step() >= step_at_kill + 5,
+    );
     // Read after the wait: a chunk in flight at the kill may land a moment after it.
     let killed_at = last_sequence(&replay_address, "train", 2).unwrap();
     let mut remote = Proc::spawn("hrl-actor", "actor-2-restarted", &remote_config, tmp.path());
@@ -76,7 +80,8 @@ fn two_actors_feed_one_learner_over_shm_and_grpc_and_survive_an_actor_kill() {
     for (id, summary) in [(1, &local_summary), (2, &remote_summary)] {
         assert_acknowledged_are_stored(&replay_address, id, summary);
     }
-    let acknowledged = local_summary["acknowledged"] + killed_at + 1 + remote_summary["acknowledged"];
+    let acknowledged =
+        local_summary["acknowledged"] + killed_at + 1 + remote_summary["acknowledged"];
     let buffered = local_summary["next_sequence"] + remote_summary["next_sequence"];
     assert!(
         (acknowledged..=buffered).contains(&stats.chunks),
@@ -86,7 +91,11 @@ fn two_actors_feed_one_learner_over_shm_and_grpc_and_survive_an_actor_kill() {
     // Nothing was refused as bad data ("rate_limited" counts inserts the limiter deferred;
     // the sinks retry those).
     for reason in ["malformed", "wrong_shape"] {
-        assert_eq!(stats.rejected.get(reason).copied().unwrap_or(0), 0, "{stats:?}");
+        assert_eq!(
+            stats.rejected.get(reason).copied().unwrap_or(0),
+            0,
+            "{stats:?}"
+        );
     }
 
     // Newer params reached both transports.
@@ -113,7 +122,10 @@ fn two_actors_feed_one_learner_over_shm_and_grpc_and_survive_an_actor_kill() {
     let steps: Vec<u64> = records.iter().filter_map(|r| r["step"].as_u64()).collect();
     assert_eq!(steps, (1..=max_updates).collect::<Vec<_>>());
     let last = records.last().unwrap();
-    assert!(last["model_loss"].as_f64().is_some_and(f64::is_finite), "{last}");
+    assert!(
+        last["model_loss"].as_f64().is_some_and(f64::is_finite),
+        "{last}"
+    );
     assert!(last["params_version"].as_f64().unwrap() >= 5.0, "{last}");
     assert!(replay.terminate(START).success(), "{}", replay.log_text());
 }
@@ -155,9 +167,10 @@ fn replay_and_learner_recover_from_kill_9() {
     let replay_address = replay.address("hrl-replay");
     // Checkpoints every 0.6 s, so that the learner kill finds one.
     let learner_config = run.learner_config(max_updates, "");
-    let text = std::fs::read_to_string(&learner_config)
-        .unwrap()
-        .replace("[params]", "[checkpoint]\nevery_minutes = 0.01\nkeep = 2\n\n[params]");
+    let text = std::fs::read_to_string(&learner_config).unwrap().replace(
+        "[params]",
+        "[checkpoint]\nevery_minutes = 0.01\nkeep = 2\n\n[params]",
+    );
     std::fs::write(&learner_config, text).unwrap();
     let mut learner = Proc::spawn("hrl-learner", "learner", &learner_config, tmp.path());
     let learner_address = learner.address("hrl-learner");
@@ -172,7 +185,9 @@ fn replay_and_learner_recover_from_kill_9() {
         actor.address("hrl-actor");
     }
 
-    eventually("the learner reaches update 5", LONG, || run.learner_step() >= 5);
+    eventually("the learner reaches update 5", LONG, || {
+        run.learner_step() >= 5
+    });
     let before = table_stats(&replay_address, "train");
     replay.kill9();
     let mut replay = Proc::spawn("hrl-replay", "replay-restarted", &replay_config, tmp.path());
@@ -198,14 +213,22 @@ fn replay_and_learner_recover_from_kill_9() {
         .parse()
         .unwrap();
     assert!(saved < max_updates);
-    let mut learner = Proc::spawn("hrl-learner", "learner-restarted", &learner_config, tmp.path());
+    let mut learner = Proc::spawn(
+        "hrl-learner",
+        "learner-restarted",
+        &learner_config,
+        tmp.path(),
+    );
     assert_eq!(learner.address("hrl-learner"), learner_address);
     let done = numbers(&format!(
         "step {}",
         learner.wait_line("hrl-learner done at step", LONG)
     ));
     assert!(learner.wait(START).success());
-    assert_eq!(done["from"], saved, "resumed from the newest checkpoint: {done:?}");
+    assert_eq!(
+        done["from"], saved,
+        "resumed from the newest checkpoint: {done:?}"
+    );
     assert_eq!(done["step"], max_updates);
     let log = learner.log_text();
     assert!(log.contains("resumed from checkpoint"), "{log}");

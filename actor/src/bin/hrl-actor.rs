@@ -6,12 +6,13 @@
 //! the end `hrl-actor done: env_steps <n> chunks <n> first_sequence <a> next_sequence <b> acknowledged <n> params_version <v> steps_per_second <r>`.
 //! SIGINT or SIGTERM stop it gracefully: replay acknowledges the buffered chunks, exit 0.
 
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use hrl_actor::{actor_loop, ActorConfig};
+use hrl_proto::logging::LogFormat;
 use hrl_proto::v1 as pb;
 use hrl_replay::grpc_server::HealthGrpc;
 use hrl_replay::Shutdown;
@@ -30,15 +31,11 @@ struct Args {
     log_format: LogFormat,
 }
 
-#[derive(Clone, Copy, Debug, ValueEnum)]
-enum LogFormat {
-    Text,
-    Json,
-}
-
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    init_logging(args.log_format);
+    // iceoryx2 logs on its own; keep it to errors unless IOX2_LOG_LEVEL asks for more.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    hrl_proto::logging::init(args.log_format);
     let config = ActorConfig::load(&args.config)
         .with_context(|| format!("loading {}", args.config.display()))?;
     let shutdown = Shutdown::new();
@@ -51,7 +48,8 @@ fn main() -> anyhow::Result<()> {
         .block_on(tokio::net::TcpListener::bind(&config.health_listen))
         .with_context(|| format!("health_listen {}", config.health_listen))?;
     let address = listener.local_addr()?;
-    let health = pb::health_server::HealthServer::new(HealthGrpc::for_component("actor", shutdown.clone()));
+    let health =
+        pb::health_server::HealthServer::new(HealthGrpc::for_component("actor", shutdown.clone()));
     let stopping = shutdown.clone();
     let server = runtime.spawn(
         tonic::transport::Server::builder()
@@ -64,9 +62,10 @@ fn main() -> anyhow::Result<()> {
         let shutdown = shutdown.clone();
         async move {
             use tokio::signal::unix::{signal, SignalKind};
-            let (Ok(mut interrupt), Ok(mut terminate)) =
-                (signal(SignalKind::interrupt()), signal(SignalKind::terminate()))
-            else {
+            let (Ok(mut interrupt), Ok(mut terminate)) = (
+                signal(SignalKind::interrupt()),
+                signal(SignalKind::terminate()),
+            ) else {
                 return;
             };
             let name = tokio::select! {
@@ -96,18 +95,4 @@ fn main() -> anyhow::Result<()> {
         summary.env_steps as f64 / summary.seconds.max(1e-9)
     );
     Ok(())
-}
-
-fn init_logging(format: LogFormat) {
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_writer(std::io::stderr);
-    match format {
-        LogFormat::Text => builder.init(),
-        LogFormat::Json => builder.json().with_current_span(true).init(),
-    }
 }

@@ -6,12 +6,13 @@
 //! `hrl-learner done at step <step> resumed from <step> params version <v> checkpoint <path>`. SIGINT or SIGTERM stop it
 //! gracefully: the update in progress finishes, a checkpoint is written, exit 0.
 
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use hrl_learner::{Learner, LearnerConfig};
+use hrl_proto::logging::LogFormat;
 use hrl_replay::Shutdown;
 use tracing::info;
 
@@ -27,22 +28,22 @@ struct Args {
     log_format: LogFormat,
 }
 
-#[derive(Clone, Copy, Debug, ValueEnum)]
-enum LogFormat {
-    Text,
-    Json,
-}
-
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    init_logging(args.log_format);
+    // iceoryx2 logs on its own; keep it to errors unless IOX2_LOG_LEVEL asks for more.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    hrl_proto::logging::init(args.log_format);
     let config = LearnerConfig::load(&args.config)
         .with_context(|| format!("loading {}", args.config.display()))?;
     let shutdown = Shutdown::new();
     watch_signals(shutdown.clone())?;
     let learner = Learner::start(config, shutdown)?;
     let mut stdout = std::io::stdout().lock();
-    writeln!(stdout, "hrl-learner listening on {}", learner.grpc_address())?;
+    writeln!(
+        stdout,
+        "hrl-learner listening on {}",
+        learner.grpc_address()
+    )?;
     stdout.flush()?;
     drop(stdout);
     let summary = learner.run()?;
@@ -69,9 +70,10 @@ fn watch_signals(shutdown: Shutdown) -> anyhow::Result<()> {
         .spawn(move || {
             runtime.block_on(async {
                 use tokio::signal::unix::{signal, SignalKind};
-                let (Ok(mut interrupt), Ok(mut terminate)) =
-                    (signal(SignalKind::interrupt()), signal(SignalKind::terminate()))
-                else {
+                let (Ok(mut interrupt), Ok(mut terminate)) = (
+                    signal(SignalKind::interrupt()),
+                    signal(SignalKind::terminate()),
+                ) else {
                     return;
                 };
                 let name = tokio::select! {
@@ -84,18 +86,4 @@ fn watch_signals(shutdown: Shutdown) -> anyhow::Result<()> {
         })
         .context("starting the signal thread")?;
     Ok(())
-}
-
-fn init_logging(format: LogFormat) {
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_writer(std::io::stderr);
-    match format {
-        LogFormat::Text => builder.init(),
-        LogFormat::Json => builder.json().with_current_span(true).init(),
-    }
 }

@@ -7,14 +7,15 @@
 //! gracefully: the server stops accepting calls, every running job's processes get SIGTERM
 //! and the jobs are marked FAILED with the reason, exit 0.
 
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use hrl_orchestrator::{JobService, Launcher, LocalLauncher, OrchestratorConfig, Store};
+use hrl_proto::logging::LogFormat;
 use tracing::info;
 
 /// What a job left unfinished by a previous orchestrator run is marked FAILED with.
@@ -33,15 +34,9 @@ struct Args {
     log_format: LogFormat,
 }
 
-#[derive(Clone, Copy, Debug, ValueEnum)]
-enum LogFormat {
-    Text,
-    Json,
-}
-
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    init_logging(args.log_format);
+    hrl_proto::logging::init(args.log_format);
     let config = OrchestratorConfig::load(&args.config)
         .with_context(|| format!("loading {}", args.config.display()))?;
     let token = config.resolve_token()?;
@@ -101,17 +96,4 @@ async fn stop_signal() {
         _ = terminate.recv() => "SIGTERM",
     };
     info!(signal = name, "shutting down");
-}
-
-fn init_logging(format: LogFormat) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_writer(std::io::stderr);
-    match format {
-        LogFormat::Text => builder.init(),
-        LogFormat::Json => builder.json().with_current_span(true).init(),
-    }
 }

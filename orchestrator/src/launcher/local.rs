@@ -1,11 +1,15 @@
-//! The local launcher: a job's replay, learner and actors as processes on this host, one
-//! supervisor thread per job.
+//! The local launcher: a job's processes on this host, one supervisor thread per job.
 //!
-//! The supervisor starts the processes in order (replay, then the learner once replay says
-//! it is listening, then the actors once the learner is), restarts one that exits before its
-//! job is done after a backoff that doubles with each restart, and fails the job when one
-//! process has used up `restart_limit` restarts. The job succeeds when the learner exits 0
-//! after printing its `done` line; then the actors and replay are stopped with SIGTERM.
+//! A Train or FineTune job runs replay, a learner and actors; the supervisor starts them in
+//! order (replay, then the learner once replay says it is listening, then the actors once the
+//! learner is), restarts one that exits before its job is done after a backoff that doubles
+//! with each restart, and fails the job when one process has used up `restart_limit`
+//! restarts. The job succeeds when the learner exits 0 after printing its `done` line; then
+//! the actors and replay are stopped with SIGTERM. ScaleJob starts actors with fresh ids or
+//! stops the newest ones gracefully.
+//!
+//! An Evaluate job runs one `hrl-eval` process; when it exits 0 after its `done` line, its
+//! `evaluation.jsonl` becomes the job's evaluation rows and the job succeeds.
 //!
 //! Children get SIGTERM when their supervisor thread ends (`PR_SET_PDEATHSIG`), so an
 //! orchestrator that dies leaves no process of a job behind; on restart it marks such jobs
@@ -29,12 +33,13 @@ use super::{LaunchError, Launcher};
 use crate::config::{LocalConfig, RunShape};
 use crate::job_configs::{self, JobLayout};
 use crate::store::Store;
-use crate::validate::TrainPlan;
+use crate::validate::{EvalPlan, JobPlan, TrainPlan};
 
 /// How often the supervisor looks at its processes and the metrics file.
 const POLL: Duration = Duration::from_millis(200);
 
 const LEARNER_DONE: &str = "hrl-learner done at step";
+const EVAL_DONE: &str = "hrl-eval done:";
 
 /// Why a supervisor is asked to stop.
 #[derive(Clone, Debug)]
@@ -45,6 +50,8 @@ enum StopRequest {
 
 struct JobHandle {
     stop: Arc<Mutex<Option<StopRequest>>>,
+    /// The actor count ScaleJob asked for, until the supervisor takes it.
+    scale: Option<Arc<Mutex<Option<u32>>>>,
     thread: JoinHandle<()>,
 }
 
@@ -78,28 +85,20 @@ impl LocalLauncher {
         }
     }
 
-    fn write_configs(
-        &self,
-        layout: &JobLayout,
-        plan: &TrainPlan,
-    ) -> Result<Vec<Spec>, LaunchError> {
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| LaunchError::Io { path, source }
-        };
+    fn prepare(&self, layout: &JobLayout) -> Result<(), LaunchError> {
         for dir in [layout.configs(), layout.logs(), layout.learner_run_dir()] {
-            std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+            std::fs::create_dir_all(&dir).map_err(io_error(&dir))?;
         }
-        let write = |name: &str, text: String| -> Result<PathBuf, LaunchError> {
-            let path = layout.configs().join(name);
-            std::fs::write(&path, text).map_err(io(&path))?;
-            Ok(path)
-        };
+        Ok(())
+    }
+
+    fn train_specs(&self, layout: &JobLayout, plan: &TrainPlan) -> Result<Vec<Spec>, LaunchError> {
         let mut specs = vec![
             Spec {
                 name: "replay".into(),
                 binary: self.bin_dir.join("hrl-replay"),
-                config: write(
+                config: write_config(
+                    layout,
                     "replay.toml",
                     job_configs::replay_toml(layout, &self.shape, plan),
                 )?,
@@ -109,40 +108,93 @@ impl LocalLauncher {
             Spec {
                 name: "learner".into(),
                 binary: self.bin_dir.join("hrl-learner"),
-                config: write(
+                config: write_config(
+                    layout,
                     "learner.toml",
                     job_configs::learner_toml(layout, &self.shape, plan),
                 )?,
                 ready: "hrl-learner listening on ".into(),
-                after: Some(0),
+                after: Some("replay"),
             },
         ];
         for id in 1..=plan.actors {
-            let name = format!("actor-{id}");
-            specs.push(Spec {
-                binary: self.bin_dir.join("hrl-actor"),
-                config: write(
-                    &format!("{name}.toml"),
-                    job_configs::actor_toml(layout, &self.shape, plan, id),
-                )?,
-                name,
-                ready: "hrl-actor listening on ".into(),
-                after: Some(1),
-            });
+            specs.push(actor_spec(&self.bin_dir, layout, &self.shape, plan, id)?);
         }
         Ok(specs)
     }
+
+    fn eval_specs(&self, layout: &JobLayout, plan: &EvalPlan) -> Result<Vec<Spec>, LaunchError> {
+        Ok(vec![Spec {
+            name: "evaluator".into(),
+            binary: self.bin_dir.join("hrl-eval"),
+            config: write_config(layout, "eval.toml", job_configs::eval_toml(layout, plan))?,
+            ready: "hrl-eval evaluating ".into(),
+            after: None,
+        }])
+    }
+}
+
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> LaunchError {
+    let path = path.to_path_buf();
+    move |source| LaunchError::Io { path, source }
+}
+
+fn write_config(layout: &JobLayout, name: &str, text: String) -> Result<PathBuf, LaunchError> {
+    let path = layout.configs().join(name);
+    std::fs::write(&path, text).map_err(io_error(&path))?;
+    Ok(path)
+}
+
+/// Actor `id` of a training job (its config written).
+fn actor_spec(
+    bin_dir: &Path,
+    layout: &JobLayout,
+    shape: &RunShape,
+    plan: &TrainPlan,
+    id: u32,
+) -> Result<Spec, LaunchError> {
+    let name = format!("actor-{id}");
+    Ok(Spec {
+        binary: bin_dir.join("hrl-actor"),
+        config: write_config(
+            layout,
+            &format!("{name}.toml"),
+            job_configs::actor_toml(layout, shape, plan, id),
+        )?,
+        name,
+        ready: "hrl-actor listening on ".into(),
+        after: Some("learner"),
+    })
 }
 
 impl Launcher for LocalLauncher {
-    fn launch(&self, job: &str, plan: TrainPlan) -> Result<(), LaunchError> {
+    fn launch(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError> {
         let record = self.store.get_job(job)?;
         let dir = record
             .map(|j| PathBuf::from(j.work_dir))
             .unwrap_or_default();
         let layout = JobLayout::new(&dir, job);
-        let specs = self.write_configs(&layout, &plan)?;
+        self.prepare(&layout)?;
         let stop = Arc::new(Mutex::new(None));
+        let (specs, kind, scale) = match &plan {
+            JobPlan::Train(train) => {
+                let scale = Arc::new(Mutex::new(None));
+                let kind = JobKind::Train {
+                    plan: train.clone(),
+                    shape: self.shape.clone(),
+                    bin_dir: self.bin_dir.clone(),
+                    scale: scale.clone(),
+                    next_actor: train.actors + 1,
+                };
+                (self.train_specs(&layout, train)?, kind, Some(scale))
+            }
+            JobPlan::Evaluate(eval) => {
+                let kind = JobKind::Evaluate {
+                    output: layout.evaluation(),
+                };
+                (self.eval_specs(&layout, eval)?, kind, None)
+            }
+        };
         let supervisor = Supervisor {
             job: job.to_string(),
             store: self.store.clone(),
@@ -151,6 +203,7 @@ impl Launcher for LocalLauncher {
             processes: specs.into_iter().map(Managed::new).collect(),
             stop: stop.clone(),
             metrics: None,
+            kind,
         };
         let thread = std::thread::Builder::new()
             .name(format!("supervise {job}"))
@@ -161,7 +214,14 @@ impl Launcher for LocalLauncher {
             })?;
         let mut jobs = self.jobs.lock().unwrap_or_else(|e| e.into_inner());
         jobs.retain(|_, handle| !handle.thread.is_finished());
-        jobs.insert(job.to_string(), JobHandle { stop, thread });
+        jobs.insert(
+            job.to_string(),
+            JobHandle {
+                stop,
+                scale,
+                thread,
+            },
+        );
         Ok(())
     }
 
@@ -174,6 +234,21 @@ impl Launcher for LocalLauncher {
                 true
             }
             _ => false,
+        }
+    }
+
+    fn scale(&self, job: &str, actors: u32) -> Result<(), LaunchError> {
+        let jobs = self.jobs.lock().unwrap_or_else(|e| e.into_inner());
+        match jobs.get(job) {
+            Some(handle) if !handle.thread.is_finished() => {
+                let scale = handle
+                    .scale
+                    .as_ref()
+                    .ok_or_else(|| LaunchError::NotScalable(job.to_string()))?;
+                *scale.lock().unwrap_or_else(|e| e.into_inner()) = Some(actors);
+                Ok(())
+            }
+            _ => Err(LaunchError::NotRunning(job.to_string())),
         }
     }
 
@@ -200,8 +275,8 @@ struct Spec {
     config: PathBuf,
     /// The stdout line prefix that says the process is ready.
     ready: String,
-    /// Index of the process that must be ready before this one starts.
-    after: Option<usize>,
+    /// The process that must be ready before this one starts.
+    after: Option<&'static str>,
 }
 
 /// A started process: its child and its stdout lines.
@@ -219,6 +294,8 @@ struct Managed {
     restarts: u32,
     /// When it may (re)start; None after it finished for good.
     start_at: Option<Instant>,
+    /// Scaled away: asked to stop, and not restarted when it exits.
+    retiring: bool,
 }
 
 impl Managed {
@@ -228,6 +305,7 @@ impl Managed {
             running: None,
             restarts: 0,
             start_at: Some(Instant::now()),
+            retiring: false,
         }
     }
 
@@ -250,6 +328,33 @@ struct Supervisor {
     processes: Vec<Managed>,
     stop: Arc<Mutex<Option<StopRequest>>>,
     metrics: Option<MetricsTail>,
+    kind: JobKind,
+}
+
+/// What kind of job a supervisor runs, and what it needs for that.
+enum JobKind {
+    Train {
+        plan: TrainPlan,
+        shape: RunShape,
+        bin_dir: PathBuf,
+        /// ScaleJob's latest request.
+        scale: Arc<Mutex<Option<u32>>>,
+        /// The id of the next actor ScaleJob starts.
+        next_actor: u32,
+    },
+    Evaluate {
+        output: PathBuf,
+    },
+}
+
+impl JobKind {
+    /// The process whose exit 0 after `done` ends the job.
+    fn finisher(&self) -> (&'static str, &'static str) {
+        match self {
+            JobKind::Train { .. } => ("learner", LEARNER_DONE),
+            JobKind::Evaluate { .. } => ("evaluator", EVAL_DONE),
+        }
+    }
 }
 
 impl Supervisor {
@@ -278,9 +383,18 @@ impl Supervisor {
                     StopRequest::Shutdown(reason) => Outcome::Failed(reason),
                 };
             }
-            for index in 0..self.processes.len() {
+            if let Err(reason) = self.apply_scale() {
+                return Outcome::Failed(reason);
+            }
+            let mut index = 0;
+            while index < self.processes.len() {
                 if let Some(outcome) = self.step_process(index) {
                     return outcome;
+                }
+                if self.processes[index].start_at.is_none() && self.processes[index].retiring {
+                    self.processes.remove(index);
+                } else {
+                    index += 1;
                 }
             }
             if !running_recorded && self.processes.iter().any(|p| p.running.is_some()) {
@@ -294,10 +408,12 @@ impl Supervisor {
 
     /// Starts, watches or restarts process `index`; Some when the job is over.
     fn step_process(&mut self, index: usize) -> Option<Outcome> {
-        let dependency_ready = self.processes[index]
-            .spec
-            .after
-            .is_none_or(|after| self.processes[after].is_ready());
+        let dependency_ready = self.processes[index].spec.after.is_none_or(|after| {
+            self.processes
+                .iter()
+                .any(|p| p.spec.name == after && p.is_ready())
+        });
+        let (finisher, done_line) = self.kind.finisher();
         let process = &mut self.processes[index];
         let Some(running) = process.running.as_mut() else {
             let due = process.start_at.is_some_and(|at| Instant::now() >= at);
@@ -312,7 +428,7 @@ impl Supervisor {
             if !running.ready && line.starts_with(&process.spec.ready) {
                 running.ready = true;
             }
-            if line.starts_with(LEARNER_DONE) {
+            if line.starts_with(done_line) {
                 running.done = true;
             }
         }
@@ -336,29 +452,28 @@ impl Supervisor {
         let (exit, success) = exit?;
         let finished = process.running.take().expect("checked above");
         // Drain what it printed last (the done line can race with the exit).
-        let done = finished.done
-            || finished
-                .lines
-                .try_iter()
-                .any(|l| l.starts_with(LEARNER_DONE));
+        let done = finished.done || finished.lines.try_iter().any(|l| l.starts_with(done_line));
         let name = process.spec.name.clone();
         self.record_process(index, 0, false);
-        if name == "learner" && success && done {
+        if name == finisher && success && done {
             self.record(|store, job| {
-                store.add_event(
-                    job,
-                    "process_exited",
-                    "learner finished its updates (exit 0)",
-                )
+                store.add_event(job, "process_exited", &format!("{name} finished (exit 0)"))
             });
             self.processes[index].start_at = None;
-            return Some(Outcome::Succeeded);
+            return Some(match self.collect_results() {
+                Ok(()) => Outcome::Succeeded,
+                Err(reason) => Outcome::Failed(reason),
+            });
         }
         let log = self.log_path(&name);
         self.record(|store, job| {
             store.add_event(job, "process_exited", &format!("{name} exited with {exit}"))
         });
         let process = &mut self.processes[index];
+        if process.retiring {
+            process.start_at = None;
+            return None;
+        }
         if process.restarts >= self.config.restart_limit {
             return Some(Outcome::Failed(format!(
                 "{name} exited with {exit} after {} restarts (restart limit {}); see {}",
@@ -379,6 +494,72 @@ impl Supervisor {
         warn!("{message}");
         self.record(|store, job| store.add_event(job, "process_restarting", &message));
         None
+    }
+
+    /// Starts or retires actors to match ScaleJob's latest request.
+    fn apply_scale(&mut self) -> Result<(), String> {
+        let JobKind::Train {
+            plan,
+            shape,
+            bin_dir,
+            scale,
+            next_actor,
+        } = &mut self.kind
+        else {
+            return Ok(());
+        };
+        let Some(target) = scale.lock().unwrap_or_else(|e| e.into_inner()).take() else {
+            return Ok(());
+        };
+        let active: Vec<usize> = (0..self.processes.len())
+            .filter(|&i| {
+                let p = &self.processes[i];
+                p.spec.name.starts_with("actor-") && !p.retiring && p.start_at.is_some()
+            })
+            .collect();
+        let current = active.len() as u32;
+        let message = format!("scaling actors from {current} to {target}");
+        info!("{message}");
+        if target > current {
+            for _ in current..target {
+                let spec = actor_spec(bin_dir, &self.layout, shape, plan, *next_actor)
+                    .map_err(|e| format!("cannot add an actor: {e}"))?;
+                *next_actor += 1;
+                self.processes.push(Managed::new(spec));
+            }
+        } else {
+            // The newest actors go first.
+            for &i in active.iter().rev().take((current - target) as usize) {
+                let process = &mut self.processes[i];
+                process.retiring = true;
+                match process.running.as_ref() {
+                    // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
+                    Some(running) => unsafe {
+                        libc::kill(running.child.id() as i32, libc::SIGTERM);
+                    },
+                    None => process.start_at = None,
+                }
+            }
+        }
+        self.record(|store, job| store.add_event(job, "scaled", &message));
+        Ok(())
+    }
+
+    /// What a finished job leaves behind besides its metrics: an Evaluate job's rows.
+    fn collect_results(&self) -> Result<(), String> {
+        let JobKind::Evaluate { output } = &self.kind else {
+            return Ok(());
+        };
+        let rows = crate::evaluation::read_rows(output, &self.job)
+            .map_err(|e| format!("cannot read the evaluation results: {e}"))?;
+        let count = rows.len();
+        self.store
+            .add_evaluations(&self.job, &rows)
+            .map_err(|e| format!("cannot record the evaluation rows: {e}"))?;
+        self.record(|store, job| {
+            store.add_event(job, "results", &format!("{count} evaluation rows recorded"))
+        });
+        Ok(())
     }
 
     /// Spawns process `index`, its stderr appended to `logs/<name>.log`.

@@ -9,7 +9,7 @@ mod metrics_tail;
 
 use thiserror::Error;
 
-use crate::validate::TrainPlan;
+use crate::validate::JobPlan;
 
 pub use local::LocalLauncher;
 
@@ -22,16 +22,26 @@ pub enum LaunchError {
     },
     #[error("job store: {0}")]
     Store(#[from] crate::store::StoreError),
+    /// The launcher does not run this job (it finished, or never started here).
+    #[error("job '{0}' is not running")]
+    NotRunning(String),
+    /// The job has no actors to scale (an Evaluate job).
+    #[error("job '{0}' has no actors (an Evaluate job runs one evaluator)")]
+    NotScalable(String),
 }
 
 pub trait Launcher: Send + Sync {
     /// Starts the processes of `job` (a PENDING job of the store) and returns at once; the
     /// job becomes RUNNING when they start and ends SUCCEEDED, FAILED or CANCELLED.
-    fn launch(&self, job: &str, plan: TrainPlan) -> Result<(), LaunchError>;
+    fn launch(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError>;
 
     /// Asks every process of `job` to stop gracefully; the job becomes CANCELLED once they
     /// have stopped. False if this launcher is not running the job.
     fn cancel(&self, job: &str) -> bool;
+
+    /// Sets the number of actor processes of a running Train or FineTune job: new actors get
+    /// fresh ids; surplus ones (highest ids first) stop gracefully. Returns at once.
+    fn scale(&self, job: &str, actors: u32) -> Result<(), LaunchError>;
 
     /// Stops every job this launcher runs (each FAILED with `reason`) and waits for them.
     fn shutdown(&self, reason: &str);

@@ -5,11 +5,12 @@
 //! `hrl-replay listening on <address>`, with the real port when the config says port 0.
 //! SIGINT or SIGTERM shut it down gracefully (drain, flush the logs, exit 0).
 
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::{Parser, ValueEnum};
+use clap::Parser;
+use hrl_proto::logging::LogFormat;
 use hrl_replay::{ReplayServer, ServiceConfig};
 use tokio::signal::unix::{signal, SignalKind};
 use tracing::info;
@@ -26,15 +27,11 @@ struct Args {
     log_format: LogFormat,
 }
 
-#[derive(Clone, Copy, Debug, ValueEnum)]
-enum LogFormat {
-    Text,
-    Json,
-}
-
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    init_logging(args.log_format);
+    // iceoryx2 logs on its own; keep it to errors unless IOX2_LOG_LEVEL asks for more.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    hrl_proto::logging::init(args.log_format);
     let config = ServiceConfig::load(&args.config)
         .with_context(|| format!("loading {}", args.config.display()))?;
     tokio::runtime::Builder::new_multi_thread()
@@ -63,19 +60,4 @@ async fn serve(config: ServiceConfig) -> anyhow::Result<()> {
     );
     server.shutdown().await?;
     Ok(())
-}
-
-fn init_logging(format: LogFormat) {
-    // iceoryx2 logs on its own; keep it to errors unless IOX2_LOG_LEVEL asks for more.
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_writer(std::io::stderr);
-    match format {
-        LogFormat::Text => builder.init(),
-        LogFormat::Json => builder.json().with_current_span(true).init(),
-    }
 }
