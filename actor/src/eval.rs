@@ -36,6 +36,9 @@ use crate::actor_loop::ActorError;
 use crate::python::import_hrl_envs;
 use crate::{EnvError, EnvSpec, EnvVec};
 
+/// `hrl-eval` prints each result line after this prefix on stdout, too.
+pub const RESULT_PREFIX: &str = "hrl-eval result ";
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PolicyChoice {

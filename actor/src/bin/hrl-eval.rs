@@ -2,16 +2,17 @@
 //! [`hrl_actor::eval`]). Thin on purpose: flags, logging and signals here.
 //!
 //! Once the checkpoint is loaded it prints `hrl-eval evaluating <suite>: <agent> agent,
-//! <entries> entries x <episodes> episodes`; at the end a table of the mean metrics per suite
-//! entry, then `hrl-eval done: episodes <n> entries <n> env_steps <n> seconds <s> output
-//! <path>`. SIGINT or SIGTERM stop it between steps without writing results (exit 1).
+//! <entries> entries x <episodes> episodes`; at the end one `hrl-eval result <json>` line per
+//! episode (the lines of the output file, for launchers that read only the process's
+//! output, e.g. pod logs), a table of the mean metrics per suite entry, then `hrl-eval done:
+//! episodes <n> entries <n> env_steps <n> seconds <s> output <path>`. SIGINT or SIGTERM stop it between steps without writing results (exit 1).
 
 use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Parser;
-use hrl_actor::eval::{self, EvalConfig};
+use hrl_actor::eval::{self, EvalConfig, RESULT_PREFIX};
 use hrl_proto::logging::LogFormat;
 use hrl_replay::Shutdown;
 use tracing::info;
@@ -66,6 +67,9 @@ fn main() -> anyhow::Result<()> {
         let _ = std::io::stdout().flush();
     })?;
     let mut stdout = std::io::stdout().lock();
+    for result in &summary.results {
+        writeln!(stdout, "{RESULT_PREFIX}{}", serde_json::to_string(result)?)?;
+    }
     write!(stdout, "{}", eval::summary_table(&summary.results))?;
     writeln!(
         stdout,
