@@ -1,6 +1,6 @@
 //! The control plane end to end: the real `hrl-orchestrator` binary, driven only through its
-//! gRPC API over a socket, launching real `hrl-replay`, `hrl-learner` and `hrl-actor`
-//! processes for Train jobs (walker_speed, tiny preset).
+//! gRPC API over a socket, launching real `hrl-replay`, `hrl-learner`, `hrl-actor` and
+//! `hrl-eval` processes for Train, Evaluate and FineTune jobs (walker_speed, tiny preset).
 //!
 //! Waits are bounds on events (a state change, a metric row), never timing assertions.
 
@@ -90,16 +90,10 @@ async fn until(
     }
 }
 
-/// One orchestrator, two Train jobs. Calls without the token and invalid requests are refused
-/// and change nothing. Job A (12 updates) is watched from submission: it goes RUNNING, its
-/// learner is killed with SIGKILL midway and restarted by the supervisor, and the job ends
-/// SUCCEEDED with one metric row per update. Job B is cancelled once its three processes run:
-/// CancelJob returns it CANCELLED and none of its pids is alive any more.
-#[test]
-fn train_job_succeeds_with_metrics_through_a_learner_kill_and_cancel_stops_every_process() {
-    let tmp = tempfile::tempdir().unwrap();
+/// The real orchestrator with a small data-plane shape (tiny jobs start training quickly).
+fn start_orchestrator(dir: &std::path::Path) -> Proc {
     let config = write_config(
-        tmp.path(),
+        dir,
         "orchestrator.toml",
         &format!(
             r#"listen = "127.0.0.1:0"
@@ -120,23 +114,68 @@ tolerance = 512.0
 min_size = 128
 publish_every = 5
 "#,
-            dir = tmp.path().display()
+            dir = dir.display()
         ),
     );
-    let mut orchestrator = Proc::spawn("hrl-orchestrator", "orchestrator", &config, tmp.path());
-    let address = orchestrator.address("hrl-orchestrator");
+    Proc::spawn("hrl-orchestrator", "orchestrator", &config, dir)
+}
 
-    let runtime = tokio::runtime::Builder::new_multi_thread()
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
-        .unwrap();
-    runtime.block_on(async {
-        let channel = Channel::from_shared(format!("http://{address}"))
-            .unwrap()
-            .connect()
-            .await
-            .unwrap();
+        .unwrap()
+}
+
+async fn connect(address: &str) -> Channel {
+    Channel::from_shared(format!("http://{address}"))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap()
+}
+
+/// The newest `step-N.ckpt` of a finished training job.
+fn last_checkpoint(job: &pb::Job) -> std::path::PathBuf {
+    let dir = std::path::Path::new(&job.work_dir).join("learner/checkpoints");
+    std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "ckpt"))
+        .max()
+        .unwrap_or_else(|| panic!("no checkpoint in {}", dir.display()))
+}
+
+async fn submit(jobs: &mut Jobs, kind: pb::job_spec::Kind) -> Result<pb::Job, Status> {
+    jobs.submit_job(pb::SubmitJobRequest {
+        spec: Some(pb::JobSpec { kind: Some(kind) }),
+    })
+    .await
+    .map(|r| r.into_inner())
+}
+
+async fn finished(jobs: &mut Jobs, id: &str) -> pb::Job {
+    until(jobs, id, "the job finishes", |j| {
+        ![pb::JobState::Pending, pb::JobState::Running].contains(&state(j))
+    })
+    .await
+}
+
+/// One orchestrator, two Train jobs and an Evaluate job. Calls without the token and invalid
+/// requests are refused and change nothing. Job A (12 updates) is watched from submission: it
+/// goes RUNNING, its learner is killed with SIGKILL midway and restarted by the supervisor,
+/// and the job ends SUCCEEDED with one metric row per update. Job B is scaled to two actors,
+/// then cancelled: CancelJob returns it CANCELLED and none of its four pids is alive any
+/// more. Job A's checkpoint is then evaluated zero-shot on the speed grid 0..8.
+#[test]
+fn train_scale_cancel_and_evaluate_through_the_grpc_api() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut orchestrator = start_orchestrator(tmp.path());
+    let address = orchestrator.address("hrl-orchestrator");
+
+    runtime().block_on(async {
+        let channel = connect(&address).await;
         let mut jobs = client(&channel, TOKEN);
         let list = |jobs: &mut Jobs| {
             let mut jobs = jobs.clone();
@@ -218,7 +257,7 @@ publish_every = 5
             .await
             .unwrap()
             .into_inner();
-        let b_running = until(&mut jobs, &b.id, "job B runs three processes", |j| {
+        until(&mut jobs, &b.id, "job B runs three processes", |j| {
             j.processes
                 .iter()
                 .filter(|p| p.running && p.pid > 0)
@@ -226,7 +265,35 @@ publish_every = 5
                 == 3
         })
         .await;
-        let pids: Vec<i64> = b_running.processes.iter().map(|p| p.pid).collect();
+        // ScaleJob: a second actor (actor-2) starts; a bad count is refused.
+        let status = jobs
+            .scale_job(pb::ScaleJobRequest {
+                job_id: b.id.clone(),
+                actors: 0,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+        assert!(status.message().starts_with("actors:"), "{status:?}");
+        jobs.scale_job(pb::ScaleJobRequest {
+            job_id: b.id.clone(),
+            actors: 2,
+        })
+        .await
+        .unwrap();
+        let b_running = until(&mut jobs, &b.id, "job B runs a second actor", |j| {
+            j.processes
+                .iter()
+                .any(|p| p.name == "actor-2" && p.running && p.pid > 0)
+        })
+        .await;
+        let pids: Vec<i64> = b_running
+            .processes
+            .iter()
+            .filter(|p| p.running)
+            .map(|p| p.pid)
+            .collect();
+        assert_eq!(pids.len(), 4, "{b_running:?}");
         assert!(pids.iter().all(|&pid| alive(pid)), "{b_running:?}");
         let cancelled = jobs
             .cancel_job(pb::CancelJobRequest {
@@ -332,6 +399,82 @@ publish_every = 5
             .collect();
         assert!(steps.contains(&12), "{}: {steps:?}", checkpoints.display());
 
+        let status = jobs
+            .scale_job(pb::ScaleJobRequest {
+                job_id: a.id.clone(),
+                actors: 2,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), Code::FailedPrecondition, "{status:?}");
+
+        // Evaluate job A's checkpoint zero-shot on the speed grid: one row per speed and
+        // metric, one episode each.
+        let checkpoint = last_checkpoint(&done).display().to_string();
+        let evaluate = |episodes: i32| {
+            pb::job_spec::Kind::Evaluate(pb::EvaluateJob {
+                checkpoint: checkpoint.clone(),
+                suite: "walker_speed".into(),
+                episodes,
+                seed: 1,
+            })
+        };
+        let status = submit(&mut jobs, evaluate(0)).await.unwrap_err();
+        assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+        assert!(
+            status.message().starts_with("evaluate.episodes"),
+            "{status:?}"
+        );
+        let e = submit(&mut jobs, evaluate(1)).await.unwrap();
+        let e_done = finished(&mut jobs, &e.id).await;
+        assert_eq!(state(&e_done), pb::JobState::Succeeded, "{e_done:?}");
+        let table = jobs
+            .get_evaluation(pb::GetEvaluationRequest {
+                job_id: e.id.clone(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let speeds: BTreeSet<i64> = table
+            .rows
+            .iter()
+            .map(|r| {
+                let task = r.task.as_ref().unwrap();
+                assert_eq!(
+                    (task.name.as_str(), task.mode.as_str()),
+                    ("walker_speed", "eval")
+                );
+                task.params["v_target"] as i64
+            })
+            .collect();
+        assert_eq!(speeds, (0..=8).collect::<BTreeSet<_>>());
+        for metric in ["return", "mean_reward", "mean_abs_speed_error", "length"] {
+            let rows: Vec<&pb::EvaluationRow> =
+                table.rows.iter().filter(|r| r.metric == metric).collect();
+            assert_eq!(rows.len(), 9, "{metric}: {table:?}");
+            assert!(rows.iter().all(|r| r.value.is_finite() && r.episode == 0));
+        }
+        // An episode is 1000 env steps, 500 agent steps at action repeat 2; the mean per-step
+        // reward is 1 - |v - v_target| <= 1.
+        assert!(table
+            .rows
+            .iter()
+            .filter(|r| r.metric == "length")
+            .all(|r| r.value == 500.0));
+        assert!(table
+            .rows
+            .iter()
+            .filter(|r| r.metric == "mean_reward")
+            .all(|r| r.value <= 1.0));
+        let status = jobs
+            .scale_job(pb::ScaleJobRequest {
+                job_id: e.id.clone(),
+                actors: 2,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+
         let listed = list(&mut jobs).await;
         let listed: Vec<(String, pb::JobState)> =
             listed.iter().map(|j| (j.id.clone(), state(j))).collect();
@@ -339,9 +482,127 @@ publish_every = 5
             listed,
             [
                 (a.id.clone(), pb::JobState::Succeeded),
-                (b.id.clone(), pb::JobState::Cancelled)
+                (b.id.clone(), pb::JobState::Cancelled),
+                (e.id.clone(), pb::JobState::Succeeded)
             ]
         );
+    });
+    assert!(
+        orchestrator.terminate(Duration::from_secs(120)).success(),
+        "{}",
+        orchestrator.log_text()
+    );
+}
+
+/// The tensors of a checkpoint whose names start with one of `prefixes`, as raw bytes.
+fn tensors(path: &std::path::Path, prefixes: &[&str]) -> Vec<(String, Vec<u8>)> {
+    let bytes = std::fs::read(path).unwrap();
+    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut out: Vec<(String, Vec<u8>)> = file
+        .tensors()
+        .into_iter()
+        .filter(|(name, _)| {
+            prefixes.iter().any(|p| {
+                name.starts_with(&format!("{p}/")) || name.starts_with(&format!("opt/{p}/"))
+            })
+        })
+        .map(|(name, view)| (name, view.data().to_vec()))
+        .collect();
+    out.sort();
+    out
+}
+
+/// A Director trained briefly, then fine-tuned with `freeze = [worker, vae]`: the fine-tune
+/// job succeeds, its checkpoint's worker and goal-VAE tensors (and their optimizer moments)
+/// are bit-identical to the ones it started from while the world model moved. An unknown
+/// component in the freeze mask is refused and stores nothing.
+#[test]
+fn finetune_with_frozen_worker_and_vae_leaves_them_bit_identical() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut orchestrator = start_orchestrator(tmp.path());
+    let address = orchestrator.address("hrl-orchestrator");
+    runtime().block_on(async {
+        let channel = connect(&address).await;
+        let mut jobs = client(&channel, TOKEN);
+        let trained = submit(
+            &mut jobs,
+            pb::job_spec::Kind::Train(pb::TrainJob {
+                agent: "director".into(),
+                task: "walker_speed".into(),
+                preset: "tiny".into(),
+                steps: 4,
+                actors: 1,
+                seed: 2,
+                ..Default::default()
+            }),
+        )
+        .await
+        .unwrap();
+        let trained = finished(&mut jobs, &trained.id).await;
+        assert_eq!(state(&trained), pb::JobState::Succeeded, "{trained:?}");
+        let start = last_checkpoint(&trained);
+
+        let finetune = |freeze: &[&str]| {
+            pb::job_spec::Kind::Finetune(pb::FineTuneJob {
+                checkpoint: start.display().to_string(),
+                task: "walker_speed".into(),
+                freeze: freeze.iter().map(|f| f.to_string()).collect(),
+                steps: 3,
+                actors: 1,
+                seed: 5,
+            })
+        };
+        let status = submit(&mut jobs, finetune(&["worker", "actor"]))
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+        assert!(
+            status.message().starts_with("finetune.freeze"),
+            "{status:?}"
+        );
+        let listed = jobs
+            .list_jobs(pb::ListJobsRequest::default())
+            .await
+            .unwrap()
+            .into_inner()
+            .jobs;
+        assert_eq!(
+            listed.len(),
+            1,
+            "a refused request stored a job: {listed:?}"
+        );
+
+        let tuned = submit(&mut jobs, finetune(&["worker", "vae"]))
+            .await
+            .unwrap();
+        let tuned = finished(&mut jobs, &tuned.id).await;
+        assert_eq!(state(&tuned), pb::JobState::Succeeded, "{tuned:?}");
+        assert_eq!(tuned.step, trained.step + 3, "{tuned:?}");
+        let end = last_checkpoint(&tuned);
+
+        let frozen_before = tensors(&start, &["worker", "vae"]);
+        let frozen_after = tensors(&end, &["worker", "vae"]);
+        assert!(
+            frozen_before.len() > 10,
+            "{:?}",
+            frozen_before.iter().map(|t| &t.0).collect::<Vec<_>>()
+        );
+        assert_eq!(
+            frozen_before.iter().map(|t| &t.0).collect::<Vec<_>>(),
+            frozen_after.iter().map(|t| &t.0).collect::<Vec<_>>()
+        );
+        for ((name, before), (_, after)) in frozen_before.iter().zip(&frozen_after) {
+            assert!(
+                before == after,
+                "frozen tensor {name} changed in fine-tuning"
+            );
+        }
+        let moved = tensors(&start, &["wm"])
+            .into_iter()
+            .zip(tensors(&end, &["wm"]))
+            .filter(|((_, before), (_, after))| before != after)
+            .count();
+        assert!(moved > 0, "fine-tuning did not change the world model");
     });
     assert!(
         orchestrator.terminate(Duration::from_secs(120)).success(),
