@@ -10,7 +10,7 @@ help:
 	@echo "make test           setup, then cargo nextest (workspace) and pytest envs/"
 	@echo "make task-pictures  redraw docs/tasks/*.png (top views and 64x64 views)"
 	@echo "make bench-envvec   env steps/s: Rust EnvVec vs a bare Python loop"
-	@echo "make demo           not available yet (comes with the orchestrator issue)"
+	@echo "make demo           train Director and DreamerV3 briefly, evaluate on the speed grid, table + plots"
 
 setup:
 	@bash scripts/setup.sh
@@ -30,7 +30,6 @@ task-pictures: setup
 bench-envvec: setup
 	cargo bench -p hrl-actor --bench envvec
 
-demo:
-	@echo "make demo is not implemented yet: it arrives with the orchestrator (issue 6)." >&2
-	@echo "What works today: make test, make task-pictures, make bench-envvec." >&2
-	@exit 2
+demo: setup
+	cargo build --workspace --bins
+	bash scripts/demo.sh

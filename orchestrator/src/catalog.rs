@@ -5,13 +5,15 @@
 //! source of truth, and a task added there must be added here too.
 
 /// One task of the suite, with the sizes an agent for it needs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TaskInfo {
     pub name: &'static str,
     pub action_size: usize,
     pub proprio_size: usize,
     /// Whether the task has a training distribution (`mode = "train"`).
     pub trainable: bool,
+    /// Fine-tuning's solve criterion: an episode return above this (DESIGN.md section 6).
+    pub solve_return: Option<f64>,
 }
 
 /// Ant proprioception: `hrl_envs.specs.ANT_PROPRIO_SIZE`.
@@ -23,36 +25,42 @@ pub const TASKS: &[TaskInfo] = &[
         action_size: 6,
         proprio_size: 0,
         trainable: true,
+        solve_return: None,
     },
     TaskInfo {
         name: "quadruped_speed",
         action_size: 12,
         proprio_size: 0,
         trainable: true,
+        solve_return: None,
     },
     TaskInfo {
         name: "ant_box5",
         action_size: 8,
         proprio_size: ANT_PROPRIO_SIZE,
         trainable: true,
+        solve_return: None,
     },
     TaskInfo {
         name: "ant_box9",
         action_size: 8,
         proprio_size: ANT_PROPRIO_SIZE,
         trainable: false,
+        solve_return: None,
     },
     TaskInfo {
         name: "ant_lmaze",
         action_size: 8,
         proprio_size: ANT_PROPRIO_SIZE,
         trainable: false,
+        solve_return: None,
     },
     TaskInfo {
         name: "ant_smaze",
         action_size: 8,
         proprio_size: ANT_PROPRIO_SIZE,
         trainable: true,
+        solve_return: Some(-10000.0),
     },
 ];
 

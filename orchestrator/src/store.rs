@@ -37,10 +37,11 @@ fn sql(what: &'static str) -> impl FnOnce(rusqlite::Error) -> StoreError {
 }
 
 /// Numbered schema migrations, applied in order, each once.
-const MIGRATIONS: &[(i64, &str, &str)] = &[(
-    1,
-    "jobs, events, metrics, processes, evaluations",
-    r#"
+const MIGRATIONS: &[(i64, &str, &str)] = &[
+    (
+        1,
+        "jobs, events, metrics, processes, evaluations",
+        r#"
     CREATE TABLE jobs (
         id INTEGER PRIMARY KEY AUTOINCREMENT,
         kind TEXT NOT NULL,
@@ -88,7 +89,13 @@ const MIGRATIONS: &[(i64, &str, &str)] = &[(
         value REAL NOT NULL
     );
     "#,
-)];
+    ),
+    (
+        2,
+        "jobs.solved_step: the step a FineTune first met its solve criterion",
+        "ALTER TABLE jobs ADD COLUMN solved_step INTEGER NOT NULL DEFAULT 0;",
+    ),
+];
 
 pub fn now_ms() -> i64 {
     SystemTime::now()
@@ -401,7 +408,8 @@ impl Store {
             .query_row(
                 "SELECT id, spec, state, reason, created_ms, started_ms, finished_ms, work_dir,
                         (SELECT COALESCE(MAX(step), 0) FROM metrics WHERE job_id = jobs.id),
-                        (SELECT COUNT(*) FROM metrics WHERE job_id = jobs.id)
+                        (SELECT COUNT(*) FROM metrics WHERE job_id = jobs.id),
+                        solved_step
                  FROM jobs WHERE id = ?1",
                 [id],
                 job_row,
@@ -501,6 +509,22 @@ impl Store {
             .map_err(sql("reading metrics"))
     }
 
+    /// Records the step at which the job first met its solve criterion; false (and no change)
+    /// if it already had one or the job does not exist.
+    pub fn set_solved(&self, job: &str, step: i64) -> Result<bool> {
+        let Some(id) = parse_job_name(job) else {
+            return Ok(false);
+        };
+        let changed = self
+            .lock()
+            .execute(
+                "UPDATE jobs SET solved_step = ?2 WHERE id = ?1 AND solved_step = 0",
+                params![id, step.max(1)],
+            )
+            .map_err(sql("recording the solved step"))?;
+        Ok(changed == 1)
+    }
+
     /// Records a finished evaluation's rows in one transaction: all of them or none.
     pub fn add_evaluations(&self, job: &str, rows: &[pb::EvaluationRow]) -> Result<()> {
         let Some(id) = parse_job_name(job) else {
@@ -582,6 +606,7 @@ struct JobRow {
     work_dir: String,
     step: i64,
     metric_rows: i64,
+    solved_step: i64,
 }
 
 fn job_row(row: &rusqlite::Row<'_>) -> rusqlite::Result<JobRow> {
@@ -596,6 +621,7 @@ fn job_row(row: &rusqlite::Row<'_>) -> rusqlite::Result<JobRow> {
         work_dir: row.get(7)?,
         step: row.get(8)?,
         metric_rows: row.get(9)?,
+        solved_step: row.get(10)?,
     })
 }
 
@@ -615,6 +641,7 @@ impl JobRow {
             work_dir: self.work_dir,
             processes: Vec::new(),
             metric_rows: self.metric_rows,
+            solved_step: self.solved_step,
         })
     }
 }
@@ -654,13 +681,53 @@ mod tests {
         drop(store);
 
         let store = Store::open(&path).unwrap();
-        assert_eq!(store.count("migrations").unwrap(), 1);
+        assert_eq!(store.count("migrations").unwrap(), MIGRATIONS.len() as i64);
         assert_eq!(store.count("jobs").unwrap(), 1);
         let back = store.get_job(&job).unwrap().unwrap();
         assert_eq!(back.id, "job-1");
         assert_eq!(back.spec, Some(train_spec()));
         assert_eq!(back.state, pb::JobState::Pending as i32);
         assert_eq!(back.work_dir, "/data/jobs/job-1");
+    }
+
+    #[test]
+    fn a_version_1_database_is_upgraded_in_place_and_keeps_its_jobs() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("orchestrator.sqlite");
+        {
+            // What the first release wrote: migration 1 only, one job.
+            let connection = Connection::open(&path).unwrap();
+            connection
+                .execute_batch(
+                    "CREATE TABLE migrations (version INTEGER PRIMARY KEY, name TEXT NOT NULL,
+                     applied_ms INTEGER NOT NULL)",
+                )
+                .unwrap();
+            connection.execute_batch(MIGRATIONS[0].2).unwrap();
+            connection
+                .execute(
+                    "INSERT INTO migrations (version, name, applied_ms) VALUES (1, 'v1', 0)",
+                    [],
+                )
+                .unwrap();
+            connection
+                .execute(
+                    "INSERT INTO jobs (kind, spec, state, created_ms) VALUES ('train', ?1, 'RUNNING', 5)",
+                    [train_spec().encode_to_vec()],
+                )
+                .unwrap();
+        }
+        let store = Store::open(&path).unwrap();
+        assert_eq!(store.count("migrations").unwrap(), MIGRATIONS.len() as i64);
+        let job = store.get_job("job-1").unwrap().unwrap();
+        assert_eq!((job.created_ms, job.solved_step), (5, 0));
+        assert!(store.set_solved("job-1", 40).unwrap());
+        assert!(
+            !store.set_solved("job-1", 90).unwrap(),
+            "the first solve step stays"
+        );
+        assert_eq!(store.get_job("job-1").unwrap().unwrap().solved_step, 40);
+        assert!(!store.set_solved("job-7", 1).unwrap());
     }
 
     #[test]

@@ -85,6 +85,9 @@ pub struct TrainPlan {
     pub seed: u64,
     pub init_checkpoint: Option<PathBuf>,
     pub freeze: Vec<String>,
+    /// FineTune: record the learner step at which an actor episode's return first exceeds
+    /// this.
+    pub solve_return: Option<f64>,
 }
 
 /// Checks `spec`; a valid one becomes the plan of its processes.
@@ -163,6 +166,7 @@ fn validate_train(train: &pb::TrainJob) -> Result<TrainPlan, ValidationError> {
         seed: train.seed,
         init_checkpoint: None,
         freeze: Vec::new(),
+        solve_return: None,
     })
 }
 
@@ -185,6 +189,12 @@ fn validate_finetune(finetune: &pb::FineTuneJob) -> Result<TrainPlan, Validation
         }
     }
     let steps = positive_steps("finetune.steps", finetune.steps)?;
+    if let Some(bar) = finetune.solve_return.filter(|b| !b.is_finite()) {
+        return Err(ValidationError::invalid(
+            "finetune.solve_return",
+            format!("{bar} is not a finite return"),
+        ));
+    }
     let actors = actor_count("finetune.actors", finetune.actors, true)?;
     let mut overrides = overrides_of(config);
     overrides.push(format!("seed={}", finetune.seed));
@@ -198,6 +208,7 @@ fn validate_finetune(finetune: &pb::FineTuneJob) -> Result<TrainPlan, Validation
         seed: finetune.seed,
         init_checkpoint: Some(checkpoint.path),
         freeze: finetune.freeze.clone(),
+        solve_return: finetune.solve_return.or(task.solve_return),
     })
 }
 
@@ -539,6 +550,7 @@ mod tests {
             steps: 7,
             actors: 0,
             seed: 2,
+            solve_return: None,
         };
         let plan = train_plan(
             validate(Some(&spec(pb::job_spec::Kind::Finetune(finetune(
@@ -550,6 +562,18 @@ mod tests {
         assert_eq!(plan.init_checkpoint.as_deref(), Some(path.as_path()));
         assert_eq!(plan.freeze, ["wm"]);
         assert_eq!((plan.max_updates, plan.actors), (7, 1));
+        assert_eq!(
+            plan.solve_return, None,
+            "walker_speed has no solve criterion of its own"
+        );
+        let mut given = finetune("walker_speed", &[]);
+        given.solve_return = Some(-5.0);
+        let plan =
+            train_plan(validate(Some(&spec(pb::job_spec::Kind::Finetune(given.clone())))).unwrap());
+        assert_eq!(plan.solve_return, Some(-5.0));
+        given.solve_return = Some(f64::NAN);
+        let e = validate(Some(&spec(pb::job_spec::Kind::Finetune(given)))).unwrap_err();
+        assert_eq!(field_of(e), "finetune.solve_return");
         assert_eq!(
             AgentConfig::preset(&plan.preset, &plan.overrides).unwrap(),
             config

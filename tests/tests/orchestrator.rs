@@ -550,6 +550,7 @@ fn finetune_with_frozen_worker_and_vae_leaves_them_bit_identical() {
                 steps: 3,
                 actors: 1,
                 seed: 5,
+                solve_return: None,
             })
         };
         let status = submit(&mut jobs, finetune(&["worker", "actor"]))

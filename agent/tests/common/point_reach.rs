@@ -244,6 +244,9 @@ pub fn train_until_solved(
     eval_every: usize,
     report: &[&str],
 ) -> Outcome {
+    // One intra-op thread: batches this small do not gain from two, and on a loaded machine
+    // (other tests, builds) spinning OpenMP workers made updates ~10x slower.
+    tch::set_num_threads(1);
     let mut rng = Lcg(7);
     let random_return = evaluate(99, |c| {
         (0..c.envs.len())

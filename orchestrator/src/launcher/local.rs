@@ -204,6 +204,9 @@ impl Launcher for LocalLauncher {
             stop: stop.clone(),
             metrics: None,
             kind,
+            step: 0,
+            episodes: HashMap::new(),
+            solved: false,
         };
         let thread = std::thread::Builder::new()
             .name(format!("supervise {job}"))
@@ -329,6 +332,11 @@ struct Supervisor {
     stop: Arc<Mutex<Option<StopRequest>>>,
     metrics: Option<MetricsTail>,
     kind: JobKind,
+    /// The newest learner step seen in the metrics.
+    step: i64,
+    /// FineTune with a solve criterion: each actor's `episodes.jsonl`, until it is met.
+    episodes: HashMap<String, MetricsTail>,
+    solved: bool,
 }
 
 /// What kind of job a supervisor runs, and what it needs for that.
@@ -402,6 +410,7 @@ impl Supervisor {
                 running_recorded = true;
             }
             self.tail_metrics();
+            self.watch_solve();
             std::thread::sleep(POLL);
         }
     }
@@ -673,6 +682,7 @@ impl Supervisor {
             return;
         };
         for record in tail.poll() {
+            self.step = self.step.max(record.step);
             let (job, store) = (&self.job, &self.store);
             if let Err(e) =
                 store.put_metric(job, "learner", record.step, record.time_ms, &record.values)
@@ -680,6 +690,54 @@ impl Supervisor {
                 warn!("cannot record a metric row: {e}");
             }
         }
+    }
+
+    /// FineTune: the first actor episode whose return beats the solve criterion records the
+    /// newest learner step as the job's solved step (once).
+    fn watch_solve(&mut self) {
+        let JobKind::Train { plan, .. } = &self.kind else {
+            return;
+        };
+        let Some(bar) = plan.solve_return else {
+            return;
+        };
+        if self.solved {
+            return;
+        }
+        for process in &self.processes {
+            let name = &process.spec.name;
+            if name.starts_with("actor-") && !self.episodes.contains_key(name) {
+                let path = self.layout.dir.join(name).join("episodes.jsonl");
+                self.episodes
+                    .insert(name.clone(), MetricsTail::of_kind(path, "episode"));
+            }
+        }
+        let mut first: Option<(String, f64)> = None;
+        for (actor, tail) in self.episodes.iter_mut() {
+            for record in tail.poll() {
+                let score = record
+                    .values
+                    .get("score")
+                    .copied()
+                    .unwrap_or(f64::NEG_INFINITY);
+                if score > bar && first.is_none() {
+                    first = Some((actor.clone(), score));
+                }
+            }
+        }
+        let Some((actor, score)) = first else {
+            return;
+        };
+        self.solved = true;
+        let step = self.step;
+        let message = format!(
+            "solved: {actor} episode return {score:.1} > {bar} first seen at learner step {step}"
+        );
+        info!("{message}");
+        self.record(|store, job| {
+            store.set_solved(job, step)?;
+            store.add_event(job, "solved", &message)
+        });
     }
 
     fn log_path(&self, name: &str) -> PathBuf {
@@ -702,5 +760,126 @@ impl Supervisor {
         if let Err(e) = write(&self.store, &self.job) {
             warn!("job store write failed: {e}");
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn finetune_plan(solve_return: Option<f64>) -> TrainPlan {
+        let spec = pb::JobSpec {
+            kind: Some(pb::job_spec::Kind::Train(pb::TrainJob {
+                agent: "dreamerv3".into(),
+                task: "walker_speed".into(),
+                preset: "tiny".into(),
+                steps: 10,
+                actors: 1,
+                ..Default::default()
+            })),
+        };
+        let JobPlan::Train(mut plan) = crate::validate::validate(Some(&spec)).unwrap() else {
+            unreachable!()
+        };
+        plan.solve_return = solve_return;
+        plan
+    }
+
+    fn supervisor(dir: &Path, plan: TrainPlan) -> (Supervisor, Arc<Store>, String) {
+        let store = Arc::new(Store::in_memory().unwrap());
+        let spec = pb::JobSpec {
+            kind: Some(pb::job_spec::Kind::Train(pb::TrainJob::default())),
+        };
+        let job = store
+            .insert_job(&spec, |_| dir.display().to_string())
+            .unwrap();
+        let layout = JobLayout::new(dir, &job);
+        std::fs::create_dir_all(layout.configs()).unwrap();
+        let actor = actor_spec(Path::new("/bin"), &layout, &RunShape::default(), &plan, 1).unwrap();
+        let supervisor = Supervisor {
+            job: job.clone(),
+            store: store.clone(),
+            config: LocalConfig::default(),
+            layout,
+            processes: vec![Managed::new(actor)],
+            stop: Arc::new(Mutex::new(None)),
+            metrics: None,
+            kind: JobKind::Train {
+                plan,
+                shape: RunShape::default(),
+                bin_dir: PathBuf::from("/bin"),
+                scale: Arc::new(Mutex::new(None)),
+                next_actor: 2,
+            },
+            step: 0,
+            episodes: HashMap::new(),
+            solved: false,
+        };
+        (supervisor, store, job)
+    }
+
+    fn append(path: &Path, line: &str) {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .unwrap();
+        writeln!(file, "{line}").unwrap();
+    }
+
+    #[test]
+    fn the_first_episode_above_the_solve_return_records_the_learner_step_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let (mut supervisor, store, job) = supervisor(dir.path(), finetune_plan(Some(-100.0)));
+        let episodes = dir.path().join("actor-1/episodes.jsonl");
+        supervisor.step = 12;
+        append(
+            &episodes,
+            r#"{"time":1.0,"kind":"episode","step":1000,"score":-250.0}"#,
+        );
+        supervisor.watch_solve();
+        assert_eq!(
+            store.get_job(&job).unwrap().unwrap().solved_step,
+            0,
+            "-250 is below -100"
+        );
+        supervisor.step = 30;
+        append(
+            &episodes,
+            r#"{"time":2.0,"kind":"episode","step":2000,"score":-40.0}"#,
+        );
+        supervisor.watch_solve();
+        supervisor.step = 55;
+        append(
+            &episodes,
+            r#"{"time":3.0,"kind":"episode","step":3000,"score":-10.0}"#,
+        );
+        supervisor.watch_solve();
+        let record = store.get_job(&job).unwrap().unwrap();
+        assert_eq!(record.solved_step, 30);
+        let events = store.events_after(&job, 0).unwrap();
+        let solved: Vec<&str> = events
+            .iter()
+            .filter(|e| e.kind == "solved")
+            .map(|e| e.message.as_str())
+            .collect();
+        assert_eq!(
+            solved,
+            ["solved: actor-1 episode return -40.0 > -100 first seen at learner step 30"]
+        );
+    }
+
+    #[test]
+    fn without_a_solve_return_no_step_is_recorded() {
+        let dir = tempfile::tempdir().unwrap();
+        let (mut supervisor, store, job) = supervisor(dir.path(), finetune_plan(None));
+        append(
+            &dir.path().join("actor-1/episodes.jsonl"),
+            r#"{"time":1.0,"kind":"episode","step":1000,"score":1e9}"#,
+        );
+        supervisor.step = 5;
+        supervisor.watch_solve();
+        assert_eq!(store.get_job(&job).unwrap().unwrap().solved_step, 0);
     }
 }

@@ -1,5 +1,6 @@
-//! Follows a learner's `metrics.jsonl` while it grows and turns each complete `train`
-//! record into a metric row: `{"time": s, "kind": "train", "step": n, "<name>": value, ...}`.
+//! Follows a JSONL metrics log while it grows (the learner's `metrics.jsonl`, an actor's
+//! `episodes.jsonl`) and turns each complete record of one kind into a [`MetricRecord`]:
+//! `{"time": s, "kind": "train", "step": n, "<name>": value, ...}`.
 
 use std::collections::BTreeMap;
 use std::io::{Read, Seek, SeekFrom};
@@ -15,14 +16,22 @@ pub struct MetricRecord {
 
 pub struct MetricsTail {
     path: PathBuf,
+    kind: &'static str,
     offset: u64,
     partial: String,
 }
 
 impl MetricsTail {
+    /// The learner's `train` records.
     pub fn new(path: PathBuf) -> MetricsTail {
+        MetricsTail::of_kind(path, "train")
+    }
+
+    /// Records whose `kind` is `kind` (an actor's episodes: `"episode"`).
+    pub fn of_kind(path: PathBuf, kind: &'static str) -> MetricsTail {
         MetricsTail {
             path,
+            kind,
             offset: 0,
             partial: String::new(),
         }
@@ -46,14 +55,17 @@ impl MetricsTail {
             return Vec::new();
         };
         let complete: String = self.partial.drain(..=end).collect();
-        complete.lines().filter_map(parse_record).collect()
+        complete
+            .lines()
+            .filter_map(|line| parse_record(line, self.kind))
+            .collect()
     }
 }
 
-fn parse_record(line: &str) -> Option<MetricRecord> {
+fn parse_record(line: &str, kind: &str) -> Option<MetricRecord> {
     let value: serde_json::Value = serde_json::from_str(line).ok()?;
     let object = value.as_object()?;
-    if object.get("kind")?.as_str()? != "train" {
+    if object.get("kind")?.as_str()? != kind {
         return None;
     }
     let step = object.get("step")?.as_i64()?;
