@@ -4,6 +4,7 @@
 //! listen = "127.0.0.1:50070"        # JobService and Health; port 0 picks a free one
 //! data_dir = "hrl-data"             # orchestrator.sqlite and jobs/<id>/
 //! token = ""                        # bearer token; empty: the HRL_TOKEN environment variable
+//! launcher = "local"                # "local" (processes on this host) or "kubernetes"
 //!
 //! [local]                           # the local launcher
 //! bin_dir = ""                      # hrl-replay, hrl-learner, hrl-actor; empty: next to this binary
@@ -11,6 +12,17 @@
 //! restart_backoff_secs = 1.0        # first restart delay; doubles with every restart
 //! start_timeout_secs = 300.0        # a process that has not said "listening" by then crashed
 //! stop_timeout_secs = 60.0          # SIGTERM, then SIGKILL after this long
+//!
+//! [kubernetes]                      # the Kubernetes launcher (deploy/k8s/job-templates/)
+//! namespace = "hrl"                 # where every job's objects are created
+//! image = "hrl:latest"              # the image of replay, learner, actor and evaluator pods
+//! image_pull_policy = "IfNotPresent"  # Always, IfNotPresent or Never
+//! api_url = ""                      # empty: in-cluster service account, else the kubeconfig
+//! data_claim = "hrl-data"           # PVC with data_dir, mounted at data_dir in learner and
+//!                                   # evaluator pods (checkpoints); data_dir must be absolute
+//! replay_storage = "20Gi"           # each job's replay log volume (a volumeClaimTemplate)
+//! backoff_limit = 3                 # pod retries of a learner or evaluator Job before it fails
+//! poll_secs = 5.0                   # how often a job's Kubernetes Job status is read
 //!
 //! [run]                             # the data-plane shape of every job's processes
 //! batch_size = 16                   # B
@@ -58,8 +70,20 @@ pub struct OrchestratorConfig {
     pub data_dir: PathBuf,
     /// Bearer token every JobService call must carry; empty: read `HRL_TOKEN`.
     pub token: String,
+    pub launcher: LauncherKind,
     pub local: LocalConfig,
+    pub kubernetes: KubernetesConfig,
     pub run: RunShape,
+}
+
+/// Which launcher runs the jobs' processes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LauncherKind {
+    /// Processes on this host.
+    Local,
+    /// Objects in a Kubernetes namespace (the orchestrator usually runs in it too).
+    Kubernetes,
 }
 
 impl Default for OrchestratorConfig {
@@ -68,7 +92,9 @@ impl Default for OrchestratorConfig {
             listen: "127.0.0.1:50070".into(),
             data_dir: PathBuf::from("hrl-data"),
             token: String::new(),
+            launcher: LauncherKind::Local,
             local: LocalConfig::default(),
+            kubernetes: KubernetesConfig::default(),
             run: RunShape::default(),
         }
     }
@@ -95,6 +121,41 @@ impl Default for LocalConfig {
             restart_backoff_secs: 1.0,
             start_timeout_secs: 300.0,
             stop_timeout_secs: 60.0,
+        }
+    }
+}
+
+/// Settings of the Kubernetes launcher.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KubernetesConfig {
+    pub namespace: String,
+    pub image: String,
+    pub image_pull_policy: String,
+    /// The API server, e.g. `https://10.0.0.1:6443` or a test's `http://127.0.0.1:port`;
+    /// empty: the in-cluster service account, else the local kubeconfig.
+    pub api_url: String,
+    /// The PersistentVolumeClaim that holds `data_dir`; learner and evaluator pods mount it
+    /// at `data_dir`, so checkpoints keep the paths the orchestrator sees.
+    pub data_claim: String,
+    /// Size of each job's replay log volume (a Kubernetes quantity).
+    pub replay_storage: String,
+    /// Pod retries of a learner or evaluator Job before the Job (and the hrl job) fails.
+    pub backoff_limit: u32,
+    pub poll_secs: f64,
+}
+
+impl Default for KubernetesConfig {
+    fn default() -> Self {
+        Self {
+            namespace: "hrl".into(),
+            image: "hrl:latest".into(),
+            image_pull_policy: "IfNotPresent".into(),
+            api_url: String::new(),
+            data_claim: "hrl-data".into(),
+            replay_storage: "20Gi".into(),
+            backoff_limit: 3,
+            poll_secs: 5.0,
         }
     }
 }
@@ -206,6 +267,9 @@ impl OrchestratorConfig {
                 "must be positive",
             );
         }
+        if self.launcher == LauncherKind::Kubernetes {
+            self.validate_kubernetes()?;
+        }
         if !(self.local.restart_backoff_secs >= 0.0) {
             return bad(
                 "local.restart_backoff_secs",
@@ -215,6 +279,92 @@ impl OrchestratorConfig {
         }
         Ok(())
     }
+
+    /// The `[kubernetes]` values end up inside object names and YAML scalars: refuse any
+    /// the API server would refuse, with the field's name.
+    fn validate_kubernetes(&self) -> Result<(), ConfigError> {
+        let kube = &self.kubernetes;
+        let bad = |field: &str, value: &str, reason: &str| {
+            Err(ConfigError::BadValue {
+                field: format!("kubernetes.{field}"),
+                value: format!("{value:?}"),
+                reason: reason.into(),
+            })
+        };
+        for (field, value) in [
+            ("namespace", &kube.namespace),
+            ("data_claim", &kube.data_claim),
+        ] {
+            if !is_dns_label(value) {
+                return bad(
+                    field,
+                    value,
+                    "must be a DNS label: 1-63 lowercase letters, digits or '-', starting and ending with a letter or digit",
+                );
+            }
+        }
+        if kube.image.is_empty()
+            || kube
+                .image
+                .chars()
+                .any(|c| c.is_whitespace() || c == '"' || c == '\\' || c.is_control())
+        {
+            return bad(
+                "image",
+                &kube.image,
+                "must be an image reference, e.g. hrl:latest or registry.example/hrl:1",
+            );
+        }
+        if !["Always", "IfNotPresent", "Never"].contains(&kube.image_pull_policy.as_str()) {
+            return bad(
+                "image_pull_policy",
+                &kube.image_pull_policy,
+                "must be Always, IfNotPresent or Never",
+            );
+        }
+        if !is_quantity(&kube.replay_storage) {
+            return bad(
+                "replay_storage",
+                &kube.replay_storage,
+                "must be a Kubernetes quantity, e.g. 20Gi or 500M",
+            );
+        }
+        if kube.poll_secs.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+            return bad("poll_secs", &kube.poll_secs.to_string(), "must be positive");
+        }
+        let data_dir = self.data_dir.display().to_string();
+        if !self.data_dir.is_absolute() || data_dir.contains(['"', '\\', '\n']) {
+            return Err(ConfigError::BadValue {
+                field: "data_dir".into(),
+                value: format!("{data_dir:?}"),
+                reason: "must be an absolute path with launcher = \"kubernetes\" (pods mount the data volume there), e.g. /var/lib/hrl".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// An RFC 1123 label, what Kubernetes accepts as a namespace or object name.
+pub(crate) fn is_dns_label(text: &str) -> bool {
+    let bytes = text.as_bytes();
+    !bytes.is_empty()
+        && bytes.len() <= 63
+        && bytes
+            .iter()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || *b == b'-')
+        && bytes[0] != b'-'
+        && bytes[bytes.len() - 1] != b'-'
+}
+
+/// A plain Kubernetes quantity: digits, an optional fraction, an optional binary or decimal
+/// suffix (`20Gi`, `1.5T`, `500M`).
+fn is_quantity(text: &str) -> bool {
+    let number_end = text
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(text.len());
+    let (number, suffix) = text.split_at(number_end);
+    number.parse::<f64>().is_ok_and(|n| n > 0.0)
+        && ["", "Ki", "Mi", "Gi", "Ti", "Pi", "k", "M", "G", "T", "P"].contains(&suffix)
 }
 
 #[cfg(test)]
@@ -231,5 +381,32 @@ mod tests {
         assert!(e.to_string().contains("restart_limt"), "{e}");
         let e = OrchestratorConfig::from_toml_str("[run]\nseq_len = 0").unwrap_err();
         assert!(e.to_string().contains("run.seq_len"), "{e}");
+    }
+
+    #[test]
+    fn the_kubernetes_launcher_needs_valid_names_and_an_absolute_data_dir() {
+        let base = "launcher = \"kubernetes\"\ndata_dir = \"/var/lib/hrl\"\n";
+        let config = OrchestratorConfig::from_toml_str(base).unwrap();
+        assert_eq!(config.launcher, LauncherKind::Kubernetes);
+        assert_eq!(config.kubernetes, KubernetesConfig::default());
+        let e = OrchestratorConfig::from_toml_str("launcher = \"kubernetes\"").unwrap_err();
+        assert!(e.to_string().starts_with("data_dir = \"hrl-data\""), "{e}");
+        for (section, field) in [
+            ("namespace = \"Hrl_Jobs\"", "kubernetes.namespace"),
+            ("image = \"hrl latest\"", "kubernetes.image"),
+            (
+                "image_pull_policy = \"always\"",
+                "kubernetes.image_pull_policy",
+            ),
+            ("replay_storage = \"20 GB\"", "kubernetes.replay_storage"),
+            ("poll_secs = 0.0", "kubernetes.poll_secs"),
+            ("namspace = \"hrl\"", "namspace"),
+        ] {
+            let text = format!("{base}[kubernetes]\n{section}\n");
+            let e = OrchestratorConfig::from_toml_str(&text).unwrap_err();
+            assert!(e.to_string().contains(field), "{section}: {e}");
+        }
+        let e = OrchestratorConfig::from_toml_str("launcher = \"slurm\"").unwrap_err();
+        assert!(e.to_string().contains("slurm"), "{e}");
     }
 }

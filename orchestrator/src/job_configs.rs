@@ -14,6 +14,11 @@
 //!
 //! Every process of the job talks over iceoryx2 services under one prefix that no other job
 //! (nor another orchestrator) uses, because iceoryx2 service names are host-global.
+//!
+//! In Kubernetes ([`JobLayout::in_cluster`]) the same files use `transport = "grpc"` to the
+//! job's Services instead, listen on every interface, and keep replay's log, the actors' run
+//! dirs and the evaluator's output on the pods' own volumes ([`ClusterWiring`]); the learner's
+//! run dir stays under the job's directory on the shared data volume.
 
 use std::path::{Path, PathBuf};
 
@@ -25,6 +30,24 @@ use crate::validate::{EvalPlan, TrainPlan};
 pub struct JobLayout {
     pub dir: PathBuf,
     pub shm_prefix: String,
+    /// Set for a job whose processes are pods: they talk gRPC, not shared memory.
+    pub cluster: Option<ClusterWiring>,
+}
+
+/// How the pods of one job reach each other and where their own volumes are mounted.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClusterWiring {
+    /// Replay's Service, `host:port`, for the learner and the actors.
+    pub replay_address: String,
+    /// The learner's Service (Params.WatchParams), `host:port`, for the actors.
+    pub params_address: String,
+    /// What replay's and the learner's gRPC servers bind, e.g. `0.0.0.0:50051`.
+    pub replay_listen: String,
+    pub params_listen: String,
+    /// Replay's log volume, an actor's scratch run dir, the evaluator's output file.
+    pub replay_log_dir: PathBuf,
+    pub actor_run_dir: PathBuf,
+    pub eval_output: PathBuf,
 }
 
 impl JobLayout {
@@ -32,6 +55,15 @@ impl JobLayout {
         JobLayout {
             dir: dir.to_path_buf(),
             shm_prefix: format!("hrl-orch/{}/{job}", std::process::id()),
+            cluster: None,
+        }
+    }
+
+    /// A job whose processes are pods wired as `cluster` says.
+    pub fn in_cluster(dir: &Path, job: &str, cluster: ClusterWiring) -> JobLayout {
+        JobLayout {
+            cluster: Some(cluster),
+            ..JobLayout::new(dir, job)
         }
     }
 
@@ -66,6 +98,21 @@ fn path(p: &Path) -> String {
     quoted(&p.display().to_string())
 }
 
+/// A `[replay]` section's transport lines: replay's iceoryx2 prefix on one host, else its
+/// gRPC Service.
+fn replay_link(layout: &JobLayout) -> String {
+    match &layout.cluster {
+        None => format!(
+            "transport = \"shm\"\nshm_prefix = {}\n",
+            quoted(&format!("{}/replay", layout.shm_prefix))
+        ),
+        Some(cluster) => format!(
+            "transport = \"grpc\"\naddress = {}\n",
+            quoted(&cluster.replay_address)
+        ),
+    }
+}
+
 fn agent_section(plan: &TrainPlan) -> String {
     let overrides: Vec<String> = plan.overrides.iter().map(|o| quoted(o)).collect();
     format!(
@@ -76,10 +123,11 @@ fn agent_section(plan: &TrainPlan) -> String {
 }
 
 pub fn replay_toml(layout: &JobLayout, shape: &RunShape, plan: &TrainPlan) -> String {
+    let cluster = layout.cluster.as_ref();
     format!(
         r#"[server]
-grpc_listen = "127.0.0.1:0"
-shm_prefix = {prefix}
+grpc_listen = {listen}
+{shm_enabled}shm_prefix = {prefix}
 
 [log]
 dir = {log}
@@ -94,8 +142,17 @@ seq_len = {t}
 action_size = {action_size}
 proprio_size = {proprio_size}
 "#,
+        listen = quoted(cluster.map_or("127.0.0.1:0", |c| &c.replay_listen)),
+        shm_enabled = if cluster.is_some() {
+            "shm_enabled = false\n"
+        } else {
+            ""
+        },
         prefix = quoted(&format!("{}/replay", layout.shm_prefix)),
-        log = path(&layout.dir.join("replay-log")),
+        log = path(&cluster.map_or_else(
+            || layout.dir.join("replay-log"),
+            |c| c.replay_log_dir.clone()
+        )),
         max_steps = shape.max_steps,
         spi = shape.samples_per_insert,
         tolerance = shape.tolerance,
@@ -112,6 +169,7 @@ pub fn learner_toml(layout: &JobLayout, shape: &RunShape, plan: &TrainPlan) -> S
         format!("init_checkpoint = {}\n", path(p))
     });
     let freeze: Vec<String> = plan.freeze.iter().map(|f| quoted(f)).collect();
+    let cluster = layout.cluster.as_ref();
     format!(
         r#"run_dir = {run_dir}
 max_updates = {max_updates}
@@ -120,15 +178,13 @@ freeze = [{freeze}]
 {init}
 {agent}
 [replay]
-transport = "shm"
-shm_prefix = {prefix}
-table = "train"
+{replay}table = "train"
 batch_size = {b}
 seq_len = {t}
 
 [params]
 publish_every = {publish_every}
-grpc_listen = "127.0.0.1:0"
+grpc_listen = {listen}
 shm_service = {params}
 
 [checkpoint]
@@ -139,11 +195,16 @@ every_minutes = {every:?}
         log_every = shape.log_every,
         freeze = freeze.join(", "),
         agent = agent_section(plan),
-        prefix = quoted(&format!("{}/replay", layout.shm_prefix)),
+        replay = replay_link(layout),
         b = shape.batch_size,
         t = shape.seq_len,
         publish_every = shape.publish_every,
-        params = quoted(&format!("{}/params", layout.shm_prefix)),
+        listen = quoted(cluster.map_or("127.0.0.1:0", |c| &c.params_listen)),
+        // Pods share no memory: the actors follow the parameters over gRPC only.
+        params = quoted(&cluster.map_or_else(
+            || format!("{}/params", layout.shm_prefix),
+            |_| String::new()
+        )),
         every = shape.checkpoint_every_minutes,
     )
 }
@@ -164,23 +225,31 @@ action_repeat = {repeat}
 
 {agent}
 [replay]
-transport = "shm"
-shm_prefix = {prefix}
-table = "train"
+{replay}table = "train"
 
 [params]
-transport = "shm"
-shm_service = {params}
-"#,
-        run_dir = path(&layout.dir.join(format!("actor-{id}"))),
+{params}"#,
+        run_dir = path(&layout.cluster.as_ref().map_or_else(
+            || layout.dir.join(format!("actor-{id}")),
+            |c| c.actor_run_dir.clone()
+        )),
         chunk = shape.chunk_steps,
         task = quoted(plan.task.name),
         count = shape.envs_per_actor,
         seed = plan.seed,
         repeat = crate::catalog::action_repeat(plan.agent),
         agent = agent_section(plan),
-        prefix = quoted(&format!("{}/replay", layout.shm_prefix)),
-        params = quoted(&format!("{}/params", layout.shm_prefix)),
+        replay = replay_link(layout),
+        params = match &layout.cluster {
+            None => format!(
+                "transport = \"shm\"\nshm_service = {}\n",
+                quoted(&format!("{}/params", layout.shm_prefix))
+            ),
+            Some(c) => format!(
+                "transport = \"grpc\"\naddress = {}\n",
+                quoted(&c.params_address)
+            ),
+        },
     )
 }
 
@@ -195,7 +264,12 @@ seed = {seed}
 action_repeat = {repeat}
 "#,
         checkpoint = path(&plan.checkpoint),
-        output = path(&layout.evaluation()),
+        output = path(
+            &layout
+                .cluster
+                .as_ref()
+                .map_or_else(|| layout.evaluation(), |c| c.eval_output.clone())
+        ),
         suite = quoted(plan.task.name),
         episodes = plan.episodes,
         seed = plan.seed,

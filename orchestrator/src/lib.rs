@@ -3,8 +3,15 @@
 //! and evaluation rows in a SQLite store (the source of truth), and starts and supervises
 //! each job's processes through a [`Launcher`](launcher::Launcher).
 //!
-//! Done: Train, FineTune and Evaluate jobs with the local launcher, ScaleJob. Not yet: the
-//! Kubernetes launcher, the `hrl` CLI.
+//! Launchers: [`LocalLauncher`] (processes on this host) and [`KubernetesLauncher`]
+//! (`launcher = "kubernetes"`: per job a ConfigMap of process configs, a replay StatefulSet
+//! with a log volume, a learner Job, an actor Deployment with `replicas = actors`, Services,
+//! or an evaluator Job, created with kube-rs from `deploy/k8s/job-templates/`; the pods talk
+//! gRPC through the Services). The Kubernetes launcher is tested against a mock API server
+//! on 127.0.0.1, never against a real cluster here.
+//!
+//! Done: Train, FineTune and Evaluate jobs with both launchers, ScaleJob. Not yet: the
+//! `hrl` CLI, re-adopting a restarted orchestrator's jobs.
 
 pub mod auth;
 pub mod catalog;
@@ -17,6 +24,6 @@ pub mod store;
 pub mod validate;
 
 pub use config::OrchestratorConfig;
-pub use launcher::{Launcher, LocalLauncher};
+pub use launcher::{KubernetesLauncher, Launcher, LocalLauncher};
 pub use service::{serve, JobService};
 pub use store::Store;

@@ -5,7 +5,8 @@
 //! processes died with it and are not adopted), then prints `hrl-orchestrator listening on
 //! <address>` (the real port when the config says port 0). SIGINT or SIGTERM stop it
 //! gracefully: the server stops accepting calls, every running job's processes get SIGTERM
-//! and the jobs are marked FAILED with the reason, exit 0.
+//! (with `launcher = "kubernetes"`: its objects are deleted) and the jobs are marked FAILED
+//! with the reason, exit 0.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -14,7 +15,10 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use hrl_orchestrator::{JobService, Launcher, LocalLauncher, OrchestratorConfig, Store};
+use hrl_orchestrator::config::LauncherKind;
+use hrl_orchestrator::{
+    JobService, KubernetesLauncher, Launcher, LocalLauncher, OrchestratorConfig, Store,
+};
 use hrl_proto::logging::LogFormat;
 use tracing::info;
 
@@ -51,12 +55,30 @@ fn main() -> anyhow::Result<()> {
     if !failed.is_empty() {
         info!(?failed, "marked jobs of the previous run failed");
     }
-    let launcher = Arc::new(LocalLauncher::new(
-        store.clone(),
-        config.local.clone(),
-        config.run.clone(),
-    ));
-    let cancel_wait = Duration::from_secs_f64(config.local.stop_timeout_secs * 2.0 + 10.0);
+    let (launcher, cancel_wait): (Arc<dyn Launcher>, Duration) = match config.launcher {
+        LauncherKind::Local => (
+            Arc::new(LocalLauncher::new(
+                store.clone(),
+                config.local.clone(),
+                config.run.clone(),
+            )),
+            Duration::from_secs_f64(config.local.stop_timeout_secs * 2.0 + 10.0),
+        ),
+        LauncherKind::Kubernetes => (
+            Arc::new(
+                KubernetesLauncher::new(
+                    store.clone(),
+                    config.kubernetes.clone(),
+                    config.run.clone(),
+                    config.data_dir.clone(),
+                )
+                .context("starting the Kubernetes launcher")?,
+            ),
+            // CancelJob waits for the deletes, not for the pods to be gone.
+            Duration::from_secs_f64(config.kubernetes.poll_secs + 30.0),
+        ),
+    };
+    info!(launcher = ?config.launcher, "launcher ready");
     let service = JobService::new(store, launcher.clone(), jobs_dir, cancel_wait);
 
     let runtime = tokio::runtime::Builder::new_multi_thread()

@@ -2,8 +2,10 @@
 //! (state changes, process starts and exits, metric rows) to the [`Store`](crate::store::Store);
 //! the API reads only the store.
 //!
-//! `local` runs the processes on this host; a Kubernetes launcher is the next one.
+//! `local` runs the processes on this host; `kubernetes` creates them as objects (Jobs, a
+//! Deployment, a StatefulSet, Services) in a namespace through the API server.
 
+pub mod kubernetes;
 pub mod local;
 mod metrics_tail;
 
@@ -11,6 +13,7 @@ use thiserror::Error;
 
 use crate::validate::JobPlan;
 
+pub use kubernetes::KubernetesLauncher;
 pub use local::LocalLauncher;
 
 #[derive(Debug, Error)]
@@ -28,6 +31,16 @@ pub enum LaunchError {
     /// The job has no actors to scale (an Evaluate job).
     #[error("job '{0}' has no actors (an Evaluate job runs one evaluator)")]
     NotScalable(String),
+    /// A job object template that cannot be filled in or read (a bug of the templates, or a
+    /// config value that breaks them).
+    #[error("job template {template}: {reason}")]
+    Template {
+        template: &'static str,
+        reason: String,
+    },
+    /// The Kubernetes API cannot be reached or refused a request.
+    #[error("Kubernetes: {0}")]
+    Kubernetes(String),
 }
 
 pub trait Launcher: Send + Sync {

@@ -1,0 +1,891 @@
+//! The Kubernetes launcher against a mock API server: a real HTTP server on 127.0.0.1 that
+//! keeps the objects it is sent, answers as the API server does (the object back with a uid
+//! and resourceVersion on POST, lists filtered by label selector, merge patches, deletes),
+//! serves pod logs and Job statuses that a test sets, and records every request.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use axum::body::Bytes;
+use axum::extract::State;
+use axum::http::{header, Method, StatusCode, Uri};
+use axum::response::{IntoResponse, Response};
+use serde_json::{json, Value};
+
+use super::*;
+use crate::validate::{EvalPlan, JobPlan};
+
+/// One request the mock received.
+#[derive(Clone, Debug)]
+struct Recorded {
+    method: String,
+    path: String,
+    query: BTreeMap<String, String>,
+    body: Option<Value>,
+}
+
+#[derive(Default)]
+struct MockState {
+    requests: Vec<Recorded>,
+    /// Objects by item path (`.../namespaces/<ns>/<resource>/<name>`).
+    objects: BTreeMap<String, Value>,
+    /// Job statuses by Job name, merged into every GET of that Job.
+    job_status: BTreeMap<String, Value>,
+    /// Pod logs by pod name.
+    logs: BTreeMap<String, String>,
+    uid: u64,
+}
+
+#[derive(Clone, Default)]
+struct Mock(Arc<Mutex<MockState>>);
+
+impl Mock {
+    fn state(&self) -> std::sync::MutexGuard<'_, MockState> {
+        self.0.lock().unwrap()
+    }
+
+    fn requests(&self) -> Vec<Recorded> {
+        self.state().requests.clone()
+    }
+
+    fn set_job_status(&self, name: &str, status: Value) {
+        self.state().job_status.insert(name.to_string(), status);
+    }
+
+    /// A pod as a Job's controller would create it, with its log.
+    fn add_pod(&self, namespace: &str, name: &str, labels: Value, phase: &str, log: &str) {
+        let mut state = self.state();
+        state.objects.insert(
+            format!("/api/v1/namespaces/{namespace}/pods/{name}"),
+            json!({
+                "apiVersion": "v1", "kind": "Pod",
+                "metadata": {"name": name, "namespace": namespace, "labels": labels},
+                "status": {"phase": phase}
+            }),
+        );
+        state.logs.insert(name.to_string(), log.to_string());
+    }
+}
+
+/// Starts the mock on a free port of 127.0.0.1 (on its own thread and runtime, like a
+/// separate server); returns its URL.
+fn start_mock(mock: Mock) -> String {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    listener.set_nonblocking(true).unwrap();
+    let url = format!("http://{}", listener.local_addr().unwrap());
+    std::thread::spawn(move || {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        runtime.block_on(async move {
+            let listener = tokio::net::TcpListener::from_std(listener).unwrap();
+            let app = axum::Router::new().fallback(handle).with_state(mock);
+            axum::serve(listener, app).await.unwrap();
+        });
+    });
+    url
+}
+
+fn percent_decode(text: &str) -> String {
+    let bytes = text.as_bytes();
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut i = 0;
+    while i < bytes.len() {
+        match bytes[i] {
+            b'%' if i + 2 < bytes.len() => {
+                let hex = std::str::from_utf8(&bytes[i + 1..i + 3]).unwrap();
+                out.push(u8::from_str_radix(hex, 16).unwrap());
+                i += 3;
+            }
+            b'+' => {
+                out.push(b' ');
+                i += 1;
+            }
+            b => {
+                out.push(b);
+                i += 1;
+            }
+        }
+    }
+    String::from_utf8(out).unwrap()
+}
+
+fn parse_query(uri: &Uri) -> BTreeMap<String, String> {
+    uri.query()
+        .unwrap_or_default()
+        .split('&')
+        .filter(|pair| !pair.is_empty())
+        .map(|pair| {
+            let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
+            (percent_decode(key), percent_decode(value))
+        })
+        .collect()
+}
+
+/// Whether `object`'s labels satisfy every `key=value` term of `selector`.
+fn matches(object: &Value, selector: Option<&String>) -> bool {
+    let Some(selector) = selector else {
+        return true;
+    };
+    selector.split(',').all(|term| {
+        let (key, value) = term.split_once('=').expect("equality selectors only");
+        object["metadata"]["labels"][key].as_str() == Some(value)
+    })
+}
+
+fn json_response(code: StatusCode, body: Value) -> Response {
+    (
+        code,
+        [(header::CONTENT_TYPE, "application/json")],
+        body.to_string(),
+    )
+        .into_response()
+}
+
+fn status(code: StatusCode, reason: &str, message: String) -> Response {
+    json_response(
+        code,
+        json!({"apiVersion": "v1", "kind": "Status", "status": "Failure",
+               "reason": reason, "message": message, "code": code.as_u16()}),
+    )
+}
+
+/// JSON merge patch (RFC 7386).
+fn merge(target: &mut Value, patch: &Value) {
+    match (target.as_object_mut(), patch.as_object()) {
+        (Some(target), Some(patch)) => {
+            for (key, value) in patch {
+                if value.is_null() {
+                    target.remove(key);
+                } else {
+                    merge(target.entry(key.clone()).or_insert(Value::Null), value);
+                }
+            }
+        }
+        _ => *target = patch.clone(),
+    }
+}
+
+async fn handle(State(mock): State<Mock>, method: Method, uri: Uri, body: Bytes) -> Response {
+    let path = uri.path().to_string();
+    let query = parse_query(&uri);
+    let body: Option<Value> = (!body.is_empty()).then(|| serde_json::from_slice(&body).unwrap());
+    let mut state = mock.state();
+    state.requests.push(Recorded {
+        method: method.to_string(),
+        path: path.clone(),
+        query: query.clone(),
+        body: body.clone(),
+    });
+    let parts: Vec<&str> = path.trim_start_matches('/').split('/').collect();
+    let Some(at) = parts.iter().position(|p| *p == "namespaces") else {
+        return status(
+            StatusCode::NOT_FOUND,
+            "NotFound",
+            format!("{path}: not mocked"),
+        );
+    };
+    let (resource, name, sub) = (parts.get(at + 2), parts.get(at + 3), parts.get(at + 4));
+    let Some(resource) = resource else {
+        return status(
+            StatusCode::NOT_FOUND,
+            "NotFound",
+            format!("{path}: not mocked"),
+        );
+    };
+    let collection = format!("/{}", parts[..at + 3].join("/"));
+    let selector = query.get("labelSelector");
+    let list = |items: Vec<Value>| {
+        json_response(
+            StatusCode::OK,
+            json!({"apiVersion": "v1", "kind": "List",
+                   "metadata": {"resourceVersion": "7"}, "items": items}),
+        )
+    };
+    match (method.clone(), name, sub) {
+        (Method::POST, None, None) => {
+            let mut object = body.expect("a POST carries the object");
+            let name = object["metadata"]["name"].as_str().unwrap().to_string();
+            let key = format!("{collection}/{name}");
+            if state.objects.contains_key(&key) {
+                return status(
+                    StatusCode::CONFLICT,
+                    "AlreadyExists",
+                    format!("{resource} \"{name}\" already exists"),
+                );
+            }
+            state.uid += 1;
+            object["metadata"]["uid"] = json!(format!("uid-{}", state.uid));
+            object["metadata"]["resourceVersion"] = json!("1");
+            state.objects.insert(key, object.clone());
+            json_response(StatusCode::CREATED, object)
+        }
+        (Method::GET, None, None) => {
+            let items = state
+                .objects
+                .iter()
+                .filter(|(key, object)| {
+                    key.rsplit_once('/').map(|(c, _)| c) == Some(collection.as_str())
+                        && matches(object, selector)
+                })
+                .map(|(_, object)| object.clone())
+                .collect();
+            list(items)
+        }
+        (Method::GET, Some(name), Some(&"log")) => match state.logs.get(*name) {
+            Some(log) => (StatusCode::OK, log.clone()).into_response(),
+            None => status(StatusCode::NOT_FOUND, "NotFound", format!("pod {name}")),
+        },
+        (Method::GET, Some(name), None) => {
+            let key = format!("{collection}/{name}");
+            let Some(mut object) = state.objects.get(&key).cloned() else {
+                return status(StatusCode::NOT_FOUND, "NotFound", key);
+            };
+            if *resource == "jobs" {
+                if let Some(job_status) = state.job_status.get(*name) {
+                    object["status"] = job_status.clone();
+                }
+            }
+            json_response(StatusCode::OK, object)
+        }
+        (Method::PATCH, Some(name), None) => {
+            let key = format!("{collection}/{name}");
+            let patch = body.expect("a PATCH carries a patch");
+            let Some(object) = state.objects.get_mut(&key) else {
+                return status(StatusCode::NOT_FOUND, "NotFound", key);
+            };
+            merge(object, &patch);
+            json_response(StatusCode::OK, object.clone())
+        }
+        (Method::DELETE, Some(name), None) => {
+            let key = format!("{collection}/{name}");
+            match state.objects.remove(&key) {
+                Some(object) => json_response(StatusCode::OK, object),
+                None => status(StatusCode::NOT_FOUND, "NotFound", key),
+            }
+        }
+        (Method::DELETE, None, None) => {
+            let keys: Vec<String> = state
+                .objects
+                .iter()
+                .filter(|(key, object)| {
+                    key.rsplit_once('/').map(|(c, _)| c) == Some(collection.as_str())
+                        && matches(object, selector)
+                })
+                .map(|(key, _)| key.clone())
+                .collect();
+            let items = keys
+                .iter()
+                .filter_map(|key| state.objects.remove(key))
+                .collect();
+            list(items)
+        }
+        _ => status(
+            StatusCode::METHOD_NOT_ALLOWED,
+            "MethodNotAllowed",
+            format!("{method} {path}"),
+        ),
+    }
+}
+
+const NAMESPACE: &str = "hrl-test";
+
+fn kube_config(url: &str) -> KubernetesConfig {
+    KubernetesConfig {
+        namespace: NAMESPACE.into(),
+        image: "registry.example/hrl:7".into(),
+        api_url: url.into(),
+        poll_secs: 0.02,
+        ..KubernetesConfig::default()
+    }
+}
+
+fn train_plan(actors: i32) -> JobPlan {
+    let spec = pb::JobSpec {
+        kind: Some(pb::job_spec::Kind::Train(pb::TrainJob {
+            agent: "dreamerv3".into(),
+            task: "walker_speed".into(),
+            preset: "tiny".into(),
+            steps: 10,
+            actors,
+            seed: 4,
+            ..Default::default()
+        })),
+    };
+    crate::validate::validate(Some(&spec)).unwrap()
+}
+
+fn eval_plan(data_dir: &Path) -> JobPlan {
+    JobPlan::Evaluate(EvalPlan {
+        agent: hrl_agent::AgentKind::Dreamerv3,
+        checkpoint: data_dir.join("jobs/job-1/learner/checkpoints/step-10.ckpt"),
+        task: crate::catalog::task("walker_speed").unwrap(),
+        episodes: 1,
+        seed: 3,
+    })
+}
+
+/// A store with one PENDING job of `spec`'s kind, its work dir under `data_dir`.
+fn store_with_job(data_dir: &Path, spec: pb::job_spec::Kind) -> (Arc<Store>, String) {
+    let store = Arc::new(Store::in_memory().unwrap());
+    let spec = pb::JobSpec { kind: Some(spec) };
+    let id = store
+        .insert_job(&spec, |id| {
+            data_dir.join("jobs").join(id).display().to_string()
+        })
+        .unwrap();
+    (store, id)
+}
+
+fn train_kind() -> pb::job_spec::Kind {
+    pb::job_spec::Kind::Train(pb::TrainJob::default())
+}
+
+/// Waits (up to a minute, for slow machines) until `done` holds; panics naming `what`.
+fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !done() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn job_state(store: &Store, job: &str) -> pb::JobState {
+    pb::JobState::try_from(store.get_job(job).unwrap().unwrap().state).unwrap()
+}
+
+fn posts(mock: &Mock) -> Vec<(String, Value)> {
+    mock.requests()
+        .into_iter()
+        .filter(|r| r.method == "POST")
+        .map(|r| (r.path, r.body.unwrap()))
+        .collect()
+}
+
+fn assert_labels(object: &Value, job: &str, component: &str) {
+    let labels = &object["metadata"]["labels"];
+    assert_eq!(labels[PART_OF_LABEL], "hrl", "{object}");
+    assert_eq!(labels[JOB_LABEL], job, "{object}");
+    assert_eq!(labels[COMPONENT_LABEL], component, "{object}");
+}
+
+#[test]
+fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
+    let mock = Mock::default();
+    let url = start_mock(mock.clone());
+    let data = tempfile::tempdir().unwrap();
+    let (store, job) = store_with_job(data.path(), train_kind());
+    let launcher = KubernetesLauncher::new(
+        store.clone(),
+        kube_config(&url),
+        RunShape::default(),
+        data.path().to_path_buf(),
+    )
+    .unwrap();
+    launcher.launch(&job, train_plan(3)).unwrap();
+    wait_for("RUNNING", || {
+        job_state(&store, &job) == pb::JobState::Running
+    });
+
+    let posts = posts(&mock);
+    let created: Vec<(&str, &str, &str)> = posts
+        .iter()
+        .map(|(path, body)| {
+            (
+                path.as_str(),
+                body["kind"].as_str().unwrap(),
+                body["metadata"]["name"].as_str().unwrap(),
+            )
+        })
+        .collect();
+    let ns = NAMESPACE;
+    assert_eq!(
+        created,
+        [
+            (
+                format!("/api/v1/namespaces/{ns}/configmaps").as_str(),
+                "ConfigMap",
+                "hrl-job-1-config"
+            ),
+            (
+                format!("/api/v1/namespaces/{ns}/services").as_str(),
+                "Service",
+                "hrl-job-1-replay"
+            ),
+            (
+                format!("/apis/apps/v1/namespaces/{ns}/statefulsets").as_str(),
+                "StatefulSet",
+                "hrl-job-1-replay"
+            ),
+            (
+                format!("/api/v1/namespaces/{ns}/services").as_str(),
+                "Service",
+                "hrl-job-1-learner"
+            ),
+            (
+                format!("/apis/batch/v1/namespaces/{ns}/jobs").as_str(),
+                "Job",
+                "hrl-job-1-learner"
+            ),
+            (
+                format!("/apis/apps/v1/namespaces/{ns}/deployments").as_str(),
+                "Deployment",
+                "hrl-job-1-actor"
+            ),
+        ]
+    );
+    let components = ["config", "replay", "replay", "learner", "learner", "actor"];
+    for ((_, body), component) in posts.iter().zip(components) {
+        assert_eq!(body["metadata"]["namespace"], ns, "{body}");
+        assert_labels(body, &job, component);
+    }
+    let by_kind = |kind: &str| &posts.iter().find(|(_, b)| b["kind"] == kind).unwrap().1;
+
+    let deployment = by_kind("Deployment");
+    assert_eq!(deployment["spec"]["replicas"], 3);
+    let actor = &deployment["spec"]["template"]["spec"]["containers"][0];
+    assert_eq!(actor["image"], "registry.example/hrl:7");
+    assert_labels(&deployment["spec"]["template"], &job, "actor");
+
+    let statefulset = by_kind("StatefulSet");
+    let claim = &statefulset["spec"]["volumeClaimTemplates"][0];
+    assert_eq!(claim["metadata"]["name"], "replay-log");
+    assert_eq!(claim["spec"]["resources"]["requests"]["storage"], "20Gi");
+    let mounts = &statefulset["spec"]["template"]["spec"]["containers"][0]["volumeMounts"];
+    assert!(
+        mounts
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|m| m["name"] == "replay-log" && m["mountPath"] == REPLAY_LOG_DIR),
+        "{mounts}"
+    );
+
+    let learner = by_kind("Job");
+    let volumes = &learner["spec"]["template"]["spec"]["volumes"];
+    assert!(
+        volumes
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|v| v["persistentVolumeClaim"]["claimName"] == "hrl-data"),
+        "{volumes}"
+    );
+
+    let files = &by_kind("ConfigMap")["data"];
+    let actor_toml: toml::Table = files["actor.toml"].as_str().unwrap().parse().unwrap();
+    assert_eq!(actor_toml["replay"]["transport"].as_str(), Some("grpc"));
+    assert_eq!(
+        actor_toml["replay"]["address"].as_str(),
+        Some("hrl-job-1-replay:50051")
+    );
+    assert_eq!(actor_toml["params"]["transport"].as_str(), Some("grpc"));
+    assert_eq!(
+        actor_toml["params"]["address"].as_str(),
+        Some("hrl-job-1-learner:50061")
+    );
+    assert_eq!(actor_toml["run_dir"].as_str(), Some(ACTOR_RUN_DIR));
+    let learner_toml: toml::Table = files["learner.toml"].as_str().unwrap().parse().unwrap();
+    assert_eq!(
+        learner_toml["replay"]["address"].as_str(),
+        Some("hrl-job-1-replay:50051")
+    );
+    assert_eq!(
+        learner_toml["params"]["grpc_listen"].as_str(),
+        Some("0.0.0.0:50061")
+    );
+    assert_eq!(learner_toml["params"]["shm_service"].as_str(), Some(""));
+    let run_dir = data.path().join("jobs/job-1/learner");
+    assert_eq!(
+        learner_toml["run_dir"].as_str(),
+        Some(run_dir.display().to_string().as_str())
+    );
+    let replay_toml: toml::Table = files["replay.toml"].as_str().unwrap().parse().unwrap();
+    assert_eq!(
+        replay_toml["server"]["grpc_listen"].as_str(),
+        Some("0.0.0.0:50051")
+    );
+    assert_eq!(replay_toml["server"]["shm_enabled"].as_bool(), Some(false));
+    assert_eq!(replay_toml["log"]["dir"].as_str(), Some(REPLAY_LOG_DIR));
+    launcher.shutdown("test over");
+}
+
+#[test]
+fn scale_patches_replicas_and_cancel_deletes_by_the_job_label() {
+    let mock = Mock::default();
+    let url = start_mock(mock.clone());
+    let data = tempfile::tempdir().unwrap();
+    let (store, job) = store_with_job(data.path(), train_kind());
+    let launcher = KubernetesLauncher::new(
+        store.clone(),
+        kube_config(&url),
+        RunShape::default(),
+        data.path().to_path_buf(),
+    )
+    .unwrap();
+    assert!(matches!(
+        launcher.scale(&job, 5),
+        Err(LaunchError::NotRunning(_))
+    ));
+    launcher.launch(&job, train_plan(3)).unwrap();
+    wait_for("RUNNING", || {
+        job_state(&store, &job) == pb::JobState::Running
+    });
+
+    launcher.scale(&job, 5).unwrap();
+    let deployment = format!("/apis/apps/v1/namespaces/{NAMESPACE}/deployments/hrl-job-1-actor");
+    wait_for("the scale PATCH", || {
+        mock.requests()
+            .iter()
+            .any(|r| r.method == "PATCH" && r.path == deployment)
+    });
+    let patch = mock
+        .requests()
+        .into_iter()
+        .find(|r| r.method == "PATCH")
+        .unwrap();
+    assert_eq!(patch.path, deployment);
+    assert_eq!(patch.body, Some(json!({"spec": {"replicas": 5}})));
+    let stored = mock.state().objects[&deployment].clone();
+    assert_eq!(stored["spec"]["replicas"], 5);
+
+    assert!(launcher.cancel(&job));
+    wait_for("CANCELLED", || {
+        job_state(&store, &job) == pb::JobState::Cancelled
+    });
+    let selector = format!("{PART_OF_LABEL}=hrl,{JOB_LABEL}={job}");
+    let deletes: Vec<(String, Option<String>)> = mock
+        .requests()
+        .into_iter()
+        .filter(|r| r.method == "DELETE")
+        .map(|r| (r.path, r.query.get("labelSelector").cloned()))
+        .collect();
+    let ns = NAMESPACE;
+    let collection = |path: String| (path, Some(selector.clone()));
+    assert_eq!(
+        deletes,
+        [
+            collection(format!("/apis/apps/v1/namespaces/{ns}/deployments")),
+            collection(format!("/apis/batch/v1/namespaces/{ns}/jobs")),
+            collection(format!("/apis/apps/v1/namespaces/{ns}/statefulsets")),
+            (
+                format!("/api/v1/namespaces/{ns}/services/hrl-job-1-learner"),
+                None
+            ),
+            (
+                format!("/api/v1/namespaces/{ns}/services/hrl-job-1-replay"),
+                None
+            ),
+            collection(format!("/api/v1/namespaces/{ns}/configmaps")),
+        ]
+    );
+    let service_list = mock
+        .requests()
+        .into_iter()
+        .find(|r| r.method == "GET" && r.path.ends_with("/services"))
+        .unwrap();
+    assert_eq!(service_list.query.get("labelSelector"), Some(&selector));
+    assert!(
+        mock.state().objects.is_empty(),
+        "every object of the job is gone"
+    );
+    assert_eq!(
+        store.get_job(&job).unwrap().unwrap().reason,
+        "cancelled by request"
+    );
+    assert!(!launcher.cancel(&job), "a finished job is not running");
+}
+
+#[test]
+fn the_job_succeeds_when_the_learner_job_succeeds_and_fails_with_its_reason() {
+    let mock = Mock::default();
+    let url = start_mock(mock.clone());
+    let data = tempfile::tempdir().unwrap();
+    let store = Arc::new(Store::in_memory().unwrap());
+    let spec = pb::JobSpec {
+        kind: Some(train_kind()),
+    };
+    let work_dir = |id: &str| data.path().join("jobs").join(id).display().to_string();
+    let first = store.insert_job(&spec, work_dir).unwrap();
+    let second = store.insert_job(&spec, work_dir).unwrap();
+    let launcher = KubernetesLauncher::new(
+        store.clone(),
+        kube_config(&url),
+        RunShape::default(),
+        data.path().to_path_buf(),
+    )
+    .unwrap();
+    launcher.launch(&first, train_plan(1)).unwrap();
+    launcher.launch(&second, train_plan(1)).unwrap();
+    wait_for("both RUNNING", || {
+        job_state(&store, &first) == pb::JobState::Running
+            && job_state(&store, &second) == pb::JobState::Running
+    });
+    assert_eq!(job_state(&store, &first), pb::JobState::Running);
+
+    mock.set_job_status("hrl-job-1-learner", json!({"active": 0, "succeeded": 1}));
+    wait_for("SUCCEEDED", || {
+        job_state(&store, &first) == pb::JobState::Succeeded
+    });
+    mock.set_job_status(
+        "hrl-job-2-learner",
+        json!({"failed": 4, "conditions": [{"type": "Failed", "status": "True",
+               "reason": "BackoffLimitExceeded", "message": "Job has reached the specified backoff limit"}]}),
+    );
+    wait_for("FAILED", || {
+        job_state(&store, &second) == pb::JobState::Failed
+    });
+    let reason = store.get_job(&second).unwrap().unwrap().reason;
+    assert!(
+        reason.contains("hrl-job-2-learner")
+            && reason.contains("BackoffLimitExceeded")
+            && reason.contains("backoff limit"),
+        "{reason}"
+    );
+    let remaining: Vec<String> = mock.state().objects.keys().cloned().collect();
+    assert!(
+        remaining.is_empty(),
+        "finished jobs leave no objects: {remaining:?}"
+    );
+}
+
+#[test]
+fn an_evaluate_job_runs_the_evaluator_job_and_records_the_result_lines_of_its_log() {
+    let mock = Mock::default();
+    let url = start_mock(mock.clone());
+    let data = tempfile::tempdir().unwrap();
+    let (store, job) = store_with_job(
+        data.path(),
+        pb::job_spec::Kind::Evaluate(pb::EvaluateJob::default()),
+    );
+    let launcher = KubernetesLauncher::new(
+        store.clone(),
+        kube_config(&url),
+        RunShape::default(),
+        data.path().to_path_buf(),
+    )
+    .unwrap();
+    launcher.launch(&job, eval_plan(data.path())).unwrap();
+    assert!(matches!(
+        launcher.scale(&job, 2),
+        Err(LaunchError::NotScalable(_))
+    ));
+    wait_for("RUNNING", || {
+        job_state(&store, &job) == pb::JobState::Running
+    });
+    let posts = posts(&mock);
+    let kinds: Vec<&str> = posts
+        .iter()
+        .map(|(_, b)| b["kind"].as_str().unwrap())
+        .collect();
+    assert_eq!(kinds, ["ConfigMap", "Job"]);
+    let evaluator = &posts[1].1;
+    assert_eq!(evaluator["metadata"]["name"], "hrl-job-1-evaluator");
+    assert_labels(evaluator, &job, "evaluator");
+    let eval_toml: toml::Table = posts[0].1["data"]["eval.toml"]
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(eval_toml["output"].as_str(), Some(EVAL_OUTPUT));
+    assert_eq!(eval_toml["suite"].as_str(), Some("walker_speed"));
+
+    let log = concat!(
+        "hrl-eval evaluating walker_speed: dreamerv3 agent, 2 entries x 1 episodes\n",
+        r#"{"level":"INFO","fields":{"message":"hrl-eval result is not at the line start"}}"#,
+        "\n",
+        r#"hrl-eval result {"task":"walker_speed","mode":"eval","params":{"v_target":0.0},"episode":0,"metrics":{"return":12.5}}"#,
+        "\n",
+        r#"hrl-eval result {"task":"walker_speed","mode":"eval","params":{"v_target":1.0},"episode":0,"metrics":{"return":30.0,"length":500}}"#,
+        "\n",
+        "hrl-eval done: episodes 2 entries 2 env_steps 1000 seconds 3.0 output /var/lib/hrl-eval/evaluation.jsonl\n",
+    );
+    let labels = json!({PART_OF_LABEL: "hrl", JOB_LABEL: job, COMPONENT_LABEL: "evaluator"});
+    mock.add_pod(
+        NAMESPACE,
+        "hrl-job-1-evaluator-abcde",
+        labels,
+        "Succeeded",
+        log,
+    );
+    mock.set_job_status("hrl-job-1-evaluator", json!({"succeeded": 1}));
+    wait_for("SUCCEEDED", || {
+        job_state(&store, &job) == pb::JobState::Succeeded
+    });
+
+    let rows: Vec<(f64, String, f64)> = store
+        .evaluations(&job)
+        .unwrap()
+        .into_iter()
+        .map(|r| (r.task.unwrap().params["v_target"], r.metric, r.value))
+        .collect();
+    assert_eq!(
+        rows,
+        [
+            (0.0, "return".to_string(), 12.5),
+            (1.0, "length".to_string(), 500.0),
+            (1.0, "return".to_string(), 30.0),
+        ]
+    );
+    let log_get = format!("/api/v1/namespaces/{NAMESPACE}/pods/hrl-job-1-evaluator-abcde/log");
+    assert!(mock.requests().iter().any(|r| r.path == log_get));
+}
+
+#[test]
+fn every_job_template_renders_to_a_valid_object_for_a_sample_plan() {
+    let data_dir = Path::new("/var/lib/hrl");
+    let config = KubernetesConfig::default();
+    let shape = RunShape::default();
+    for (plan, job) in [(train_plan(2), "job-12"), (eval_plan(data_dir), "job-13")] {
+        let layout =
+            JobLayout::in_cluster(&data_dir.join("jobs").join(job), job, cluster_wiring(job));
+        let context = RenderContext {
+            job,
+            layout: &layout,
+            config: &config,
+            shape: &shape,
+            data_dir,
+        };
+        let objects = render_job(&context, &plan).unwrap();
+        assert_eq!(
+            objects.config_map.metadata.name.as_deref(),
+            Some(format!("hrl-{job}-config").as_str())
+        );
+        for text in objects.config_map.data.as_ref().unwrap().values() {
+            text.parse::<toml::Table>().unwrap();
+        }
+        if let JobPlan::Train(_) = plan {
+            let (statefulset, service) = objects.replay.unwrap();
+            let spec = statefulset.spec.unwrap();
+            assert_eq!(spec.service_name.as_deref(), Some("hrl-job-12-replay"));
+            assert_eq!(spec.volume_claim_templates.unwrap().len(), 1);
+            assert_eq!(service.spec.unwrap().cluster_ip.as_deref(), Some("None"));
+            let (learner, service) = objects.learner.unwrap();
+            assert_eq!(learner.spec.unwrap().backoff_limit, Some(3));
+            assert_eq!(service.spec.unwrap().ports.unwrap()[0].port, 50061);
+            let actors = objects.actors.unwrap();
+            assert_eq!(actors.spec.unwrap().replicas, Some(2));
+        } else {
+            let evaluator = objects.evaluator.unwrap();
+            let pod = evaluator.spec.unwrap().template.spec.unwrap();
+            assert_eq!(pod.containers[0].image.as_deref(), Some("hrl:latest"));
+            assert_eq!(
+                pod.containers[0].command.as_ref().unwrap()[..3],
+                ["hrl-eval", "--config", "/etc/hrl/eval.toml"]
+            );
+        }
+    }
+    // A placeholder without a value is refused by name; nothing half-filled is sent.
+    let values = BTreeMap::from([("JOB", "job-1".to_string())]);
+    let e = fill("t.yaml", "name: ${JOB}-${COLOR}\n", &values).unwrap_err();
+    assert!(e.to_string().contains("${COLOR}"), "{e}");
+    assert_eq!(
+        fill("t.yaml", "name: hrl-${JOB}", &values).unwrap(),
+        "name: hrl-job-1"
+    );
+}
+
+#[test]
+fn the_kustomize_base_renders_the_control_plane_objects() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/k8s");
+    let output = std::process::Command::new("kubectl")
+        .arg("kustomize")
+        .arg(&dir)
+        .output()
+        .unwrap_or_else(|e| {
+            panic!("this test needs kubectl (for `kubectl kustomize`) on PATH: {e}")
+        });
+    assert!(
+        output.status.success(),
+        "kubectl kustomize {}: {}",
+        dir.display(),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let text = String::from_utf8(output.stdout).unwrap();
+    let documents: Vec<Value> = serde_saphyr::from_multiple(&text).unwrap();
+    let mut objects: Vec<(String, String)> = documents
+        .iter()
+        .map(|d| {
+            let name = d["metadata"]["name"].as_str().unwrap();
+            // The generated ConfigMap's name carries a content hash.
+            let name = name
+                .strip_prefix("hrl-orchestrator-config-")
+                .map_or(name, |_| "hrl-orchestrator-config");
+            (d["kind"].as_str().unwrap().to_string(), name.to_string())
+        })
+        .collect();
+    objects.sort();
+    let expected = [
+        ("ConfigMap", "hrl-orchestrator-config"),
+        ("Deployment", "hrl-orchestrator"),
+        ("Namespace", "hrl"),
+        ("PersistentVolumeClaim", "hrl-data"),
+        ("Role", "hrl-orchestrator"),
+        ("RoleBinding", "hrl-orchestrator"),
+        ("Service", "hrl-orchestrator"),
+        ("ServiceAccount", "hrl-orchestrator"),
+    ];
+    let expected: Vec<(String, String)> = expected
+        .iter()
+        .map(|(k, n)| (k.to_string(), n.to_string()))
+        .collect();
+    assert_eq!(objects, expected);
+    for document in &documents {
+        if document["kind"] != "Namespace" {
+            assert_eq!(document["metadata"]["namespace"], "hrl", "{document}");
+        }
+        assert_eq!(document["metadata"]["labels"][PART_OF_LABEL], "hrl");
+    }
+    let find = |kind: &str| documents.iter().find(|d| d["kind"] == kind).unwrap();
+    let deployment = find("Deployment");
+    let pod = &deployment["spec"]["template"]["spec"];
+    let container = &pod["containers"][0];
+    assert_eq!(container["image"], "hrl:latest");
+    assert_eq!(
+        container["command"],
+        json!([
+            "hrl-orchestrator",
+            "--config",
+            "/etc/hrl/orchestrator.toml",
+            "--log-format",
+            "json"
+        ])
+    );
+    assert_eq!(container["env"][0]["name"], "HRL_TOKEN");
+    assert!(container["env"][0]["valueFrom"]["secretKeyRef"]["name"].is_string());
+    assert_eq!(pod["serviceAccountName"], "hrl-orchestrator");
+    let config_map = find("ConfigMap");
+    assert_eq!(
+        pod["volumes"][0]["configMap"]["name"], config_map["metadata"]["name"],
+        "the Deployment mounts the generated ConfigMap"
+    );
+    assert_eq!(find("Service")["spec"]["ports"][0]["port"], 50070);
+    let text = config_map["data"]["orchestrator.toml"].as_str().unwrap();
+    let config = crate::config::OrchestratorConfig::from_toml_str(text).unwrap();
+    assert_eq!(config.launcher, crate::config::LauncherKind::Kubernetes);
+    assert_eq!(config.kubernetes.namespace, "hrl");
+    let rules = &find("Role")["rules"];
+    let granted: Vec<&str> = rules
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|r| r["resources"].as_array().unwrap())
+        .map(|r| r.as_str().unwrap())
+        .collect();
+    for resource in [
+        "jobs",
+        "deployments",
+        "statefulsets",
+        "services",
+        "configmaps",
+        "pods",
+        "pods/log",
+    ] {
+        assert!(
+            granted.contains(&resource),
+            "Role lacks {resource}: {rules}"
+        );
+    }
+}
