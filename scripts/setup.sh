@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Idempotent setup for building and testing hrl (called by `make setup`).
 #
-# 1. Debian packages for headless rendering (EGL/Mesa).
+# 1. Debian packages for headless rendering (EGL/Mesa) and the font of `hrl plot`'s charts.
 # 2. The project venv, outside the checkout in ~/.cache/hrl/venv-<hash of the lock>, built
 #    once per lock and reused by every clone on this machine; `.venv` links to it.
 # 3. A shared cargo target dir under ~/.cache/hrl/target; `target` links to it.
@@ -18,7 +18,7 @@ mkdir -p "$CACHE"
 log() { echo "[setup] $*"; }
 
 # --- 1. Debian packages -------------------------------------------------------------------
-DEB_PKGS=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libopengl0)
+DEB_PKGS=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libopengl0 fonts-dejavu-core)
 missing=()
 for p in "${DEB_PKGS[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -3,11 +3,12 @@
 //! and evaluation rows in a SQLite store (the source of truth), and starts and supervises
 //! each job's processes through a [`Launcher`](launcher::Launcher).
 //!
-//! Done: Train, FineTune and Evaluate jobs with the local launcher, ScaleJob. Not yet: the
-//! Kubernetes launcher, the `hrl` CLI.
+//! Done: Train, FineTune and Evaluate jobs with the local launcher, ScaleJob, the `hrl` CLI
+//! ([`cli`]). Not yet: the Kubernetes launcher.
 
 pub mod auth;
 pub mod catalog;
+pub mod cli;
 pub mod config;
 pub mod evaluation;
 pub mod job_configs;

@@ -312,32 +312,11 @@ pub async fn serve(
 
 #[cfg(test)]
 mod tests {
-    use std::sync::Mutex;
-
     use super::*;
+    use crate::launcher::recording::RecordingLauncher;
     use crate::validate::JobPlan;
     use pb::job_service_client::JobServiceClient;
     use tonic::transport::Channel;
-
-    /// Records launches; starts nothing.
-    #[derive(Default)]
-    struct RecordingLauncher {
-        launched: Mutex<Vec<(String, JobPlan)>>,
-    }
-
-    impl Launcher for RecordingLauncher {
-        fn launch(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError> {
-            self.launched.lock().unwrap().push((job.to_string(), plan));
-            Ok(())
-        }
-        fn cancel(&self, _job: &str) -> bool {
-            false
-        }
-        fn scale(&self, job: &str, _actors: u32) -> Result<(), LaunchError> {
-            Err(LaunchError::NotRunning(job.to_string()))
-        }
-        fn shutdown(&self, _reason: &str) {}
-    }
 
     const TOKEN: &str = "test-token";
 

@@ -6,6 +6,8 @@
 
 pub mod local;
 mod metrics_tail;
+#[cfg(test)]
+pub(crate) mod recording;
 
 use thiserror::Error;
 

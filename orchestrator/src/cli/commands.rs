@@ -1,0 +1,677 @@
+//! One function per `hrl` subcommand. Each returns the process exit code (0, or 1 when a
+//! followed job did not succeed) or an error, which [`run`] prints as `hrl: <error>` with
+//! exit code 2.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use hrl_proto::v1 as pb;
+use pb::job_spec::Kind;
+
+use super::args::{Cli, Command, EvalArgs, FinetuneArgs, ResultsFormat, TrainArgs};
+use super::client::{connect, CliError, Jobs};
+use super::plot::{self, Series};
+use super::progress::{follow, is_final, spec_kind, state_name};
+use super::table::{self, JobResults};
+
+/// Runs `cli` to completion on a single-threaded runtime.
+pub fn run(cli: Cli) -> ExitCode {
+    let runtime = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(runtime) => runtime,
+        Err(e) => {
+            eprintln!("hrl: cannot start the runtime: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match runtime.block_on(dispatch(&cli)) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("hrl: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+async fn dispatch(cli: &Cli) -> Result<u8, CliError> {
+    if let Command::Up(args) = &cli.command {
+        return super::up::up(args, cli.resolved_token()).await;
+    }
+    let mut client = connect(&cli.resolved_address(), cli.resolved_token().as_deref()).await?;
+    let terminal = std::io::stderr().is_terminal();
+    match &cli.command {
+        Command::Up(_) => unreachable!("handled above"),
+        Command::Train(args) => {
+            submit(&mut client, train_spec(args), args.wait.wait, terminal).await
+        }
+        Command::Eval(args) => submit(&mut client, eval_spec(args), args.wait.wait, terminal).await,
+        Command::Finetune(args) => {
+            submit(&mut client, finetune_spec(args), args.wait.wait, terminal).await
+        }
+        Command::Status { job: None } => {
+            let jobs = list_jobs(&mut client).await?;
+            print!("{}", table::jobs_table(&jobs, crate::store::now_ms()));
+            Ok(0)
+        }
+        Command::Status { job: Some(job) } => {
+            let job = follow(&mut client, job, terminal).await?;
+            Ok(exit_code(&job))
+        }
+        Command::Results { jobs, format } => {
+            print!("{}", results(&mut client, jobs, *format).await?);
+            Ok(0)
+        }
+        Command::Plot { jobs, out } => {
+            let report = plot(&mut client, jobs, out).await?;
+            for note in &report.notes {
+                eprintln!("hrl plot: note: {note}");
+            }
+            for path in &report.written {
+                println!("{}", path.display());
+            }
+            Ok(0)
+        }
+        Command::Cancel { job } => {
+            let job = client
+                .cancel_job(pb::CancelJobRequest {
+                    job_id: job.clone(),
+                })
+                .await?
+                .into_inner();
+            println!("{} {}", job.id, state_name(job.state));
+            Ok(0)
+        }
+        Command::Scale { job, actors } => {
+            let job = client
+                .scale_job(pb::ScaleJobRequest {
+                    job_id: job.clone(),
+                    actors: *actors,
+                })
+                .await?
+                .into_inner();
+            eprintln!(
+                "{}: scaling to {actors} actors ({} running now)",
+                job.id,
+                running_actors(&job)
+            );
+            Ok(0)
+        }
+    }
+}
+
+/// 0 if `job` SUCCEEDED, 1 otherwise.
+pub fn exit_code(job: &pb::Job) -> u8 {
+    u8::from(job.state != pb::JobState::Succeeded as i32)
+}
+
+fn running_actors(job: &pb::Job) -> usize {
+    job.processes
+        .iter()
+        .filter(|p| p.running && p.name.starts_with("actor-"))
+        .count()
+}
+
+pub fn train_spec(args: &TrainArgs) -> pb::JobSpec {
+    pb::JobSpec {
+        kind: Some(Kind::Train(pb::TrainJob {
+            agent: args.agent.clone(),
+            task: args.task.clone(),
+            preset: args.preset.clone(),
+            overrides: args.overrides.clone(),
+            steps: args.steps,
+            actors: args.actors,
+            seed: args.seed,
+        })),
+    }
+}
+
+pub fn eval_spec(args: &EvalArgs) -> pb::JobSpec {
+    pb::JobSpec {
+        kind: Some(Kind::Evaluate(pb::EvaluateJob {
+            checkpoint: args.checkpoint.clone(),
+            suite: args.suite.clone(),
+            episodes: args.episodes,
+            seed: args.seed,
+        })),
+    }
+}
+
+pub fn finetune_spec(args: &FinetuneArgs) -> pb::JobSpec {
+    pb::JobSpec {
+        kind: Some(Kind::Finetune(pb::FineTuneJob {
+            checkpoint: args.checkpoint.clone(),
+            task: args.task.clone(),
+            freeze: args.freeze.clone(),
+            steps: args.steps,
+            actors: args.actors,
+            seed: args.seed,
+        })),
+    }
+}
+
+/// Submits `spec`, prints the job id alone on stdout (details on stderr) and, with `wait`,
+/// follows the job.
+pub async fn submit(
+    client: &mut Jobs,
+    spec: pb::JobSpec,
+    wait: bool,
+    terminal: bool,
+) -> Result<u8, CliError> {
+    let job = client
+        .submit_job(pb::SubmitJobRequest { spec: Some(spec) })
+        .await?
+        .into_inner();
+    println!("{}", job.id);
+    eprintln!(
+        "submitted {} ({}): {}; work dir {}",
+        job.id,
+        spec_kind(&job),
+        state_name(job.state),
+        job.work_dir
+    );
+    if is_final(job.state) {
+        eprintln!("{} {}: {}", job.id, state_name(job.state), job.reason);
+        return Ok(exit_code(&job));
+    }
+    if !wait {
+        eprintln!("follow it with: hrl status {}", job.id);
+        return Ok(0);
+    }
+    let job = follow(client, &job.id, terminal).await?;
+    Ok(exit_code(&job))
+}
+
+async fn list_jobs(client: &mut Jobs) -> Result<Vec<pb::Job>, CliError> {
+    Ok(client
+        .list_jobs(pb::ListJobsRequest::default())
+        .await?
+        .into_inner()
+        .jobs)
+}
+
+async fn get_job(client: &mut Jobs, id: &str) -> Result<pb::Job, CliError> {
+    Ok(client
+        .get_job(pb::GetJobRequest {
+            job_id: id.to_string(),
+        })
+        .await?
+        .into_inner())
+}
+
+fn checkpoint_of(job: &pb::Job) -> Option<&str> {
+    match job.spec.as_ref()?.kind.as_ref()? {
+        Kind::Train(_) => None,
+        Kind::Evaluate(e) => Some(&e.checkpoint),
+        Kind::Finetune(f) => Some(&f.checkpoint),
+    }
+}
+
+/// The agent a job trains or evaluates: a Train job's own; for a checkpoint, that of the job
+/// whose work dir holds it (followed back to a Train job), else the config stored in the
+/// checkpoint file when this machine can read it.
+pub fn agent_of(job: &pb::Job, jobs: &[pb::Job]) -> Option<String> {
+    let mut current = job;
+    for _ in 0..=jobs.len() {
+        if let Some(Kind::Train(train)) = current.spec.as_ref()?.kind.as_ref() {
+            return Some(train.agent.clone());
+        }
+        let checkpoint = checkpoint_of(current)?;
+        match jobs
+            .iter()
+            .find(|j| !j.work_dir.is_empty() && Path::new(checkpoint).starts_with(&j.work_dir))
+        {
+            Some(owner) if owner.id != current.id => current = owner,
+            _ => break,
+        }
+    }
+    let checkpoint = checkpoint_of(current)?;
+    hrl_agent::read_checkpoint_config(Path::new(checkpoint))
+        .ok()
+        .map(|config| config.agent.name().to_string())
+}
+
+/// The evaluation table of each Evaluate job in `ids`.
+pub async fn job_results(client: &mut Jobs, ids: &[String]) -> Result<Vec<JobResults>, CliError> {
+    let all = list_jobs(client).await?;
+    let mut results = Vec::new();
+    for id in ids {
+        let job = get_job(client, id).await?;
+        if spec_kind(&job) != "evaluate" {
+            return Err(CliError::Invalid(format!(
+                "{id} is a {} job; `hrl results` reads Evaluate jobs (`hrl plot {id}` draws its \
+                 learning curves)",
+                spec_kind(&job)
+            )));
+        }
+        let rows = client
+            .get_evaluation(pb::GetEvaluationRequest { job_id: id.clone() })
+            .await?
+            .into_inner()
+            .rows;
+        if rows.is_empty() {
+            return Err(CliError::Invalid(if is_final(job.state) {
+                format!(
+                    "{id} has no evaluation rows: it ended {} {}",
+                    state_name(job.state),
+                    job.reason
+                )
+            } else {
+                format!(
+                    "{id} is {}: its rows arrive when the whole suite has run (`hrl status {id}`)",
+                    state_name(job.state)
+                )
+            }));
+        }
+        results.push(table::summarize(id, agent_of(&job, &all), &rows));
+    }
+    Ok(results)
+}
+
+/// `hrl results`: the jobs' tables side by side, as text, CSV or JSON.
+pub async fn results(
+    client: &mut Jobs,
+    ids: &[String],
+    format: ResultsFormat,
+) -> Result<String, CliError> {
+    let results = job_results(client, ids).await?;
+    Ok(match format {
+        ResultsFormat::Table => table::results_table(&results),
+        ResultsFormat::Csv => table::results_csv(&results),
+        ResultsFormat::Json => table::results_json(&results),
+    })
+}
+
+/// The metric rows a job has recorded so far: WatchJob's rows up to the job's count (a
+/// running job's stream goes on; it is dropped once the snapshot is complete).
+async fn metric_rows(client: &mut Jobs, job: &pb::Job) -> Result<Vec<pb::MetricRow>, CliError> {
+    let mut stream = client
+        .watch_job(pb::WatchJobRequest {
+            job_id: job.id.clone(),
+        })
+        .await?
+        .into_inner();
+    let mut rows = Vec::new();
+    while (rows.len() as i64) < job.metric_rows {
+        match stream.message().await? {
+            Some(pb::JobUpdate {
+                update: Some(pb::job_update::Update::Metric(row)),
+            }) => rows.push(row),
+            Some(_) => {}
+            None => break,
+        }
+    }
+    Ok(rows)
+}
+
+/// What `hrl plot` wrote, and what it could not draw.
+#[derive(Debug, Default)]
+pub struct PlotReport {
+    pub written: Vec<PathBuf>,
+    pub notes: Vec<String>,
+}
+
+/// The note `hrl plot` prints for a navigation evaluation.
+pub const NO_TRAJECTORIES: &str = "top-down maze trajectories cannot be drawn yet: evaluation \
+    rows carry per-episode metrics only, no agent positions";
+
+/// `hrl plot`: `learning-curves.png` from the Train/FineTune jobs, `return-vs-speed.png` from
+/// the Evaluate jobs of tasks with a parameter, into `out`.
+pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotReport, CliError> {
+    let all = list_jobs(client).await?;
+    let mut report = PlotReport::default();
+    let mut curves = Vec::new();
+    let mut speeds: Vec<Series> = Vec::new();
+    let mut x_names = std::collections::BTreeSet::new();
+    let mut navigation = false;
+    for id in ids {
+        let job = get_job(client, id).await?;
+        let label = match agent_of(&job, &all) {
+            Some(agent) => format!("{id} {agent}"),
+            None => id.clone(),
+        };
+        if spec_kind(&job) != "evaluate" {
+            let rows = metric_rows(client, &job).await?;
+            if rows.is_empty() {
+                report
+                    .notes
+                    .push(format!("{id}: no metric rows yet; left out"));
+            }
+            curves.push((label, rows));
+            continue;
+        }
+        let rows = client
+            .get_evaluation(pb::GetEvaluationRequest { job_id: id.clone() })
+            .await?
+            .into_inner()
+            .rows;
+        if rows.is_empty() {
+            report.notes.push(format!(
+                "{id}: no evaluation rows ({}); left out",
+                state_name(job.state)
+            ));
+            continue;
+        }
+        let summary = table::summarize(id, None, &rows);
+        navigation |= summary
+            .entries
+            .iter()
+            .any(|e| e.means.contains_key("targets_reached") || e.means.contains_key("success"));
+        let mut points = Vec::new();
+        for entry in &summary.entries {
+            let x = entry
+                .entry
+                .param("v_target")
+                .map(|v| ("v_target", v))
+                .or_else(|| entry.entry.params.first().map(|(k, v)| (k.as_str(), *v)));
+            if let (Some((name, x)), Some(y)) = (x, entry.means.get("return")) {
+                x_names.insert(name.to_string());
+                points.push((x, *y));
+            }
+        }
+        if points.is_empty() {
+            report.notes.push(format!(
+                "{id}: its suite entries have no task parameter (or no return) to plot against; \
+                 left out of return-vs-speed.png (see `hrl results {id}`)"
+            ));
+            continue;
+        }
+        points.sort_by(|a, b| a.0.total_cmp(&b.0));
+        speeds.push(Series { label, points });
+    }
+    if navigation {
+        report.notes.push(NO_TRAJECTORIES.into());
+    }
+    std::fs::create_dir_all(out).map_err(|source| CliError::Io {
+        what: "creating",
+        path: out.into(),
+        source,
+    })?;
+    if curves.iter().any(|(_, rows)| !rows.is_empty()) {
+        let path = out.join("learning-curves.png");
+        plot::learning_curves(&path, &curves)?;
+        report.written.push(path);
+    }
+    if !speeds.is_empty() {
+        let path = out.join("return-vs-speed.png");
+        let x_label = x_names.into_iter().collect::<Vec<_>>().join(" / ");
+        plot::return_vs_speed(&path, &x_label, &speeds)?;
+        report.written.push(path);
+    }
+    if report.written.is_empty() {
+        return Err(CliError::Invalid(format!(
+            "nothing to plot for {}: {}",
+            ids.join(" "),
+            report.notes.join("; ")
+        )));
+    }
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+    use std::time::Duration;
+
+    use clap::Parser;
+
+    use super::*;
+    use crate::cli::table::tests::walker_rows;
+    use crate::launcher::recording::RecordingLauncher;
+    use crate::service::{serve, JobService};
+    use crate::store::Store;
+    use crate::validate::JobPlan;
+
+    const TOKEN: &str = "cli-test-token";
+
+    struct Fixture {
+        store: Arc<Store>,
+        launcher: Arc<RecordingLauncher>,
+        client: Jobs,
+        _stop: tokio::sync::oneshot::Sender<()>,
+    }
+
+    /// A real JobService (in-memory store, recording launcher) on 127.0.0.1:0, and an `hrl`
+    /// client connected to it the way every command connects.
+    async fn fixture() -> Fixture {
+        let store = Arc::new(Store::in_memory().unwrap());
+        let launcher = Arc::new(RecordingLauncher::default());
+        let service = JobService::new(
+            store.clone(),
+            launcher.clone(),
+            "/data/jobs".into(),
+            Duration::from_secs(1),
+        );
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let address = listener.local_addr().unwrap();
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        tokio::spawn(serve(listener, service, TOKEN, async {
+            let _ = stopped.await;
+        }));
+        let client = connect(&address.to_string(), Some(TOKEN)).await.unwrap();
+        Fixture {
+            store,
+            launcher,
+            client,
+            _stop: stop,
+        }
+    }
+
+    fn parse(args: &[&str]) -> Command {
+        Cli::try_parse_from(std::iter::once("hrl").chain(args.iter().copied()))
+            .unwrap()
+            .command
+    }
+
+    fn spec(kind: Kind) -> pb::JobSpec {
+        pb::JobSpec { kind: Some(kind) }
+    }
+
+    #[tokio::test]
+    async fn train_submits_the_train_job_the_flags_describe() {
+        let mut f = fixture().await;
+        let Command::Train(args) = parse(&[
+            "train",
+            "--agent",
+            "director",
+            "--task",
+            "walker_speed",
+            "--preset",
+            "tiny",
+            "--steps",
+            "40",
+            "--actors",
+            "2",
+            "--seed",
+            "7",
+            "--set",
+            "rssm.deter=32",
+        ]) else {
+            panic!("not train")
+        };
+        let code = submit(&mut f.client, train_spec(&args), false, false)
+            .await
+            .unwrap();
+        assert_eq!(code, 0);
+        let expected = pb::TrainJob {
+            agent: "director".into(),
+            task: "walker_speed".into(),
+            preset: "tiny".into(),
+            overrides: vec!["rssm.deter=32".into()],
+            steps: 40,
+            actors: 2,
+            seed: 7,
+        };
+        let stored = f.store.get_job("job-1").unwrap().unwrap();
+        assert_eq!(stored.spec, Some(spec(Kind::Train(expected))));
+        let launched = f.launcher.launched.lock().unwrap().clone();
+        let [(job, JobPlan::Train(plan))] = launched.as_slice() else {
+            panic!("{launched:?}")
+        };
+        assert_eq!(job, "job-1");
+        assert_eq!(
+            (plan.agent, plan.task.name),
+            (hrl_agent::AgentKind::Director, "walker_speed")
+        );
+        assert_eq!((plan.max_updates, plan.actors, plan.seed), (40, 2, 7));
+        assert_eq!(
+            plan.overrides.last().map(String::as_str),
+            Some("rssm.deter=32")
+        );
+
+        // A refused request is the server's status, unchanged.
+        let Command::Train(bad) = parse(&[
+            "train",
+            "--agent",
+            "director",
+            "--task",
+            "walker_sped",
+            "--steps",
+            "1",
+        ]) else {
+            panic!("not train")
+        };
+        let e = submit(&mut f.client, train_spec(&bad), false, false)
+            .await
+            .unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("INVALID_ARGUMENT: train.task: unknown task 'walker_sped'"),
+            "{e}"
+        );
+        assert_eq!(f.store.count("jobs").unwrap(), 1);
+    }
+
+    #[tokio::test]
+    async fn results_render_the_stores_rows_labelled_by_job_and_agent() {
+        let mut f = fixture().await;
+        // job-1 trains; job-2 evaluates a checkpoint in job-1's work dir (agent: director).
+        let train = spec(Kind::Train(pb::TrainJob {
+            agent: "director".into(),
+            ..Default::default()
+        }));
+        f.store
+            .insert_job(&train, |id| format!("/data/jobs/{id}"))
+            .unwrap();
+        let evaluate = spec(Kind::Evaluate(pb::EvaluateJob {
+            checkpoint: "/data/jobs/job-1/learner/checkpoints/step-200.ckpt".into(),
+            suite: "walker_speed".into(),
+            episodes: 2,
+            seed: 0,
+        }));
+        let id = f
+            .store
+            .insert_job(&evaluate, |id| format!("/data/jobs/{id}"))
+            .unwrap();
+        let rows = walker_rows(&id, &[&[300.0, 100.0], &[50.0, 70.0]]);
+        f.store.add_evaluations(&id, &rows).unwrap();
+
+        let ids = vec![id.clone()];
+        let text = results(&mut f.client, &ids, ResultsFormat::Table)
+            .await
+            .unwrap();
+        let lines: Vec<Vec<&str>> = text
+            .lines()
+            .map(|l| l.split_whitespace().collect())
+            .collect();
+        assert_eq!(lines[0], ["job-2", "director"], "{text}");
+        assert_eq!(
+            lines[1],
+            ["task", "v_target", "episodes", "return", "length"]
+        );
+        assert_eq!(lines[2], ["walker_speed", "0", "2", "200.00", "500.00"]);
+        assert_eq!(lines[3], ["walker_speed", "1", "2", "60.00", "500.00"]);
+        let csv = results(&mut f.client, &ids, ResultsFormat::Csv)
+            .await
+            .unwrap();
+        assert_eq!(
+            csv.lines().nth(1),
+            Some("job-2,director,walker_speed,0,2,200,500")
+        );
+
+        let e = results(&mut f.client, &["job-1".to_string()], ResultsFormat::Table)
+            .await
+            .unwrap_err();
+        assert!(e.to_string().contains("job-1 is a train job"), "{e}");
+        let e = results(&mut f.client, &["job-9".to_string()], ResultsFormat::Table)
+            .await
+            .unwrap_err();
+        assert_eq!(e.to_string(), "NOT_FOUND: job_id: no job 'job-9'");
+    }
+
+    #[tokio::test]
+    async fn plot_writes_both_charts_from_a_running_train_job_and_an_evaluation() {
+        let mut f = fixture().await;
+        let train = spec(Kind::Train(pb::TrainJob {
+            agent: "dreamerv3".into(),
+            steps: 100,
+            ..Default::default()
+        }));
+        let trained = f
+            .store
+            .insert_job(&train, |id| format!("/data/jobs/{id}"))
+            .unwrap();
+        for step in 1..=5 {
+            let values = [
+                ("model_loss".to_string(), 10.0 / step as f64),
+                ("imag_return".to_string(), step as f64),
+            ]
+            .into();
+            f.store
+                .put_metric(&trained, "learner", step * 10, step * 1000, &values)
+                .unwrap();
+        }
+        let evaluate = spec(Kind::Evaluate(pb::EvaluateJob {
+            checkpoint: "/data/jobs/job-1/learner/checkpoints/step-100.ckpt".into(),
+            suite: "walker_speed".into(),
+            episodes: 1,
+            seed: 0,
+        }));
+        let evaluated = f
+            .store
+            .insert_job(&evaluate, |id| format!("/data/jobs/{id}"))
+            .unwrap();
+        f.store
+            .add_evaluations(
+                &evaluated,
+                &walker_rows(&evaluated, &[&[9.0], &[5.0], &[1.0]]),
+            )
+            .unwrap();
+
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("plots");
+        // job-1 is still PENDING: its stream never ends, the snapshot must stop by itself.
+        let report = tokio::time::timeout(
+            Duration::from_secs(30),
+            plot(&mut f.client, &[trained, evaluated], &out),
+        )
+        .await
+        .expect("plot of a running job returned")
+        .unwrap();
+        assert_eq!(
+            report.written,
+            [
+                out.join("learning-curves.png"),
+                out.join("return-vs-speed.png")
+            ]
+        );
+        for path in &report.written {
+            let bytes = std::fs::read(path).unwrap();
+            assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{}", path.display());
+        }
+        assert!(report.notes.is_empty(), "{:?}", report.notes);
+    }
+
+    #[test]
+    fn a_job_is_followed_to_success_only_when_it_succeeded() {
+        let job = |state: pb::JobState| pb::Job {
+            state: state as i32,
+            ..Default::default()
+        };
+        assert_eq!(exit_code(&job(pb::JobState::Succeeded)), 0);
+        assert_eq!(exit_code(&job(pb::JobState::Failed)), 1);
+        assert_eq!(exit_code(&job(pb::JobState::Cancelled)), 1);
+    }
+}

@@ -1,0 +1,375 @@
+//! PNG charts of `hrl plot`, drawn with plotters into an RGB buffer and encoded with `png`:
+//!
+//! - `learning-curves.png`: `model_loss` and a return-like metric of the learner
+//!   ([`RETURN_METRICS`]) against the learner step, one line per Train/FineTune job;
+//! - `return-vs-speed.png`: an Evaluate job's mean `return` per suite entry against the
+//!   entry's target speed (`v_target`, else its first parameter), one line per job.
+//!
+//! Text uses DejaVu Sans, read at run time from [`FONT_PATH`] (Debian `fonts-dejavu-core`).
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::prelude::*;
+use thiserror::Error;
+
+/// The font every chart's text is drawn with.
+pub const FONT_PATH: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
+/// Learner metrics plotted as "return", the first one a job has: the agent's imagined
+/// returns (DreamerV3 `imag_return`, Director's worker `worker_return`).
+pub const RETURN_METRICS: &[&str] = &["return", "imag_return", "worker_return"];
+
+const SIZE: (u32, u32) = (1000, 700);
+
+#[derive(Debug, Error)]
+pub enum PlotError {
+    #[error(
+        "the chart font {path} is missing: install the Debian package fonts-dejavu-core \
+         (apt-get install fonts-dejavu-core)"
+    )]
+    FontMissing { path: PathBuf },
+    /// The font could not be registered (the message of the first attempt).
+    #[error("{0}")]
+    Font(String),
+    #[error("drawing {path}: {reason}")]
+    Draw { path: PathBuf, reason: String },
+    #[error("writing {path}: {reason}")]
+    Write { path: PathBuf, reason: String },
+    #[error("{0}")]
+    NoData(String),
+}
+
+/// One line of a chart: a label and its points, in x order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Series {
+    pub label: String,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// One panel of a chart: a y quantity and its lines.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Panel {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub series: Vec<Series>,
+}
+
+/// The bytes of the font at `path`; a missing file names the Debian package.
+fn read_font(path: &Path) -> Result<Vec<u8>, PlotError> {
+    std::fs::read(path).map_err(|_| PlotError::FontMissing { path: path.into() })
+}
+
+/// Registers DejaVu Sans as plotters' `sans-serif` once per process (ab_glyph needs
+/// `'static` bytes: the file is read and leaked once).
+fn register_font() -> Result<(), PlotError> {
+    static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
+    REGISTERED
+        .get_or_init(|| {
+            let path = Path::new(FONT_PATH);
+            let bytes = read_font(path).map_err(|e| e.to_string())?;
+            let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+            plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).map_err(|_| {
+                format!("the font {FONT_PATH} is not a TrueType font ab_glyph can read")
+            })
+        })
+        .clone()
+        .map_err(PlotError::Font)
+}
+
+/// `min..max` of `values` with 5% room; a single value gets ±1.
+fn range(values: impl Iterator<Item = f64>) -> Option<std::ops::Range<f64>> {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    if lo > hi {
+        return None;
+    }
+    if lo == hi {
+        return Some(lo - 1.0..hi + 1.0);
+    }
+    let room = (hi - lo) * 0.05;
+    Some(lo - room..hi + room)
+}
+
+/// Draws `panels` stacked vertically into a PNG at `path`. Panels without a finite point
+/// are left out; none at all is [`PlotError::NoData`].
+pub fn draw_panels(path: &Path, title: &str, panels: &[Panel]) -> Result<(), PlotError> {
+    register_font()?;
+    let panels: Vec<&Panel> = panels
+        .iter()
+        .filter(|p| {
+            p.series
+                .iter()
+                .flat_map(|s| &s.points)
+                .any(|(x, y)| x.is_finite() && y.is_finite())
+        })
+        .collect();
+    if panels.is_empty() {
+        return Err(PlotError::NoData(format!(
+            "{}: nothing to plot (no finite data points)",
+            path.display()
+        )));
+    }
+    let draw_error = |reason: String| PlotError::Draw {
+        path: path.into(),
+        reason,
+    };
+    let (width, height) = (SIZE.0, SIZE.1.max(360 * panels.len() as u32));
+    let mut pixels = vec![0u8; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, (width, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw_error(e.to_string()))?;
+        let root = root
+            .titled(title, ("sans-serif", 26))
+            .map_err(|e| draw_error(e.to_string()))?;
+        let areas = root.split_evenly((panels.len(), 1));
+        for (area, panel) in areas.iter().zip(&panels) {
+            draw_panel(area, panel).map_err(draw_error)?;
+        }
+        root.present().map_err(|e| draw_error(e.to_string()))?;
+    }
+    write_png(path, width, height, &pixels)
+}
+
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    panel: &Panel,
+) -> Result<(), String> {
+    let points = || {
+        panel
+            .series
+            .iter()
+            .flat_map(|s| s.points.iter().copied())
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+    };
+    let x_range = range(points().map(|p| p.0)).expect("the panel has a finite point");
+    let y_range = range(points().map(|p| p.1)).expect("the panel has a finite point");
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x_range, y_range)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc(&panel.x_label)
+        .y_desc(&panel.y_label)
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 16))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (index, series) in panel.series.iter().enumerate() {
+        let color = Palette99::pick(index).to_rgba();
+        let finite: Vec<(f64, f64)> = series
+            .points
+            .iter()
+            .copied()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .collect();
+        chart
+            .draw_series(LineSeries::new(finite.clone(), color.stroke_width(2)))
+            .map_err(|e| e.to_string())?
+            .label(&series.label)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+        chart
+            .draw_series(PointSeries::of_element(
+                finite,
+                3,
+                color.filled(),
+                &|c, s, st| Circle::new(c, s, st),
+            ))
+            .map_err(|e| e.to_string())?;
+    }
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| e.to_string())
+}
+
+fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), PlotError> {
+    let write_error = |reason: String| PlotError::Write {
+        path: path.into(),
+        reason,
+    };
+    let file = std::fs::File::create(path).map_err(|e| write_error(e.to_string()))?;
+    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width, height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder
+        .write_header()
+        .map_err(|e| write_error(e.to_string()))?;
+    writer
+        .write_image_data(rgb)
+        .map_err(|e| write_error(e.to_string()))?;
+    writer.finish().map_err(|e| write_error(e.to_string()))
+}
+
+/// Learning curves: one job's metric rows as `(label, rows)`; panels `model_loss` and the
+/// first of [`RETURN_METRICS`] each job has.
+pub fn learning_curves(
+    path: &Path,
+    jobs: &[(String, Vec<hrl_proto::v1::MetricRow>)],
+) -> Result<(), PlotError> {
+    let curve = |rows: &[hrl_proto::v1::MetricRow], metric: &str| -> Vec<(f64, f64)> {
+        let mut points: Vec<(f64, f64)> = rows
+            .iter()
+            .filter_map(|r| r.values.get(metric).map(|v| (r.step as f64, *v)))
+            .collect();
+        points.sort_by(|a, b| a.0.total_cmp(&b.0));
+        points
+    };
+    let loss = Panel {
+        title: "world-model loss".into(),
+        x_label: "learner step".into(),
+        y_label: "model_loss".into(),
+        series: jobs
+            .iter()
+            .map(|(label, rows)| Series {
+                label: label.clone(),
+                points: curve(rows, "model_loss"),
+            })
+            .collect(),
+    };
+    let returns = Panel {
+        title: "return (imagined, from the learner)".into(),
+        x_label: "learner step".into(),
+        y_label: "return".into(),
+        series: jobs
+            .iter()
+            .filter_map(|(label, rows)| {
+                let metric = RETURN_METRICS
+                    .iter()
+                    .find(|m| rows.iter().any(|r| r.values.contains_key(**m)))?;
+                Some(Series {
+                    label: format!("{label} ({metric})"),
+                    points: curve(rows, metric),
+                })
+            })
+            .collect(),
+    };
+    draw_panels(path, "learning curves", &[loss, returns])
+}
+
+/// Return vs target speed: per job `(label, [(speed, mean return)])`.
+pub fn return_vs_speed(path: &Path, x_label: &str, jobs: &[Series]) -> Result<(), PlotError> {
+    draw_panels(
+        path,
+        "zero-shot return vs target speed",
+        &[Panel {
+            title: "mean episode return per suite entry".into(),
+            x_label: x_label.into(),
+            y_label: "return".into(),
+            series: jobs.to_vec(),
+        }],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hrl_proto::v1::MetricRow;
+
+    fn rows(losses: &[f64]) -> Vec<MetricRow> {
+        losses
+            .iter()
+            .enumerate()
+            .map(|(i, loss)| MetricRow {
+                step: 10 * (i as i64 + 1),
+                values: [
+                    ("model_loss".to_string(), *loss),
+                    ("imag_return".to_string(), i as f64),
+                ]
+                .into(),
+                ..Default::default()
+            })
+            .collect()
+    }
+
+    /// Width, height and colour type from the PNG's header, decoded with `png`.
+    fn decode(path: &Path) -> (u32, u32, png::ColorType, Vec<u8>) {
+        let decoder =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buffer = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut buffer).unwrap();
+        (info.width, info.height, info.color_type, buffer)
+    }
+
+    #[test]
+    fn learning_curves_are_a_real_png_that_depends_on_the_data() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.png"), dir.path().join("b.png"));
+        learning_curves(&a, &[("job-1 director".into(), rows(&[3.0, 2.0, 1.5]))]).unwrap();
+        learning_curves(
+            &b,
+            &[
+                ("job-1 director".into(), rows(&[3.0, 2.0, 1.5])),
+                ("job-2 dreamerv3".into(), rows(&[5.0, 1.0, 0.5, 0.2])),
+            ],
+        )
+        .unwrap();
+        let (width, height, color, pixels) = decode(&a);
+        assert_eq!((width, height, color), (1000, 720, png::ColorType::Rgb));
+        // Not a blank canvas: lines and text put many non-white pixels on it.
+        let dark = pixels
+            .chunks(3)
+            .filter(|p| p.iter().all(|c| *c < 128))
+            .count();
+        assert!(dark > 2000, "{dark} dark pixels");
+        assert_ne!(decode(&b).3, pixels, "different data drew the same picture");
+    }
+
+    #[test]
+    fn a_missing_font_names_its_path_and_the_debian_package() {
+        let e = read_font(Path::new("/no/such/DejaVuSans.ttf")).unwrap_err();
+        let text = e.to_string();
+        assert!(text.contains("/no/such/DejaVuSans.ttf"), "{text}");
+        assert!(text.contains("fonts-dejavu-core"), "{text}");
+        assert!(read_font(Path::new(FONT_PATH)).unwrap().len() > 100_000);
+    }
+
+    #[test]
+    fn return_vs_speed_draws_one_line_per_job_and_empty_data_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.png");
+        let series = |label: &str, slope: f64| Series {
+            label: label.into(),
+            points: (0..9)
+                .map(|v| (v as f64, 100.0 - slope * v as f64))
+                .collect(),
+        };
+        return_vs_speed(
+            &path,
+            "v_target",
+            &[
+                series("job-3 director", 5.0),
+                series("job-4 dreamerv3", 9.0),
+            ],
+        )
+        .unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        assert!(bytes.len() > 10_000, "{} bytes", bytes.len());
+        let (width, height, _, _) = decode(&path);
+        assert_eq!((width, height), (1000, 700));
+        let e = return_vs_speed(
+            &path,
+            "v_target",
+            &[Series {
+                label: "x".into(),
+                points: vec![(1.0, f64::NAN)],
+            }],
+        )
+        .unwrap_err();
+        assert!(matches!(e, PlotError::NoData(_)), "{e}");
+    }
+}
