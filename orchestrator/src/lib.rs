@@ -10,11 +10,12 @@
 //! gRPC through the Services). The Kubernetes launcher is tested against a mock API server
 //! on 127.0.0.1, never against a real cluster here.
 //!
-//! Done: Train, FineTune and Evaluate jobs with both launchers, ScaleJob. Not yet: the
-//! `hrl` CLI, re-adopting a restarted orchestrator's jobs.
+//! Done: Train, FineTune and Evaluate jobs with both launchers, ScaleJob, the `hrl` CLI
+//! ([`cli`]). Not yet: re-adopting a restarted orchestrator's jobs.
 
 pub mod auth;
 pub mod catalog;
+pub mod cli;
 pub mod config;
 pub mod evaluation;
 pub mod job_configs;

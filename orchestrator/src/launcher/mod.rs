@@ -8,6 +8,8 @@
 pub mod kubernetes;
 pub mod local;
 mod metrics_tail;
+#[cfg(test)]
+pub(crate) mod recording;
 
 use thiserror::Error;
 
