@@ -168,6 +168,10 @@ pub struct FinetuneArgs {
     pub actors: i32,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Solve criterion: record the learner step at which an actor episode's return first
+    /// exceeds this (default: the task's own, e.g. ant_smaze -10000).
+    #[arg(long)]
+    pub solve_return: Option<f64>,
     #[command(flatten)]
     pub wait: WaitArg,
 }

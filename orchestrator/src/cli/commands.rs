@@ -148,6 +148,7 @@ pub fn finetune_spec(args: &FinetuneArgs) -> pb::JobSpec {
             steps: args.steps,
             actors: args.actors,
             seed: args.seed,
+            solve_return: args.solve_return,
         })),
     }
 }
