@@ -13,12 +13,16 @@
 //!   request order. An ack is sent only once `Replay::insert` returned (the chunk is in the
 //!   durable log). The rate limiter's wait is back-pressure: the ack waits. On shutdown the
 //!   stream ends after the chunk being stored; a chunk still waiting for the rate limiter gets
-//!   RETRY (not stored).
+//!   RETRY (not stored). When the client hangs up (its stream fails: the actor was killed),
+//!   chunks read ahead or still waiting for the rate limiter are dropped unstored and counted
+//!   as `abandoned`: none was acknowledged, and a restarted actor asks `LastSequence` and
+//!   continues after what replay holds, so nothing of the dead stream lands after that.
 //! - **Sample**: a batch is sampled only after the response stream has room for it (a
 //!   bounded buffer of one batch), so a slow or gone learner never makes replay count batches
 //!   nobody trained on.
 
 use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use hrl_agent::Batch;
@@ -161,6 +165,10 @@ async fn insert_stream(
 ) {
     let (read, mut requests) = mpsc::channel(INSERT_READ_AHEAD);
     let reading = shutdown.clone();
+    // Set when the client's stream fails (not on a clean end of stream: then every chunk it
+    // sent is still stored and acknowledged).
+    let hung_up = Arc::new(AtomicBool::new(false));
+    let reader_hung_up = hung_up.clone();
     tokio::spawn(async move {
         loop {
             let next = tokio::select! {
@@ -177,6 +185,7 @@ async fn insert_stream(
                 Ok(None) => break,
                 Err(status) => {
                     debug!(%status, "insert stream ended by the client");
+                    reader_hung_up.store(true, Ordering::SeqCst);
                     break;
                 }
             }
@@ -193,7 +202,18 @@ async fn insert_stream(
                 None => break,
             },
         };
-        let ack = insert_one(replay.clone(), shutdown.clone(), request).await;
+        if hung_up.load(Ordering::SeqCst) {
+            abandon(&replay, &request);
+            while let Ok(request) = requests.try_recv() {
+                abandon(&replay, &request);
+            }
+            break;
+        }
+        let Some(ack) =
+            insert_one(replay.clone(), shutdown.clone(), hung_up.clone(), request).await
+        else {
+            continue;
+        };
         let retry = ack.outcome == Outcome::Retry as i32;
         if acks.send(Ok(ack)).await.is_err() || retry {
             break;
@@ -201,23 +221,41 @@ async fn insert_stream(
     }
 }
 
-/// Stores one chunk on the blocking pool and says what happened.
+/// Counts a chunk of a hung-up stream that is dropped unstored.
+fn abandon(replay: &Replay, request: &pb::InsertRequest) {
+    let id = ChunkId::peek(&request.chunk);
+    debug!(table = %request.table, ?id, "the sender hung up; chunk dropped unstored");
+    if let Ok(table) = replay.table(&request.table) {
+        table.count_abandoned();
+    }
+}
+
+/// Stores one chunk on the blocking pool and says what happened; `None` when the sender hung
+/// up while the chunk waited for the rate limiter (dropped unstored, counted as abandoned).
 async fn insert_one(
     replay: Arc<Replay>,
     shutdown: Shutdown,
+    hung_up: Arc<AtomicBool>,
     request: pb::InsertRequest,
-) -> pb::InsertAck {
+) -> Option<pb::InsertAck> {
     let id = ChunkId::peek(&request.chunk);
     let (actor_id, sequence) = id.map_or((0, 0), |id| (id.actor_id, id.sequence));
     let span = info_span!("insert", table = %request.table, actor_id, sequence);
     let table = request.table.clone();
+    let waiting = replay.clone();
     let result = tokio::task::spawn_blocking(move || {
-        insert_when_admitted(&replay, &request.table, &request.chunk, || {
-            !shutdown.is_triggered()
-        })
+        let outcome = insert_when_admitted(&waiting, &request.table, &request.chunk, || {
+            !shutdown.is_triggered() && !hung_up.load(Ordering::SeqCst)
+        });
+        if matches!(outcome, Ok(None)) && !shutdown.is_triggered() {
+            abandon(&waiting, &request);
+            return None;
+        }
+        Some(outcome)
     })
     .instrument(span.clone())
-    .await;
+    .await
+    .transpose()?;
     let (outcome, error) = match result {
         Ok(Ok(Some(InsertOutcome::Inserted { .. }))) => (Outcome::Stored, String::new()),
         Ok(Ok(Some(InsertOutcome::Duplicate))) => (Outcome::Duplicate, String::new()),
@@ -236,12 +274,12 @@ async fn insert_one(
         Outcome::Retry => warn!(%table, %error, "chunk not stored; client told to retry"),
         _ => debug!(outcome = ?outcome, "chunk acknowledged"),
     });
-    pb::InsertAck {
+    Some(pb::InsertAck {
         actor_id,
         sequence,
         outcome: outcome as i32,
         error,
-    }
+    })
 }
 
 struct SampleShape {
@@ -353,6 +391,7 @@ pub fn stats_to_proto(replay: &Replay, stats: &ReplayStats) -> pb::StatsResponse
                     ("malformed".to_string(), t.rejected.malformed),
                     ("wrong_shape".to_string(), t.rejected.wrong_shape),
                     ("rate_limited".to_string(), t.rejected.rate_limited),
+                    ("abandoned".to_string(), t.rejected.abandoned),
                 ]
                 .into_iter()
                 .collect(),

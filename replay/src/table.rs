@@ -282,6 +282,11 @@ impl Table {
         self.lock().counters.rejected.malformed += 1;
     }
 
+    /// Counts a chunk dropped unstored because its sender hung up before it was admitted.
+    pub(crate) fn count_abandoned(&self) {
+        self.lock().counters.rejected.abandoned += 1;
+    }
+
     /// Samples `batch_size` sequences of `seq_len` steps without waiting.
     pub fn sample(
         &self,

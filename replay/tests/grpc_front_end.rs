@@ -303,6 +303,98 @@ fn grpc_sample_returns_batches_of_the_asked_shape_and_waits_for_the_rate_limiter
     stop(&runtime, server);
 }
 
+/// An actor killed mid-stream (`kill -9`): the chunks replay read ahead, and the one waiting
+/// for the rate limiter, are dropped unstored once the connection is gone, even after the
+/// limiter opens; so a restarted actor that continues after `LastSequence` never meets a chunk
+/// of its dead stream landing later.
+#[test]
+fn chunks_of_a_hung_up_insert_stream_are_abandoned_not_stored_later() {
+    let dir = tempfile::tempdir().unwrap();
+    let runtime = runtime();
+    // One chunk fills min_size; then two more are admitted and the fourth waits for samples.
+    let table = TableConfig {
+        samples_per_insert: 1.0,
+        min_size: STEPS as u64,
+        tolerance: STEPS as f64,
+        ..free_table()
+    };
+    let server = start(&runtime, config(dir.path(), "grpc_hung_up", table));
+    let address = server.grpc_address();
+    let abandoned = || runtime.block_on(table_stats(address)).0.rejected["abandoned"];
+    assert_eq!(abandoned(), 0);
+
+    // The "actor": its own runtime, so dropping it closes the socket like a killed process.
+    let actor = runtime_with_one_thread();
+    let (sender, receiver) = mpsc::channel(16);
+    for s in 0..8 {
+        actor
+            .block_on(sender.send(request("train", chunk(3, s).encode())))
+            .unwrap();
+    }
+    let mut acks = actor.block_on(async {
+        grpc_client(address)
+            .await
+            .insert(ReceiverStream::new(receiver))
+            .await
+            .unwrap()
+            .into_inner()
+    });
+    for s in 0..3 {
+        let ack = actor.block_on(acks.message()).unwrap().unwrap();
+        assert_eq!((ack.sequence, ack.outcome), (s, Outcome::Stored as i32));
+    }
+    eventually("the fourth chunk waits for the rate limiter", || {
+        runtime.block_on(table_stats(address)).0.rejected["rate_limited"] >= 1
+    });
+    drop((acks, sender));
+    drop(actor);
+    eventually(
+        "replay notices the hang-up and drops the waiting chunk",
+        || abandoned() >= 1,
+    );
+
+    // The learner samples: the limiter would admit the waiting chunks now.
+    let mut source =
+        GrpcBatchSource::connect(&address.to_string(), SourceOptions::new("train")).unwrap();
+    for _ in 0..3 {
+        source.next_batch(Duration::from_secs(30)).unwrap();
+    }
+    drop(source);
+    let (stats, _) = runtime.block_on(table_stats(address));
+    assert_eq!(stats.chunks, 3, "{stats:?}");
+    let dropped = stats.rejected["abandoned"];
+    assert!(
+        (1..=5).contains(&dropped),
+        "the waiting one and at most the 4 read ahead: {stats:?}"
+    );
+    assert_eq!(runtime.block_on(last_sequence(address, 3)), Some(2));
+
+    // The restarted actor continues at sequence 3 with new data, and it is stored.
+    let acks = runtime.block_on(insert_all(
+        address,
+        vec![request("train", chunk(3, 3).encode())],
+    ));
+    assert_eq!(
+        (acks[0].sequence, acks[0].outcome),
+        (3, Outcome::Stored as i32)
+    );
+    let (stats, _) = runtime.block_on(table_stats(address));
+    assert_eq!((stats.chunks, stats.duplicates), (4, 0), "{stats:?}");
+    assert_eq!(
+        stats.rejected["abandoned"], dropped,
+        "nothing else abandoned"
+    );
+    stop(&runtime, server);
+}
+
+fn runtime_with_one_thread() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
 #[test]
 fn grpc_sink_buffers_while_replay_is_down_and_delivers_without_duplicates_after_restart() {
     let dir = tempfile::tempdir().unwrap();
