@@ -60,6 +60,21 @@ pub struct StepBuffers {
     pub task_params: Vec<BTreeMap<String, f64>>,
     /// Per-episode metrics of each env's last finished episode (refreshed on `is_last`).
     pub metrics: Vec<BTreeMap<String, f64>>,
+    /// The floor plan and torso path of each env's last finished episode, for tasks that
+    /// have one (navigation; refreshed on `is_last`, `None` for the others).
+    pub top_down: Vec<Option<TopDown>>,
+}
+
+/// A finished navigation episode seen from above, in world coordinates (metres): what a
+/// top-down trajectory plot draws.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TopDown {
+    /// The torso's `[x, y]` after reset and after every env step.
+    pub path: Vec<[f32; 2]>,
+    /// Every target's `[x, y]`, in the order they appeared (re-spawns add one).
+    pub targets: Vec<[f32; 2]>,
+    /// Wall boxes `[center_x, center_y, half_x, half_y]`.
+    pub walls: Vec<[f32; 4]>,
 }
 
 impl StepBuffers {
@@ -73,6 +88,7 @@ impl StepBuffers {
             is_terminal: vec![0; num_envs],
             task_params: vec![BTreeMap::new(); num_envs],
             metrics: vec![BTreeMap::new(); num_envs],
+            top_down: vec![None; num_envs],
         }
     }
 
@@ -301,6 +317,37 @@ fn write_row(
         out.metrics[i] = item("metrics")?
             .extract::<BTreeMap<String, f64>>()
             .map_err(|_| bad("metrics", "not a str -> float dict".into()))?;
+        out.top_down[i] = match obs
+            .get_item("top_down")
+            .map_err(|e| EnvError::python(py, "reading a step dict", e))?
+        {
+            None => None,
+            Some(top) => {
+                let field = |key: &'static str| {
+                    top.get_item(key).map_err(|_| {
+                        bad(
+                            "top_down",
+                            format!("no '{key}' (path, targets and walls are all required)"),
+                        )
+                    })
+                };
+                let points = |key: &'static str| -> Result<Vec<[f32; 2]>, EnvError> {
+                    field(key)?
+                        .extract()
+                        .map_err(|_| bad("top_down", format!("'{key}' is not a list of [x, y]")))
+                };
+                Some(TopDown {
+                    path: points("path")?,
+                    targets: points("targets")?,
+                    walls: field("walls")?.extract().map_err(|_| {
+                        bad(
+                            "top_down",
+                            "'walls' is not a list of [cx, cy, half_x, half_y]".into(),
+                        )
+                    })?,
+                })
+            }
+        };
     }
     Ok(out.is_last[i] == 1)
 }

@@ -34,7 +34,7 @@ use tracing::info;
 
 use crate::actor_loop::ActorError;
 use crate::python::import_hrl_envs;
-use crate::{EnvError, EnvSpec, EnvVec};
+use crate::{EnvError, EnvSpec, EnvVec, TopDown};
 
 /// `hrl-eval` prints each result line after this prefix on stdout, too.
 pub const RESULT_PREFIX: &str = "hrl-eval result ";
@@ -133,10 +133,15 @@ pub fn eval_suite(task: &str) -> Result<Vec<BTreeMap<String, f64>>, EnvError> {
 pub struct EpisodeResult {
     pub task: String,
     pub mode: String,
+    /// The suite entry's parameters (`v_target` for the speed grids, none for navigation).
     pub params: BTreeMap<String, f64>,
     pub episode: u32,
     /// The task's own metrics (`return`, `mean_reward`, ...) and `length` (agent steps).
     pub metrics: BTreeMap<String, f64>,
+    /// Navigation tasks: the episode seen from above (torso path, targets, walls) for
+    /// `hrl plot`'s trajectory pictures; absent for the others.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub top_down: Option<TopDown>,
 }
 
 #[derive(Clone, Debug)]
@@ -267,9 +272,12 @@ pub fn run(
                         results.push(EpisodeResult {
                             task: config.suite.clone(),
                             mode: "eval".into(),
-                            params: buffers.task_params[i].clone(),
+                            // The suite entry's parameters, not the env's: a navigation
+                            // task's sampled target would make every episode its own row.
+                            params: suite[slot.entry].clone(),
                             episode: slot.episode,
                             metrics,
+                            top_down: buffers.top_down[i].clone(),
                         });
                     }
                     row += 1;
@@ -424,6 +432,7 @@ mod tests {
             params: [("v_target".to_string(), v)].into(),
             episode,
             metrics: [("return".to_string(), ret)].into(),
+            top_down: None,
         };
         let table = summary_table(&[
             result(0.0, 0, 1.0),

@@ -16,6 +16,6 @@ pub mod eval;
 mod python;
 
 pub use config::{ActorConfig, EnvsSection, ParamsSubscription};
-pub use envvec::{EnvSpec, EnvVec, StepBuffers, IMAGE_BYTES, IMAGE_SHAPE};
+pub use envvec::{EnvSpec, EnvVec, StepBuffers, TopDown, IMAGE_BYTES, IMAGE_SHAPE};
 pub use error::EnvError;
 pub use python::import_hrl_envs;

@@ -199,3 +199,59 @@ fn finished_episode_is_reset_by_the_next_step_with_metrics_kept() {
     assert_eq!((b.is_first[0], b.is_last[0], b.reward[0]), (1, 0, 0.0));
     assert!((1.0..=3.0).contains(&b.task_params[0]["v_target"]));
 }
+
+#[test]
+fn navigation_episodes_end_with_their_top_down_path_and_locomotion_has_none() {
+    let mut spec = EnvSpec::train("ant_box5", 3);
+    spec.action_repeat = 100;
+    let mut envs = EnvVec::new(&spec, 2).unwrap();
+    let length = envs.episode_length();
+    assert_eq!(length, 10, "1000 env steps at action repeat 100");
+    let first = envs.reset().unwrap();
+    let targets: Vec<[f32; 2]> = (0..2)
+        .map(|i| {
+            let p = &first.task_params[i];
+            [p["target_x"] as f32, p["target_y"] as f32]
+        })
+        .collect();
+    assert_eq!(first.top_down, vec![None, None]);
+    let a = envs.action_size();
+    for t in 0..length {
+        let b = envs.step(&actions(t, 2, a)).unwrap();
+        if t + 1 < length {
+            assert!(b.top_down.iter().all(Option::is_none), "step {t}");
+        }
+    }
+    let b = envs.buffers();
+    for (i, target) in targets.iter().enumerate() {
+        let top = b.top_down[i]
+            .as_ref()
+            .expect("a navigation episode has a top-down view");
+        assert_eq!(
+            top.path.len(),
+            1 + 1000,
+            "after reset and after every env step"
+        );
+        assert_eq!(&top.targets[0], target, "env {i}");
+        assert!(top.walls.len() >= 4 && top.walls.iter().all(|w| w[2] > 0.0 && w[3] > 0.0));
+        // The ant moved under the actions, a little at a time.
+        let moved =
+            |p: [f32; 2], q: [f32; 2]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+        assert!(moved(top.path[0], top.path[1000]) > 1e-3);
+        assert!(top.path.windows(2).all(|w| moved(w[0], w[1]) < 0.5));
+    }
+    assert_ne!(
+        b.top_down[0], b.top_down[1],
+        "different seeds, different paths"
+    );
+
+    let mut spec = EnvSpec::train("walker_speed", 3);
+    spec.action_repeat = 100;
+    let mut walker = EnvVec::new(&spec, 1).unwrap();
+    walker.reset().unwrap();
+    for t in 0..walker.episode_length() {
+        walker.step(&actions(t, 1, walker.action_size())).unwrap();
+    }
+    assert_eq!(walker.buffers().is_last[0], 1);
+    assert_eq!(walker.buffers().top_down, vec![None]);
+}

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Dict
+from typing import Dict, Optional
 
 import numpy as np
 
@@ -85,6 +85,13 @@ class Env(ABC):
     def _metrics(self) -> Dict[str, float]:
         ...
 
+    def _top_down(self) -> Optional[dict]:
+        """What a top-down plot of the finished episode needs, for tasks that have a floor
+        plan (navigation): `path` ([x, y] of the torso after reset and after every env
+        step), `targets` (each target's [x, y], in the order they appeared) and `walls`
+        ([cx, cy, half_x, half_y] boxes). None for tasks without one."""
+        return None
+
     @property
     @abstractmethod
     def physics(self):
@@ -135,7 +142,7 @@ class Env(ABC):
         image = to_image(self._render())
         assert image.shape == self.image_shape, image.shape
         proprio = np.ascontiguousarray(self._proprio(), dtype=np.float32)
-        return {
+        obs = {
             "image": image,
             "proprio": proprio,
             "reward": float(reward),
@@ -145,6 +152,11 @@ class Env(ABC):
             "task": {"name": self.name, "params": dict(self._task_params())},
             "metrics": {k: float(v) for k, v in self._metrics().items()},
         }
+        if is_last:
+            top_down = self._top_down()
+            if top_down is not None:
+                obs["top_down"] = top_down
+        return obs
 
     def close(self) -> None:
         """Free the physics and its rendering context; the env is unusable after."""

@@ -163,6 +163,17 @@ class NavEnv(base.Env):
     def target_distance(self) -> float:
         return float(np.linalg.norm(self.torso_xy() - self.target_xy))
 
+    def _xy_pair(self):
+        x, y = self._torso.xpos[:2]
+        return (float(x), float(y))
+
+    def _top_down(self):
+        return {
+            "path": list(self._path),
+            "targets": list(self._targets),
+            "walls": [tuple(float(v) for v in box) for box in self._wall_boxes],
+        }
+
     def _reset_counters(self):
         self._return = 0.0
         self._reached = 0
@@ -202,11 +213,14 @@ class NavEnv(base.Env):
                                   quaternion=quat)
             self._set_target(target)
         self._reset_counters()
+        self._path = [self._xy_pair()]
+        self._targets = [(float(target[0]), float(target[1]))]
 
     def _env_step(self, action):
         self._actuators.ctrl = action
         self._physics.step(_N_SUB_STEPS)
         self._n += 1
+        self._path.append(self._xy_pair())
         dist = self.target_distance()
         touching = dist < specs.TARGET_EPSILON
         if self._eval_reward:
@@ -220,6 +234,7 @@ class NavEnv(base.Env):
             if self._respawn:
                 self._reached += 1
                 self._set_target(self._sample_target(self.torso_xy()))
+                self._targets.append((float(self.target_xy[0]), float(self.target_xy[1])))
                 self._physics.forward()
                 touching = False
             elif not self._touching:

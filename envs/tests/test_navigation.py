@@ -217,3 +217,49 @@ def test_proprio_layout():
     assert np.allclose(o["proprio"][:8], joints.qpos, atol=1e-6)
     assert np.allclose(o["proprio"][8:16], joints.qvel, atol=1e-5)
     assert o["proprio"][16] == pytest.approx(env.physics.bind(env.walker.root_body).xpos[2], abs=1e-6)
+
+
+def test_last_step_carries_the_top_down_path_targets_and_walls():
+    env = hrl_envs.make("ant_box5", mode="train", seed=0, action_repeat=100)
+    obs = env.reset()
+    start, first_target = env.torso_xy(), env.target_xy.copy()
+    assert "top_down" not in obs
+    teleport(env, first_target)  # reached on the first step: it re-spawns, a second appears
+    start_after_teleport = env.torso_xy()
+    rng = np.random.default_rng(0)
+    for t in range(1, 10):
+        obs = env.step(rng.uniform(-1, 1, 8).astype(np.float32))
+        assert "top_down" not in obs
+    obs = env.step(zero(env))
+    assert obs["is_last"]
+    top = obs["top_down"]
+    assert set(top) == {"path", "targets", "walls"}
+    path = np.array(top["path"])
+    assert path.shape == (1 + env.episode_env_steps, 2)  # after reset + after every env step
+    assert np.allclose(path[0], start) and not np.allclose(start, start_after_teleport)
+    assert np.linalg.norm(path[1] - start_after_teleport) < 0.1
+    assert np.allclose(path[-1], env.torso_xy())
+    assert obs["metrics"]["targets_reached"] >= 1.0
+    targets = np.array(top["targets"])
+    assert len(targets) == 1 + obs["metrics"]["targets_reached"]
+    assert np.allclose(targets[0], first_target) and np.allclose(targets[-1], env.target_xy)
+    walls = np.array(top["walls"])
+    assert walls.shape[1] == 4 and len(walls) >= 4 and np.all(walls[:, 2:] > 0)
+    # the path stays inside the walls' bounding box
+    lo = (walls[:, :2] - walls[:, 2:]).min(axis=0)
+    hi = (walls[:, :2] + walls[:, 2:]).max(axis=0)
+    assert np.all(path >= lo) and np.all(path <= hi)
+    # a new episode starts a new path
+    env.reset()
+    for _ in range(10):
+        obs = env.step(zero(env))
+    assert len(obs["top_down"]["path"]) == 1 + env.episode_env_steps
+
+
+def test_locomotion_has_no_top_down():
+    env = hrl_envs.make("walker_speed", mode="train", seed=0, action_repeat=100)
+    env.reset()
+    obs = None
+    while obs is None or not obs["is_last"]:
+        obs = env.step(zero(env))
+    assert "top_down" not in obs

@@ -7,7 +7,8 @@
 //! ```
 //!
 //! Each metric of a line becomes one evaluation row `(job, task, task params, episode,
-//! metric, value)`.
+//! metric, value)`. A navigation episode's line also carries `"top_down"` (the torso's path,
+//! the targets and the walls: `hrl_actor::TopDown`), which becomes one [`pb::TopDownView`].
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -23,17 +24,48 @@ struct Line {
     params: BTreeMap<String, f64>,
     episode: i32,
     metrics: BTreeMap<String, f64>,
+    #[serde(default)]
+    top_down: Option<TopDownLine>,
 }
 
-/// The rows of `path`, in file order (metrics of one episode by name). A malformed line is
-/// an error naming its number; nothing is half-read.
-pub fn read_rows(path: &Path, job: &str) -> Result<Vec<pb::EvaluationRow>, String> {
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TopDownLine {
+    path: Vec<[f32; 2]>,
+    targets: Vec<[f32; 2]>,
+    walls: Vec<[f32; 4]>,
+}
+
+/// An evaluation's rows and, for navigation tasks, its episodes seen from above.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Evaluation {
+    pub rows: Vec<pb::EvaluationRow>,
+    pub top_down: Vec<pb::TopDownView>,
+}
+
+impl Evaluation {
+    /// The `results` event of a recorded evaluation: "N evaluation rows [and M top-down
+    /// views] recorded".
+    pub fn recorded(&self) -> String {
+        let views = match self.top_down.len() {
+            0 => String::new(),
+            n => format!(" and {n} top-down views"),
+        };
+        format!("{} evaluation rows{views} recorded", self.rows.len())
+    }
+}
+
+/// The evaluation in `path`: rows in file order (metrics of one episode by name), top-down
+/// views in episode order. A malformed line is an error naming its number; nothing is
+/// half-read.
+pub fn read(path: &Path, job: &str) -> Result<Evaluation, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    parse_rows(&text, job).map_err(|e| format!("{}: {e}", path.display()))
+    parse(&text, job).map_err(|e| format!("{}: {e}", path.display()))
 }
 
-pub fn parse_rows(text: &str, job: &str) -> Result<Vec<pb::EvaluationRow>, String> {
+pub fn parse(text: &str, job: &str) -> Result<Evaluation, String> {
     let mut rows = Vec::new();
+    let mut top_down = Vec::new();
     for (number, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
             continue;
@@ -45,6 +77,15 @@ pub fn parse_rows(text: &str, job: &str) -> Result<Vec<pb::EvaluationRow>, Strin
             mode: line.mode,
             params: line.params.into_iter().collect(),
         };
+        if let Some(view) = line.top_down {
+            top_down.push(pb::TopDownView {
+                task: Some(task.clone()),
+                episode: line.episode,
+                path: view.path.into_iter().flatten().collect(),
+                targets: view.targets.into_iter().flatten().collect(),
+                walls: view.walls.into_iter().flatten().collect(),
+            });
+        }
         for (metric, value) in line.metrics {
             rows.push(pb::EvaluationRow {
                 job_id: job.to_string(),
@@ -58,7 +99,7 @@ pub fn parse_rows(text: &str, job: &str) -> Result<Vec<pb::EvaluationRow>, Strin
     if rows.is_empty() {
         return Err("no finished episode".into());
     }
-    Ok(rows)
+    Ok(Evaluation { rows, top_down })
 }
 
 #[cfg(test)]
@@ -73,7 +114,12 @@ mod tests {
             r#"{"task":"walker_speed","mode":"eval","params":{"v_target":3.0},"episode":1,"metrics":{"return":1.0}}"#,
             "\n"
         );
-        let rows = parse_rows(text, "job-4").unwrap();
+        let evaluation = parse(text, "job-4").unwrap();
+        assert!(
+            evaluation.top_down.is_empty(),
+            "walker_speed has no top-down view"
+        );
+        let rows = evaluation.rows;
         let flat: Vec<(f64, i32, &str, f64)> = rows
             .iter()
             .map(|r| {
@@ -100,8 +146,37 @@ mod tests {
     #[test]
     fn a_malformed_or_empty_file_is_an_error_naming_the_line() {
         let text = "{\"task\":\"walker_speed\",\"mode\":\"eval\",\"params\":{},\"episode\":0,\"metrics\":{}}\n{oops\n";
-        let e = parse_rows(text, "job-1").unwrap_err();
+        let e = parse(text, "job-1").unwrap_err();
         assert!(e.starts_with("line 2:"), "{e}");
-        assert_eq!(parse_rows("", "job-1").unwrap_err(), "no finished episode");
+        assert_eq!(parse("", "job-1").unwrap_err(), "no finished episode");
+    }
+
+    #[test]
+    fn a_navigation_line_with_its_top_down_view_gives_the_metric_rows() {
+        let text = r#"{"task":"ant_box5","mode":"eval","params":{"target_x":1.0,"target_y":2.0},"episode":3,"metrics":{"return":-8.0,"success":0.0},"top_down":{"path":[[0.0,0.0],[0.1,0.0]],"targets":[[1.0,2.0]],"walls":[[0.0,5.0,5.0,0.5]]}}"#;
+        let evaluation = parse(text, "job-2").unwrap();
+        let metrics: Vec<(&str, f64, i32)> = evaluation
+            .rows
+            .iter()
+            .map(|r| (r.metric.as_str(), r.value, r.episode))
+            .collect();
+        assert_eq!(metrics, [("return", -8.0, 3), ("success", 0.0, 3)]);
+        let [view] = evaluation.top_down.as_slice() else {
+            panic!("one view: {:?}", evaluation.top_down);
+        };
+        assert_eq!(view.episode, 3);
+        assert_eq!(view.task.as_ref().unwrap().params["target_y"], 2.0);
+        assert_eq!(view.path, [0.0, 0.0, 0.1, 0.0]);
+        assert_eq!(view.targets, [1.0, 2.0]);
+        assert_eq!(view.walls, [0.0, 5.0, 5.0, 0.5]);
+        assert_eq!(
+            evaluation.recorded(),
+            "2 evaluation rows and 1 top-down views recorded"
+        );
+        for (from, to) in [(r#""top_down""#, r#""top_dawn""#), ("[0.1,0.0]", "[0.1]")] {
+            let bad = text.replace(from, to);
+            let e = parse(&bad, "job-2").unwrap_err();
+            assert!(e.starts_with("line 1:"), "{e}");
+        }
     }
 }

@@ -253,6 +253,7 @@ impl pb::job_service_server::JobService for JobService {
         self.job(&id)?;
         Ok(Response::new(pb::EvaluationTable {
             rows: self.store.evaluations(&id)?,
+            top_down: self.store.top_down(&id)?,
             job_id: id,
         }))
     }

@@ -95,7 +95,36 @@ const MIGRATIONS: &[(i64, &str, &str)] = &[
         "jobs.solved_step: the step a FineTune first met its solve criterion",
         "ALTER TABLE jobs ADD COLUMN solved_step INTEGER NOT NULL DEFAULT 0;",
     ),
+    (
+        3,
+        "top_down: navigation episodes of an evaluation seen from above (path, targets, walls)",
+        r#"
+    CREATE TABLE top_down (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        job_id INTEGER NOT NULL REFERENCES jobs(id),
+        task TEXT NOT NULL,
+        task_mode TEXT NOT NULL,
+        task_params TEXT NOT NULL,
+        episode INTEGER NOT NULL,
+        path BLOB NOT NULL,
+        targets BLOB NOT NULL,
+        walls BLOB NOT NULL
+    );
+    "#,
+    ),
 ];
+
+/// f32s as little-endian bytes (the `top_down` BLOB columns).
+fn f32_blob(values: &[f32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+fn blob_f32(bytes: &[u8]) -> Vec<f32> {
+    bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
 
 pub fn now_ms() -> i64 {
     SystemTime::now()
@@ -222,6 +251,7 @@ impl Store {
                 "metrics",
                 "processes",
                 "evaluations",
+                "top_down",
                 "migrations"
             ]
             .contains(&table),
@@ -525,10 +555,21 @@ impl Store {
         Ok(changed == 1)
     }
 
-    /// Records a finished evaluation's rows in one transaction: all of them or none.
-    pub fn add_evaluations(&self, job: &str, rows: &[pb::EvaluationRow]) -> Result<()> {
+    /// Records a finished evaluation's rows and top-down views in one transaction: all of
+    /// them or none.
+    pub fn add_evaluations(
+        &self,
+        job: &str,
+        rows: &[pb::EvaluationRow],
+        top_down: &[pb::TopDownView],
+    ) -> Result<()> {
         let Some(id) = parse_job_name(job) else {
             return Ok(());
+        };
+        let task_columns = |task: &Option<pb::TaskSpec>| {
+            let task = task.clone().unwrap_or_default();
+            let params = serde_json::to_string(&task.params).unwrap_or_else(|_| "{}".into());
+            (task.name, task.mode, params)
         };
         let mut connection = self.lock();
         let transaction = connection
@@ -542,14 +583,12 @@ impl Store {
                 )
                 .map_err(sql("recording evaluation rows"))?;
             for row in rows {
-                let task = row.task.clone().unwrap_or_default();
-                let params_text =
-                    serde_json::to_string(&task.params).unwrap_or_else(|_| "{}".into());
+                let (name, mode, params_text) = task_columns(&row.task);
                 insert
                     .execute(params![
                         id,
-                        task.name,
-                        task.mode,
+                        name,
+                        mode,
                         params_text,
                         row.episode,
                         row.metric,
@@ -557,10 +596,63 @@ impl Store {
                     ])
                     .map_err(sql("recording an evaluation row"))?;
             }
+            let mut insert = transaction
+                .prepare(
+                    "INSERT INTO top_down (job_id, task, task_mode, task_params, episode, path, targets, walls)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+                )
+                .map_err(sql("recording top-down views"))?;
+            for view in top_down {
+                let (name, mode, params_text) = task_columns(&view.task);
+                insert
+                    .execute(params![
+                        id,
+                        name,
+                        mode,
+                        params_text,
+                        view.episode,
+                        f32_blob(&view.path),
+                        f32_blob(&view.targets),
+                        f32_blob(&view.walls)
+                    ])
+                    .map_err(sql("recording a top-down view"))?;
+            }
         }
         transaction
             .commit()
             .map_err(sql("recording evaluation rows"))
+    }
+
+    /// The top-down views of an evaluation, in the order they were recorded.
+    pub fn top_down(&self, job: &str) -> Result<Vec<pb::TopDownView>> {
+        let Some(id) = parse_job_name(job) else {
+            return Ok(Vec::new());
+        };
+        let connection = self.lock();
+        let mut statement = connection
+            .prepare(
+                "SELECT task, task_mode, task_params, episode, path, targets, walls FROM top_down
+                 WHERE job_id = ?1 ORDER BY id",
+            )
+            .map_err(sql("reading top-down views"))?;
+        statement
+            .query_map([id], |row| {
+                let params_text: String = row.get(2)?;
+                let blob = |i: usize| row.get::<_, Vec<u8>>(i).map(|b| blob_f32(&b));
+                Ok(pb::TopDownView {
+                    task: Some(pb::TaskSpec {
+                        name: row.get(0)?,
+                        mode: row.get(1)?,
+                        params: serde_json::from_str(&params_text).unwrap_or_default(),
+                    }),
+                    episode: row.get(3)?,
+                    path: blob(4)?,
+                    targets: blob(5)?,
+                    walls: blob(6)?,
+                })
+            })
+            .and_then(Iterator::collect)
+            .map_err(sql("reading top-down views"))
     }
 
     pub fn evaluations(&self, job: &str) -> Result<Vec<pb::EvaluationRow>> {
@@ -802,5 +894,38 @@ mod tests {
         assert_eq!(rows[1].values["model_loss"], 1.5);
         let back = store.get_job(&job).unwrap().unwrap();
         assert_eq!((back.step, back.metric_rows), (2, 2));
+    }
+
+    #[test]
+    fn evaluation_rows_and_top_down_views_round_trip_in_one_transaction() {
+        let store = Store::in_memory().unwrap();
+        let job = store
+            .insert_job(&train_spec(), |id| id.to_string())
+            .unwrap();
+        let task = pb::TaskSpec {
+            name: "ant_box5".into(),
+            mode: "eval".into(),
+            params: [("target_x".to_string(), 1.5)].into_iter().collect(),
+        };
+        let row = pb::EvaluationRow {
+            job_id: job.clone(),
+            task: Some(task.clone()),
+            episode: 2,
+            metric: "success".into(),
+            value: 1.0,
+        };
+        let view = pb::TopDownView {
+            task: Some(task),
+            episode: 2,
+            path: vec![0.0, -1.25, 0.5, 1e-7],
+            targets: vec![1.5, 2.0],
+            walls: vec![0.0, 5.0, 5.0, 0.25],
+        };
+        store
+            .add_evaluations(&job, &[row.clone()], &[view.clone()])
+            .unwrap();
+        assert_eq!(store.evaluations(&job).unwrap(), [row]);
+        assert_eq!(store.top_down(&job).unwrap(), [view], "bit-exact f32s");
+        assert!(store.top_down("job-9").unwrap().is_empty());
     }
 }

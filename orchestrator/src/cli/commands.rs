@@ -314,12 +314,13 @@ pub struct PlotReport {
     pub notes: Vec<String>,
 }
 
-/// The note `hrl plot` prints for a navigation evaluation.
-pub const NO_TRAJECTORIES: &str = "top-down maze trajectories cannot be drawn yet: evaluation \
-    rows carry per-episode metrics only, no agent positions";
+/// The note `hrl plot` prints for a navigation evaluation without top-down views.
+pub const NO_TRAJECTORIES: &str = "no top-down views recorded (the evaluation ran before \
+    hrl-eval recorded paths); trajectories.png left out";
 
 /// `hrl plot`: `learning-curves.png` from the Train/FineTune jobs, `return-vs-speed.png` from
-/// the Evaluate jobs of tasks with a parameter, into `out`.
+/// the Evaluate jobs of tasks with a parameter, `trajectories.png` from the Evaluate jobs of
+/// navigation tasks (one panel per job and suite entry), into `out`.
 pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotReport, CliError> {
     let all = list_jobs(client).await?;
     let mut report = PlotReport::default();
@@ -327,6 +328,7 @@ pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotR
     let mut speeds: Vec<Series> = Vec::new();
     let mut x_names = std::collections::BTreeSet::new();
     let mut navigation = false;
+    let mut mazes: Vec<plot::MazePanel> = Vec::new();
     for id in ids {
         let job = get_job(client, id).await?;
         let label = match agent_of(&job, &all) {
@@ -343,11 +345,12 @@ pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotR
             curves.push((label, rows));
             continue;
         }
-        let rows = client
+        let table = client
             .get_evaluation(pb::GetEvaluationRequest { job_id: id.clone() })
             .await?
-            .into_inner()
-            .rows;
+            .into_inner();
+        let rows = table.rows;
+        mazes.extend(maze_panels(id, &table.top_down));
         if rows.is_empty() {
             report.notes.push(format!(
                 "{id}: no evaluation rows ({}); left out",
@@ -356,10 +359,10 @@ pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotR
             continue;
         }
         let summary = table::summarize(id, None, &rows);
-        navigation |= summary
-            .entries
-            .iter()
-            .any(|e| e.means.contains_key("targets_reached") || e.means.contains_key("success"));
+        navigation |= table.top_down.is_empty()
+            && summary.entries.iter().any(|e| {
+                e.means.contains_key("targets_reached") || e.means.contains_key("success")
+            });
         let mut points = Vec::new();
         for entry in &summary.entries {
             let x = entry
@@ -373,10 +376,12 @@ pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotR
             }
         }
         if points.is_empty() {
-            report.notes.push(format!(
-                "{id}: its suite entries have no task parameter (or no return) to plot against; \
-                 left out of return-vs-speed.png (see `hrl results {id}`)"
-            ));
+            if table.top_down.is_empty() {
+                report.notes.push(format!(
+                    "{id}: its suite entries have no task parameter (or no return) to plot \
+                     against; left out of return-vs-speed.png (see `hrl results {id}`)"
+                ));
+            }
             continue;
         }
         points.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -401,6 +406,11 @@ pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotR
         plot::return_vs_speed(&path, &x_label, &speeds)?;
         report.written.push(path);
     }
+    if !mazes.is_empty() {
+        let path = out.join("trajectories.png");
+        plot::trajectories(&path, "zero-shot trajectories (from above)", &mazes)?;
+        report.written.push(path);
+    }
     if report.written.is_empty() {
         return Err(CliError::Invalid(format!(
             "nothing to plot for {}: {}",
@@ -409,6 +419,52 @@ pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotR
         )));
     }
     Ok(report)
+}
+
+/// One maze panel per suite entry (task and parameters) of job `id`'s top-down views, in
+/// the order the entries first appear: every episode's path, the entry's targets.
+fn maze_panels(id: &str, views: &[pb::TopDownView]) -> Vec<plot::MazePanel> {
+    let mut panels: Vec<(String, plot::MazePanel)> = Vec::new();
+    let pairs = |values: &[f32]| -> Vec<(f64, f64)> {
+        values
+            .chunks_exact(2)
+            .map(|p| (f64::from(p[0]), f64::from(p[1])))
+            .collect()
+    };
+    for view in views {
+        let task = view.task.clone().unwrap_or_default();
+        let mut params: Vec<(&String, &f64)> = task.params.iter().collect();
+        params.sort_by(|a, b| a.0.cmp(b.0));
+        let key = format!("{} {params:?}", task.name);
+        let index = match panels.iter().position(|(k, _)| *k == key) {
+            Some(index) => index,
+            None => {
+                let shown: Vec<String> = params.iter().map(|(k, v)| format!("{k}={v}")).collect();
+                let title = format!("{id} {} {}", task.name, shown.join(" "));
+                panels.push((
+                    key,
+                    plot::MazePanel {
+                        title: title.trim_end().to_string(),
+                        walls: view
+                            .walls
+                            .chunks_exact(4)
+                            .map(|w| [w[0], w[1], w[2], w[3]])
+                            .collect(),
+                        ..Default::default()
+                    },
+                ));
+                panels.len() - 1
+            }
+        };
+        let panel = &mut panels[index].1;
+        panel.paths.push(pairs(&view.path));
+        for target in pairs(&view.targets) {
+            if !panel.targets.contains(&target) {
+                panel.targets.push(target);
+            }
+        }
+    }
+    panels.into_iter().map(|(_, panel)| panel).collect()
 }
 
 #[cfg(test)]
@@ -567,7 +623,7 @@ mod tests {
             .insert_job(&evaluate, |id| format!("/data/jobs/{id}"))
             .unwrap();
         let rows = walker_rows(&id, &[&[300.0, 100.0], &[50.0, 70.0]]);
-        f.store.add_evaluations(&id, &rows).unwrap();
+        f.store.add_evaluations(&id, &rows, &[]).unwrap();
 
         let ids = vec![id.clone()];
         let text = results(&mut f.client, &ids, ResultsFormat::Table)
@@ -638,6 +694,7 @@ mod tests {
             .add_evaluations(
                 &evaluated,
                 &walker_rows(&evaluated, &[&[9.0], &[5.0], &[1.0]]),
+                &[],
             )
             .unwrap();
 
@@ -663,6 +720,60 @@ mod tests {
             assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{}", path.display());
         }
         assert!(report.notes.is_empty(), "{:?}", report.notes);
+    }
+
+    #[tokio::test]
+    async fn plot_draws_the_trajectories_of_a_navigation_evaluation() {
+        let mut f = fixture().await;
+        let evaluate = spec(Kind::Evaluate(pb::EvaluateJob {
+            checkpoint: "/data/jobs/job-1/learner/checkpoints/step-100.ckpt".into(),
+            suite: "ant_umaze".into(),
+            episodes: 2,
+            seed: 0,
+        }));
+        let id = f
+            .store
+            .insert_job(&evaluate, |id| format!("/data/jobs/{id}"))
+            .unwrap();
+        let task = pb::TaskSpec {
+            name: "ant_umaze".into(),
+            mode: "eval".into(),
+            params: Default::default(),
+        };
+        let rows: Vec<pb::EvaluationRow> = (0..2)
+            .map(|episode| pb::EvaluationRow {
+                job_id: id.clone(),
+                task: Some(task.clone()),
+                episode,
+                metric: "success".into(),
+                value: f64::from(episode),
+            })
+            .collect();
+        let views: Vec<pb::TopDownView> = (0..2)
+            .map(|episode| pb::TopDownView {
+                task: Some(task.clone()),
+                episode,
+                path: vec![0.0, 0.0, 1.0, episode as f32, 2.0, 2.0],
+                targets: vec![4.0, 4.0],
+                walls: vec![0.0, 5.0, 5.0, 0.25, 0.0, -5.0, 5.0, 0.25],
+            })
+            .collect();
+        f.store.add_evaluations(&id, &rows, &views).unwrap();
+
+        let panels = maze_panels(&id, &views);
+        assert_eq!(panels.len(), 1, "one suite entry");
+        assert_eq!(panels[0].paths.len(), 2, "one path per episode");
+        assert_eq!(panels[0].paths[1][1], (1.0, 1.0));
+        assert_eq!(panels[0].targets, [(4.0, 4.0)], "the shared target once");
+        assert_eq!(panels[0].walls.len(), 2);
+
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("plots");
+        let report = plot(&mut f.client, &[id], &out).await.unwrap();
+        assert_eq!(report.written, [out.join("trajectories.png")]);
+        assert!(report.notes.is_empty(), "{:?}", report.notes);
+        let bytes = std::fs::read(&report.written[0]).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
     }
 
     #[test]

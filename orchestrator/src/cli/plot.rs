@@ -3,7 +3,9 @@
 //! - `learning-curves.png`: `model_loss` and a return-like metric of the learner
 //!   ([`RETURN_METRICS`]) against the learner step, one line per Train/FineTune job;
 //! - `return-vs-speed.png`: an Evaluate job's mean `return` per suite entry against the
-//!   entry's target speed (`v_target`, else its first parameter), one line per job.
+//!   entry's target speed (`v_target`, else its first parameter), one line per job;
+//! - `trajectories.png`: navigation evaluations seen from above, one square panel per job
+//!   and suite entry: the walls, each episode's torso path, its start and the targets.
 //!
 //! Text uses DejaVu Sans, read at run time from [`FONT_PATH`] (Debian `fonts-dejavu-core`).
 
@@ -273,6 +275,135 @@ pub fn return_vs_speed(path: &Path, x_label: &str, jobs: &[Series]) -> Result<()
     )
 }
 
+/// One panel of `trajectories.png`: a maze (its wall boxes `[cx, cy, half_x, half_y]`), the
+/// paths of its episodes (`[x, y]` points) and the targets they were given.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MazePanel {
+    pub title: String,
+    pub walls: Vec<[f32; 4]>,
+    pub paths: Vec<Vec<(f64, f64)>>,
+    pub targets: Vec<(f64, f64)>,
+}
+
+const MAZE_PANEL: u32 = 480;
+const MAZE_COLUMNS: usize = 3;
+
+/// Draws `panels` in a grid of square panels (at most [`MAZE_COLUMNS`] a row) into a PNG
+/// at `path`; no panel with a finite path point is [`PlotError::NoData`].
+pub fn trajectories(path: &Path, title: &str, panels: &[MazePanel]) -> Result<(), PlotError> {
+    register_font()?;
+    let panels: Vec<&MazePanel> = panels
+        .iter()
+        .filter(|p| {
+            p.paths
+                .iter()
+                .flatten()
+                .any(|(x, y)| x.is_finite() && y.is_finite())
+        })
+        .collect();
+    if panels.is_empty() {
+        return Err(PlotError::NoData(format!(
+            "{}: nothing to plot (no episode path)",
+            path.display()
+        )));
+    }
+    let draw_error = |reason: String| PlotError::Draw {
+        path: path.into(),
+        reason,
+    };
+    let columns = panels.len().min(MAZE_COLUMNS);
+    let rows = panels.len().div_ceil(MAZE_COLUMNS);
+    let (width, height) = (MAZE_PANEL * columns as u32, MAZE_PANEL * rows as u32 + 40);
+    let mut pixels = vec![0u8; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, (width, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw_error(e.to_string()))?;
+        let root = root
+            .titled(title, ("sans-serif", 24))
+            .map_err(|e| draw_error(e.to_string()))?;
+        let areas = root.split_evenly((rows, columns));
+        for (area, panel) in areas.iter().zip(&panels) {
+            draw_maze(area, panel).map_err(draw_error)?;
+        }
+        root.present().map_err(|e| draw_error(e.to_string()))?;
+    }
+    write_png(path, width, height, &pixels)
+}
+
+/// The square `x` and `y` ranges that hold every wall, path point and target, with room.
+fn maze_extent(panel: &MazePanel) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    let mut points: Vec<(f64, f64)> = panel.paths.iter().flatten().copied().collect();
+    points.extend(&panel.targets);
+    for [cx, cy, hx, hy] in &panel.walls {
+        let (cx, cy, hx, hy) = (*cx as f64, *cy as f64, *hx as f64, *hy as f64);
+        points.push((cx - hx, cy - hy));
+        points.push((cx + hx, cy + hy));
+    }
+    let finite = || {
+        points
+            .iter()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+    };
+    let x = range(finite().map(|p| p.0)).expect("the panel has a finite point");
+    let y = range(finite().map(|p| p.1)).expect("the panel has a finite point");
+    let half = (x.end - x.start).max(y.end - y.start) / 2.0;
+    let (mx, my) = ((x.start + x.end) / 2.0, (y.start + y.end) / 2.0);
+    (mx - half..mx + half, my - half..my + half)
+}
+
+fn draw_maze<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    panel: &MazePanel,
+) -> Result<(), String> {
+    let (x_range, y_range) = maze_extent(panel);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, ("sans-serif", 16))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(40)
+        .build_cartesian_2d(x_range, y_range)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    let wall = RGBColor(90, 90, 90);
+    chart
+        .draw_series(panel.walls.iter().map(|[cx, cy, hx, hy]| {
+            let (cx, cy, hx, hy) = (*cx as f64, *cy as f64, *hx as f64, *hy as f64);
+            Rectangle::new([(cx - hx, cy - hy), (cx + hx, cy + hy)], wall.filled())
+        }))
+        .map_err(|e| e.to_string())?;
+    for (index, path) in panel.paths.iter().enumerate() {
+        let color = Palette99::pick(index).to_rgba();
+        let finite: Vec<(f64, f64)> = path
+            .iter()
+            .copied()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .collect();
+        chart
+            .draw_series(LineSeries::new(finite.clone(), color.stroke_width(2)))
+            .map_err(|e| e.to_string())?;
+        if let Some(start) = finite.first() {
+            chart
+                .draw_series(std::iter::once(Circle::new(*start, 5, BLACK.filled())))
+                .map_err(|e| e.to_string())?;
+        }
+    }
+    let target = RGBColor(0, 170, 0);
+    chart
+        .draw_series(
+            panel
+                .targets
+                .iter()
+                .map(|t| Circle::new(*t, 6, target.filled())),
+        )
+        .map_err(|e| e.to_string())?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -370,6 +501,52 @@ mod tests {
             }],
         )
         .unwrap_err();
+        assert!(matches!(e, PlotError::NoData(_)), "{e}");
+    }
+
+    #[test]
+    fn trajectories_draw_walls_paths_and_targets_in_square_panels() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.png");
+        // A 10 x 10 box with one wall across the middle, and a path around it.
+        let walls = vec![
+            [0.0, 5.0, 5.0, 0.25],
+            [0.0, -5.0, 5.0, 0.25],
+            [5.0, 0.0, 0.25, 5.0],
+            [-5.0, 0.0, 0.25, 5.0],
+            [-1.0, 0.0, 4.0, 0.25],
+        ];
+        let panel = |paths: Vec<Vec<(f64, f64)>>| MazePanel {
+            title: "job-5 ant_umaze".into(),
+            walls: walls.clone(),
+            paths,
+            targets: vec![(-3.0, 3.0)],
+        };
+        let around = vec![(-3.0, -3.0), (4.0, -3.0), (4.0, 3.0), (-3.0, 3.0)];
+        trajectories(
+            &path,
+            "zero-shot trajectories",
+            &[panel(vec![around.clone()])],
+        )
+        .unwrap();
+        let (width, height, _, one) = decode(&path);
+        assert_eq!((width, height), (MAZE_PANEL, MAZE_PANEL + 40));
+        // Wall grey and target green are both in the picture.
+        let has = |rgb: &[u8], colour: [u8; 3]| rgb.chunks(3).any(|p| p == colour);
+        assert!(has(&one, [90, 90, 90]) && has(&one, [0, 170, 0]));
+
+        let other = vec![(-3.0, -3.0), (-4.0, 3.0)];
+        let four: Vec<MazePanel> = (0..4)
+            .map(|_| panel(vec![around.clone(), other.clone()]))
+            .collect();
+        trajectories(&path, "zero-shot trajectories", &four).unwrap();
+        let (width, height, _, _) = decode(&path);
+        assert_eq!((width, height), (3 * MAZE_PANEL, 2 * MAZE_PANEL + 40));
+
+        trajectories(&path, "t", &[panel(vec![other])]).unwrap();
+        let (_, _, _, moved) = decode(&path);
+        assert_ne!(one, moved, "the picture depends on the path");
+        let e = trajectories(&path, "t", &[panel(vec![vec![(f64::NAN, 0.0)]])]).unwrap_err();
         assert!(matches!(e, PlotError::NoData(_)), "{e}");
     }
 }

@@ -653,15 +653,13 @@ impl Supervisor {
             .await
             .map_err(|e| format!("cannot read the log of pod {pod}: {e}"))?;
         let results = eval_result_lines(&log);
-        let rows = crate::evaluation::parse_rows(&results, &self.job)
+        let evaluation = crate::evaluation::parse(&results, &self.job)
             .map_err(|e| format!("the evaluation results in the log of pod {pod}: {e}"))?;
-        let count = rows.len();
         self.store
-            .add_evaluations(&self.job, &rows)
+            .add_evaluations(&self.job, &evaluation.rows, &evaluation.top_down)
             .map_err(|e| format!("cannot record the evaluation rows: {e}"))?;
-        self.record(|store, job| {
-            store.add_event(job, "results", &format!("{count} evaluation rows recorded"))
-        });
+        let recorded = evaluation.recorded();
+        self.record(|store, job| store.add_event(job, "results", &recorded));
         Ok(())
     }
 

@@ -559,15 +559,13 @@ impl Supervisor {
         let JobKind::Evaluate { output } = &self.kind else {
             return Ok(());
         };
-        let rows = crate::evaluation::read_rows(output, &self.job)
+        let evaluation = crate::evaluation::read(output, &self.job)
             .map_err(|e| format!("cannot read the evaluation results: {e}"))?;
-        let count = rows.len();
         self.store
-            .add_evaluations(&self.job, &rows)
+            .add_evaluations(&self.job, &evaluation.rows, &evaluation.top_down)
             .map_err(|e| format!("cannot record the evaluation rows: {e}"))?;
-        self.record(|store, job| {
-            store.add_event(job, "results", &format!("{count} evaluation rows recorded"))
-        });
+        let recorded = evaluation.recorded();
+        self.record(|store, job| store.add_event(job, "results", &recorded));
         Ok(())
     }
 
