@@ -115,21 +115,42 @@ pub fn draw_panels(path: &Path, title: &str, panels: &[Panel]) -> Result<(), Plo
             path.display()
         )));
     }
+    let size = (SIZE.0, SIZE.1.max(360 * panels.len() as u32));
+    render_grid(
+        path,
+        (title, 26),
+        size,
+        (panels.len(), 1),
+        &panels,
+        |area, panel| draw_panel(area, panel),
+    )
+}
+
+/// Draws `panels` into a white `size` picture under `title` (text and size), one per cell
+/// of a `(rows, columns)` grid in reading order, and writes it as a PNG at `path`.
+fn render_grid<P>(
+    path: &Path,
+    title: (&str, u32),
+    size: (u32, u32),
+    grid: (usize, usize),
+    panels: &[&P],
+    draw: impl Fn(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>, &P) -> Result<(), String>,
+) -> Result<(), PlotError> {
     let draw_error = |reason: String| PlotError::Draw {
         path: path.into(),
         reason,
     };
-    let (width, height) = (SIZE.0, SIZE.1.max(360 * panels.len() as u32));
+    let (width, height) = size;
     let mut pixels = vec![0u8; width as usize * height as usize * 3];
     {
         let root = BitMapBackend::with_buffer(&mut pixels, (width, height)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| draw_error(e.to_string()))?;
         let root = root
-            .titled(title, ("sans-serif", 26))
+            .titled(title.0, ("sans-serif", title.1))
             .map_err(|e| draw_error(e.to_string()))?;
-        let areas = root.split_evenly((panels.len(), 1));
-        for (area, panel) in areas.iter().zip(&panels) {
-            draw_panel(area, panel).map_err(draw_error)?;
+        let areas = root.split_evenly(grid);
+        for (area, panel) in areas.iter().zip(panels) {
+            draw(area, panel).map_err(draw_error)?;
         }
         root.present().map_err(|e| draw_error(e.to_string()))?;
     }
@@ -307,27 +328,17 @@ pub fn trajectories(path: &Path, title: &str, panels: &[MazePanel]) -> Result<()
             path.display()
         )));
     }
-    let draw_error = |reason: String| PlotError::Draw {
-        path: path.into(),
-        reason,
-    };
     let columns = panels.len().min(MAZE_COLUMNS);
     let rows = panels.len().div_ceil(MAZE_COLUMNS);
-    let (width, height) = (MAZE_PANEL * columns as u32, MAZE_PANEL * rows as u32 + 40);
-    let mut pixels = vec![0u8; width as usize * height as usize * 3];
-    {
-        let root = BitMapBackend::with_buffer(&mut pixels, (width, height)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| draw_error(e.to_string()))?;
-        let root = root
-            .titled(title, ("sans-serif", 24))
-            .map_err(|e| draw_error(e.to_string()))?;
-        let areas = root.split_evenly((rows, columns));
-        for (area, panel) in areas.iter().zip(&panels) {
-            draw_maze(area, panel).map_err(draw_error)?;
-        }
-        root.present().map_err(|e| draw_error(e.to_string()))?;
-    }
-    write_png(path, width, height, &pixels)
+    let size = (MAZE_PANEL * columns as u32, MAZE_PANEL * rows as u32 + 40);
+    render_grid(
+        path,
+        (title, 24),
+        size,
+        (rows, columns),
+        &panels,
+        |area, panel| draw_maze(area, panel),
+    )
 }
 
 /// The square `x` and `y` ranges that hold every wall, path point and target, with room.
