@@ -314,7 +314,7 @@ pub async fn serve(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::launcher::recording::RecordingLauncher;
+    use crate::launcher::recording::InProcessService;
     use crate::validate::JobPlan;
     use pb::job_service_client::JobServiceClient;
     use tonic::transport::Channel;
@@ -322,38 +322,25 @@ mod tests {
     const TOKEN: &str = "test-token";
 
     struct Fixture {
-        store: Arc<Store>,
-        launcher: Arc<RecordingLauncher>,
+        service: InProcessService,
         channel: Channel,
-        _stop: tokio::sync::oneshot::Sender<()>,
+    }
+
+    impl std::ops::Deref for Fixture {
+        type Target = InProcessService;
+        fn deref(&self) -> &InProcessService {
+            &self.service
+        }
     }
 
     async fn fixture() -> Fixture {
-        let store = Arc::new(Store::in_memory().unwrap());
-        let launcher = Arc::new(RecordingLauncher::default());
-        let service = JobService::new(
-            store.clone(),
-            launcher.clone(),
-            "/data/jobs".into(),
-            Duration::from_secs(1),
-        );
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let address = listener.local_addr().unwrap();
-        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        tokio::spawn(serve(listener, service, TOKEN, async {
-            let _ = stopped.await;
-        }));
-        let channel = Channel::from_shared(format!("http://{address}"))
+        let service = InProcessService::start(TOKEN).await;
+        let channel = Channel::from_shared(format!("http://{}", service.address))
             .unwrap()
             .connect()
             .await
             .unwrap();
-        Fixture {
-            store,
-            launcher,
-            channel,
-            _stop: stop,
-        }
+        Fixture { service, channel }
     }
 
     type Authed = JobServiceClient<

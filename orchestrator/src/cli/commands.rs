@@ -469,51 +469,37 @@ fn maze_panels(id: &str, views: &[pb::TopDownView]) -> Vec<plot::MazePanel> {
 
 #[cfg(test)]
 mod tests {
-    use std::sync::Arc;
     use std::time::Duration;
 
     use clap::Parser;
 
     use super::*;
     use crate::cli::table::tests::walker_rows;
-    use crate::launcher::recording::RecordingLauncher;
-    use crate::service::{serve, JobService};
-    use crate::store::Store;
+    use crate::launcher::recording::InProcessService;
     use crate::validate::JobPlan;
 
     const TOKEN: &str = "cli-test-token";
 
     struct Fixture {
-        store: Arc<Store>,
-        launcher: Arc<RecordingLauncher>,
+        service: InProcessService,
         client: Jobs,
-        _stop: tokio::sync::oneshot::Sender<()>,
     }
 
-    /// A real JobService (in-memory store, recording launcher) on 127.0.0.1:0, and an `hrl`
-    /// client connected to it the way every command connects.
-    async fn fixture() -> Fixture {
-        let store = Arc::new(Store::in_memory().unwrap());
-        let launcher = Arc::new(RecordingLauncher::default());
-        let service = JobService::new(
-            store.clone(),
-            launcher.clone(),
-            "/data/jobs".into(),
-            Duration::from_secs(1),
-        );
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let address = listener.local_addr().unwrap();
-        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        tokio::spawn(serve(listener, service, TOKEN, async {
-            let _ = stopped.await;
-        }));
-        let client = connect(&address.to_string(), Some(TOKEN)).await.unwrap();
-        Fixture {
-            store,
-            launcher,
-            client,
-            _stop: stop,
+    impl std::ops::Deref for Fixture {
+        type Target = InProcessService;
+        fn deref(&self) -> &InProcessService {
+            &self.service
         }
+    }
+
+    /// A real JobService on 127.0.0.1:0, and an `hrl` client connected to it the way every
+    /// command connects.
+    async fn fixture() -> Fixture {
+        let service = InProcessService::start(TOKEN).await;
+        let client = connect(&service.address.to_string(), Some(TOKEN))
+            .await
+            .unwrap();
+        Fixture { service, client }
     }
 
     fn parse(args: &[&str]) -> Command {

@@ -48,7 +48,7 @@ use tokio::sync::Notify;
 use tracing::{info, warn, Instrument};
 
 use super::metrics_tail::MetricsTail;
-use super::{LaunchError, Launcher};
+use super::{record, record_metrics, LaunchError, Launcher, Outcome};
 use crate::config::{KubernetesConfig, RunShape};
 use crate::job_configs::{self, ClusterWiring, JobLayout};
 use crate::store::Store;
@@ -461,12 +461,6 @@ impl Launcher for KubernetesLauncher {
     }
 }
 
-enum Outcome {
-    Succeeded,
-    Failed(String),
-    Cancelled,
-}
-
 struct Supervisor {
     job: String,
     store: Arc<Store>,
@@ -496,13 +490,7 @@ impl Supervisor {
         };
         self.tail_metrics();
         self.delete_all().await;
-        let (state, reason) = match outcome {
-            Outcome::Succeeded => (pb::JobState::Succeeded, String::new()),
-            Outcome::Failed(reason) => (pb::JobState::Failed, reason),
-            Outcome::Cancelled => (pb::JobState::Cancelled, "cancelled by request".to_string()),
-        };
-        info!(?state, %reason, "job finished");
-        self.record(|store, job| store.set_state(job, state, &reason).map(drop));
+        outcome.finish(&self.store, &self.job);
     }
 
     fn api<K>(&self) -> Api<K>
@@ -734,27 +722,11 @@ impl Supervisor {
     }
 
     fn tail_metrics(&mut self) {
-        let Some(tail) = self.metrics.as_mut() else {
-            return;
-        };
-        for record in tail.poll() {
-            if let Err(e) = self.store.put_metric(
-                &self.job,
-                "learner",
-                record.step,
-                record.time_ms,
-                &record.values,
-            ) {
-                warn!("cannot record a metric row: {e}");
-            }
-        }
+        record_metrics(&self.store, &self.job, self.metrics.as_mut());
     }
 
-    /// A store write; a failure is logged (the job goes on; the next write may succeed).
     fn record(&self, write: impl FnOnce(&Store, &str) -> Result<(), crate::store::StoreError>) {
-        if let Err(e) = write(&self.store, &self.job) {
-            warn!("job store write failed: {e}");
-        }
+        record(&self.store, &self.job, write);
     }
 }
 

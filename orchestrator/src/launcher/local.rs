@@ -29,7 +29,7 @@ use hrl_proto::v1 as pb;
 use tracing::{info, warn};
 
 use super::metrics_tail::MetricsTail;
-use super::{LaunchError, Launcher};
+use super::{record, record_metrics, LaunchError, Launcher, Outcome};
 use crate::config::{LocalConfig, RunShape};
 use crate::job_configs::{self, JobLayout};
 use crate::store::Store;
@@ -317,12 +317,6 @@ impl Managed {
     }
 }
 
-enum Outcome {
-    Succeeded,
-    Failed(String),
-    Cancelled,
-}
-
 struct Supervisor {
     job: String,
     store: Arc<Store>,
@@ -372,13 +366,7 @@ impl Supervisor {
         let outcome = self.supervise();
         self.stop_all();
         self.tail_metrics();
-        let (state, reason) = match outcome {
-            Outcome::Succeeded => (pb::JobState::Succeeded, String::new()),
-            Outcome::Failed(reason) => (pb::JobState::Failed, reason),
-            Outcome::Cancelled => (pb::JobState::Cancelled, "cancelled by request".to_string()),
-        };
-        info!(?state, %reason, "job finished");
-        self.record(|store, job| store.set_state(job, state, &reason).map(drop));
+        outcome.finish(&self.store, &self.job);
     }
 
     /// Runs the job until it succeeds, fails, or is asked to stop.
@@ -676,17 +664,8 @@ impl Supervisor {
     }
 
     fn tail_metrics(&mut self) {
-        let Some(tail) = self.metrics.as_mut() else {
-            return;
-        };
-        for record in tail.poll() {
-            self.step = self.step.max(record.step);
-            let (job, store) = (&self.job, &self.store);
-            if let Err(e) =
-                store.put_metric(job, "learner", record.step, record.time_ms, &record.values)
-            {
-                warn!("cannot record a metric row: {e}");
-            }
+        if let Some(step) = record_metrics(&self.store, &self.job, self.metrics.as_mut()) {
+            self.step = self.step.max(step);
         }
     }
 
@@ -753,11 +732,8 @@ impl Supervisor {
         self.record(|store, job| store.set_process(job, &row));
     }
 
-    /// A store write; a failure is logged (the processes go on; the next write may succeed).
     fn record(&self, write: impl FnOnce(&Store, &str) -> Result<(), crate::store::StoreError>) {
-        if let Err(e) = write(&self.store, &self.job) {
-            warn!("job store write failed: {e}");
-        }
+        record(&self.store, &self.job, write);
     }
 }
 

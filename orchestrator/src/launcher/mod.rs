@@ -11,9 +11,13 @@ mod metrics_tail;
 #[cfg(test)]
 pub(crate) mod recording;
 
+use hrl_proto::v1 as pb;
 use thiserror::Error;
+use tracing::{info, warn};
 
+use crate::store::{Store, StoreError};
 use crate::validate::JobPlan;
+use metrics_tail::MetricsTail;
 
 pub use kubernetes::KubernetesLauncher;
 pub use local::LocalLauncher;
@@ -60,4 +64,46 @@ pub trait Launcher: Send + Sync {
 
     /// Stops every job this launcher runs (each FAILED with `reason`) and waits for them.
     fn shutdown(&self, reason: &str);
+}
+
+/// How a supervised job ended (both launchers' supervisors).
+#[derive(Debug, Clone, PartialEq)]
+enum Outcome {
+    Succeeded,
+    Failed(String),
+    Cancelled,
+}
+
+impl Outcome {
+    /// Records the job's final state and reason.
+    fn finish(self, store: &Store, job: &str) {
+        let (state, reason) = match self {
+            Outcome::Succeeded => (pb::JobState::Succeeded, String::new()),
+            Outcome::Failed(reason) => (pb::JobState::Failed, reason),
+            Outcome::Cancelled => (pb::JobState::Cancelled, "cancelled by request".to_string()),
+        };
+        info!(?state, %reason, "job finished");
+        record(store, job, |store, job| store.set_state(job, state, &reason).map(drop));
+    }
+}
+
+/// A supervisor's store write; a failure is logged (the job goes on; the next write may
+/// succeed).
+fn record(store: &Store, job: &str, write: impl FnOnce(&Store, &str) -> Result<(), StoreError>) {
+    if let Err(e) = write(store, job) {
+        warn!("job store write failed: {e}");
+    }
+}
+
+/// Stores the learner metric rows completed since the last call; returns the newest step
+/// among them.
+fn record_metrics(store: &Store, job: &str, tail: Option<&mut MetricsTail>) -> Option<i64> {
+    let mut newest = None;
+    for row in tail.map(|t| t.poll()).unwrap_or_default() {
+        newest = newest.max(Some(row.step));
+        if let Err(e) = store.put_metric(job, "learner", row.step, row.time_ms, &row.values) {
+            warn!("cannot record a metric row: {e}");
+        }
+    }
+    newest
 }

@@ -1,9 +1,14 @@
 //! A test launcher: records every launch and starts nothing (the JobService and `hrl` CLI
-//! tests use it to see what a request became).
+//! tests use it to see what a request became), and the in-process JobService those tests
+//! talk to over a real socket.
 
-use std::sync::Mutex;
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use super::{LaunchError, Launcher};
+use crate::service::{serve, JobService};
+use crate::store::Store;
 use crate::validate::JobPlan;
 
 #[derive(Default)]
@@ -23,4 +28,39 @@ impl Launcher for RecordingLauncher {
         Err(LaunchError::NotRunning(job.to_string()))
     }
     fn shutdown(&self, _reason: &str) {}
+}
+
+/// A real JobService (in-memory store, recording launcher) serving on 127.0.0.1:0 until
+/// dropped.
+pub struct InProcessService {
+    pub store: Arc<Store>,
+    pub launcher: Arc<RecordingLauncher>,
+    pub address: SocketAddr,
+    _stop: tokio::sync::oneshot::Sender<()>,
+}
+
+impl InProcessService {
+    /// Starts the service on the current tokio runtime; every call needs `token`.
+    pub async fn start(token: &'static str) -> InProcessService {
+        let store = Arc::new(Store::in_memory().unwrap());
+        let launcher = Arc::new(RecordingLauncher::default());
+        let service = JobService::new(
+            store.clone(),
+            launcher.clone(),
+            "/data/jobs".into(),
+            Duration::from_secs(1),
+        );
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let address = listener.local_addr().unwrap();
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        tokio::spawn(serve(listener, service, token, async {
+            let _ = stopped.await;
+        }));
+        InProcessService {
+            store,
+            launcher,
+            address,
+            _stop: stop,
+        }
+    }
 }
