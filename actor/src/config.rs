@@ -126,11 +126,7 @@ impl ActorConfig {
     }
 
     pub fn load(path: &Path) -> Result<ActorConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_toml_str(&text)
+        hrl_learner::read_config(path, Self::from_toml_str)
     }
 
     fn validate(&self) -> Result<(), ConfigError> {

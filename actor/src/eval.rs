@@ -108,11 +108,7 @@ impl EvalConfig {
     }
 
     pub fn load(path: &Path) -> Result<EvalConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_toml_str(&text)
+        hrl_learner::read_config(path, Self::from_toml_str)
     }
 }
 

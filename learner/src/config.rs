@@ -52,6 +52,19 @@ pub enum ConfigError {
     Agent(#[from] AgentConfigError),
 }
 
+/// Reads the TOML file at `path` and parses it with `parse` (which also checks it): the
+/// `load` of every process config.
+pub fn read_config<T>(
+    path: &Path,
+    parse: impl FnOnce(&str) -> Result<T, ConfigError>,
+) -> Result<T, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    parse(&text)
+}
+
 /// Which agent: a preset plus dotted overrides (`AgentConfig::preset`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -196,11 +209,7 @@ impl LearnerConfig {
     }
 
     pub fn load(path: &Path) -> Result<LearnerConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_toml_str(&text)
+        read_config(path, Self::from_toml_str)
     }
 
     fn validate(&self) -> Result<(), ConfigError> {

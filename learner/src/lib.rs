@@ -13,8 +13,8 @@ pub mod params_bus;
 
 pub use checkpoints::CheckpointDir;
 pub use config::{
-    AgentSection, CheckpointSection, ConfigError, LearnerConfig, ParamsSection, ReplaySection,
-    Transport,
+    read_config, AgentSection, CheckpointSection, ConfigError, LearnerConfig, ParamsSection,
+    ReplaySection, Transport,
 };
 pub use learner::{Learner, LearnerError, LearnerSummary};
 pub use metrics_log::MetricsLog;
