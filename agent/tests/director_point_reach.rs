@@ -14,11 +14,10 @@
 
 mod common;
 
-use common::point_reach::train_until_solved;
+use common::point_reach::{train_until_solved, Setup};
 use hrl_agent::{build, AgentConfig};
 
 const MAX_UPDATES: usize = 3000;
-const EVAL_EVERY: usize = 50;
 
 #[test]
 #[ignore = "an hour or more on 2 cores, past nextest's 15 min limit for learning tests: run with `OMP_NUM_THREADS=1 cargo test -p hrl-agent --test director_point_reach -- --ignored --nocapture`"]
@@ -41,8 +40,7 @@ fn director_learns_point_reach_from_pixels() {
     let mut agent = build(config).unwrap();
     let outcome = train_until_solved(
         agent.as_mut(),
-        MAX_UPDATES,
-        EVAL_EVERY,
+        Setup::random_target(MAX_UPDATES, 1),
         &[
             "image_loss",
             "reward_loss",

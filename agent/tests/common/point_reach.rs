@@ -7,10 +7,13 @@
 //! target positions, so the policy has to read both positions from the pixels.
 //!
 //! The loop fills an in-memory buffer of whole episodes itself (replay comes with the data
-//! plane): `ENVS` envs step once per update, each update trains on a `BATCH` of sequences,
-//! and every `eval_every` updates the greedy policy is evaluated on `EVAL_EPISODES` episodes.
+//! plane): `Setup::envs` envs step once per update, each update trains on a `Setup::batch`
+//! of sequences, and every `eval_every` updates the greedy policy is evaluated on
+//! `EVAL_EPISODES` episodes.
 //! Solved: the greedy return reaches at least halfway from the random policy's return to
-//! the oracle's (straight at the target at full speed).
+//! the oracle's (straight at the target at full speed). The target is random each episode
+//! or fixed (`Setup::target`); the best constant action's return is measured too, so that
+//! a test can check that its bar needs the pixels.
 
 use hrl_agent::{Agent, Batch, Obs, PolicyMode};
 
@@ -18,8 +21,6 @@ const SIZE: usize = 64;
 const SQUARE: usize = 16;
 const SPEED: f32 = 0.2;
 const EPISODE: usize = 16;
-const ENVS: usize = 4;
-const BATCH: (usize, usize) = (16, 16);
 const EVAL_EPISODES: usize = 32;
 
 /// Tiny deterministic generator for the task (independent of the agent's).
@@ -37,15 +38,18 @@ impl Lcg {
 
 struct PointReach {
     rng: Lcg,
+    /// Where every episode's target is (None: a random place each episode).
+    fixed_target: Option<[f32; 2]>,
     agent: [f32; 2],
     target: [f32; 2],
     t: usize,
 }
 
 impl PointReach {
-    fn new(seed: u64) -> PointReach {
+    fn new(seed: u64, fixed_target: Option<[f32; 2]>) -> PointReach {
         PointReach {
             rng: Lcg(seed.wrapping_mul(0x9E3779B97F4A7C15) | 1),
+            fixed_target,
             agent: [0.5; 2],
             target: [0.5; 2],
             t: 0,
@@ -58,7 +62,8 @@ impl PointReach {
 
     fn reset(&mut self) {
         self.agent = [self.rng.next(), self.rng.next()];
-        self.target = [self.rng.next(), self.rng.next()];
+        let random = [self.rng.next(), self.rng.next()];
+        self.target = self.fixed_target.unwrap_or(random);
         self.t = 0;
     }
 
@@ -122,8 +127,7 @@ impl Episode {
     }
 }
 
-fn sample_batch(episodes: &[Episode], rng: &mut Lcg) -> Batch {
-    let (b, t) = BATCH;
+fn sample_batch(episodes: &[Episode], (b, t): (usize, usize), rng: &mut Lcg) -> Batch {
     let mut batch = Batch::zeros(b, t, 0, 2);
     let frame = SIZE * SIZE * 3;
     for row in 0..b {
@@ -151,9 +155,9 @@ struct Collector {
 }
 
 impl Collector {
-    fn new(n: usize, seed: u64) -> Collector {
+    fn new(n: usize, seed: u64, target: Option<[f32; 2]>) -> Collector {
         let mut envs: Vec<PointReach> = (0..n)
-            .map(|i| PointReach::new(seed * 1000 + i as u64))
+            .map(|i| PointReach::new(seed * 1000 + i as u64, target))
             .collect();
         let mut current: Vec<Episode> = (0..n).map(|_| Episode::default()).collect();
         let mut obs = Obs {
@@ -200,8 +204,12 @@ fn pairs(flat: &[f32]) -> Vec<[f32; 2]> {
 }
 
 /// Mean return of `EVAL_EPISODES` episodes under `act` (given the collector's envs).
-fn evaluate(seed: u64, mut act: impl FnMut(&Collector) -> Vec<[f32; 2]>) -> f32 {
-    let mut collector = Collector::new(EVAL_EPISODES, seed);
+fn evaluate(
+    seed: u64,
+    target: Option<[f32; 2]>,
+    mut act: impl FnMut(&Collector) -> Vec<[f32; 2]>,
+) -> f32 {
+    let mut collector = Collector::new(EVAL_EPISODES, seed, target);
     let mut returns = Vec::new();
     while returns.len() < EVAL_EPISODES {
         let actions = act(&collector);
@@ -210,9 +218,9 @@ fn evaluate(seed: u64, mut act: impl FnMut(&Collector) -> Vec<[f32; 2]>) -> f32 
     returns.iter().take(EVAL_EPISODES).sum::<f32>() / EVAL_EPISODES as f32
 }
 
-fn agent_return(agent: &dyn Agent, seed: u64) -> f32 {
+fn agent_return(agent: &dyn Agent, seed: u64, target: Option<[f32; 2]>) -> f32 {
     let mut state = agent.initial_state(EVAL_EPISODES);
-    evaluate(seed, |c| {
+    evaluate(seed, target, |c| {
         pairs(
             &agent
                 .policy(&c.obs, &mut state, PolicyMode::Greedy)
@@ -225,6 +233,9 @@ fn agent_return(agent: &dyn Agent, seed: u64) -> f32 {
 pub struct Outcome {
     pub random_return: f32,
     pub oracle_return: f32,
+    /// The best return of a policy that ignores the pixels: one constant action out of
+    /// {-1, 0, 1}^2 for every step.
+    pub constant_return: f32,
     pub threshold: f32,
     /// (update, greedy return) every `eval_every` updates, until solved.
     pub curve: Vec<(usize, f32)>,
@@ -236,40 +247,91 @@ impl Outcome {
     }
 }
 
+/// How the loop trains.
+#[derive(Clone, Copy, Debug)]
+pub struct Setup {
+    /// Envs stepped once per update.
+    pub envs: usize,
+    /// Sequences x steps per update.
+    pub batch: (usize, usize),
+    /// Updates between two greedy evaluations.
+    pub eval_every: usize,
+    pub max_updates: usize,
+    /// Torch intra-op threads.
+    pub threads: i32,
+    /// Where every episode's target is (None: a random place each episode, so the policy
+    /// has to read it from the pixels).
+    pub target: Option<[f32; 2]>,
+}
+
+impl Setup {
+    /// The target at the centre (the policy reads its own position): 16 envs, batch 8 x 16,
+    /// two torch threads (nextest runs learning tests alone).
+    pub fn centre_target(max_updates: usize) -> Setup {
+        Setup {
+            envs: 16,
+            batch: (8, 16),
+            eval_every: 50,
+            max_updates,
+            threads: 2,
+            target: Some([0.5, 0.5]),
+        }
+    }
+
+    /// A random target each episode (the policy reads both squares): 4 envs, batch 16 x 16.
+    pub fn random_target(max_updates: usize, threads: i32) -> Setup {
+        Setup {
+            envs: 4,
+            batch: (16, 16),
+            eval_every: 50,
+            max_updates,
+            threads,
+            target: None,
+        }
+    }
+}
+
 /// Trains `agent` one update per env step until the greedy return reaches the threshold or
-/// `max_updates` updates are done; prints the metrics `report` at every evaluation.
-pub fn train_until_solved(
-    agent: &mut dyn Agent,
-    max_updates: usize,
-    eval_every: usize,
-    report: &[&str],
-) -> Outcome {
-    // One intra-op thread: batches this small do not gain from two, and on a loaded machine
-    // (other tests, builds) spinning OpenMP workers made updates ~10x slower.
-    tch::set_num_threads(1);
+/// `setup.max_updates` updates are done; prints the metrics `report` at every evaluation.
+pub fn train_until_solved(agent: &mut dyn Agent, setup: Setup, report: &[&str]) -> Outcome {
+    let Setup {
+        envs,
+        batch,
+        eval_every,
+        max_updates,
+        threads,
+        target,
+    } = setup;
+    tch::set_num_threads(threads);
+    println!("{setup:?}");
     let mut rng = Lcg(7);
-    let random_return = evaluate(99, |c| {
+    let random_return = evaluate(99, target, |c| {
         (0..c.envs.len())
             .map(|_| [rng.next() * 2.0 - 1.0, rng.next() * 2.0 - 1.0])
             .collect()
     });
-    let oracle_return = evaluate(99, |c| {
+    let oracle_return = evaluate(99, target, |c| {
         c.envs.iter().map(PointReach::oracle_action).collect()
     });
+    let constant_return = [-1.0f32, 0.0, 1.0]
+        .iter()
+        .flat_map(|&x| [-1.0f32, 0.0, 1.0].map(|y| [x, y]))
+        .map(|action| evaluate(99, target, |c| vec![action; c.envs.len()]))
+        .fold(f32::MIN, f32::max);
     let threshold = random_return + 0.5 * (oracle_return - random_return);
     println!(
-        "random return {random_return:.2}, oracle {oracle_return:.2}, threshold {threshold:.2}"
+        "random return {random_return:.2}, best constant action {constant_return:.2}, oracle {oracle_return:.2}, threshold {threshold:.2}"
     );
 
     let mut episodes = Vec::new();
-    let mut collector = Collector::new(ENVS, 1);
+    let mut collector = Collector::new(envs, 1, target);
     while episodes.len() < 8 {
-        let actions: Vec<[f32; 2]> = (0..ENVS)
+        let actions: Vec<[f32; 2]> = (0..envs)
             .map(|_| [rng.next() * 2.0 - 1.0, rng.next() * 2.0 - 1.0])
             .collect();
         episodes.extend(collector.step(&actions).into_iter().map(|(e, _)| e));
     }
-    let mut state = agent.initial_state(ENVS);
+    let mut state = agent.initial_state(envs);
     let mut curve = Vec::new();
     let started = std::time::Instant::now();
     for update in 1..=max_updates {
@@ -277,9 +339,9 @@ pub fn train_until_solved(
             .policy(&collector.obs, &mut state, PolicyMode::Sample)
             .unwrap();
         episodes.extend(collector.step(&pairs(&actions)).into_iter().map(|(e, _)| e));
-        let metrics = agent.train(&sample_batch(&episodes, &mut rng)).unwrap();
+        let metrics = agent.train(&sample_batch(&episodes, batch, &mut rng)).unwrap();
         if update % eval_every == 0 {
-            let ret = agent_return(agent, 99);
+            let ret = agent_return(agent, 99, target);
             let values: Vec<String> = report
                 .iter()
                 .map(|k| format!("{k} {:.3}", metrics[*k]))
@@ -299,6 +361,7 @@ pub fn train_until_solved(
     Outcome {
         random_return,
         oracle_return,
+        constant_return,
         threshold,
         curve,
     }
