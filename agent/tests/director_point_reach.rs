@@ -1,28 +1,30 @@
-//! Learning test: Director (tiny preset) learns the 2-D point-reach task from pixels, the
-//! task and training loop of the flat agent's `point_reach.rs` (`common/point_reach.rs`).
+//! Learning tests: Director (tiny preset) learns the 2-D point-reach task from pixels, the
+//! task and training loop of the flat agent's `point_reach.rs` (`common/point_reach.rs`),
+//! with the flat test's learning rates for every component.
 //!
-//! The bar is the flat test's: the greedy return reaches at least halfway from the random
-//! policy's (-8.81) to the oracle's (-0.51), i.e. -4.66, within `MAX_UPDATES` (3000)
-//! updates, with the flat test's learning rates.
+//! `director_learns_point_reach_from_pixels` (in `make test`): the flat test's task and bar,
+//! target at the centre and a random start, so the policy has to read its own position
+//! (best constant action -6.19). Stated result: the greedy return reaches at least halfway
+//! from the random policy's (-6.44) to the oracle's (-0.18), i.e. -3.31, within
+//! `MAX_UPDATES` (1500) updates. Measured (2-core development machine, session 5, two torch
+//! threads, ~0.46 s per update alone): solved at update 900 (-3.26). The curve (update ->
+//! greedy return): 50 -10.3, 200 -8.6, 300 -5.8, 350 -4.9, 400 -3.86, 500 -5.1, 600 -6.0,
+//! 700 -5.6, 800 -4.7, 850 -4.7, 900 -3.26; the flat agent passed the bar at update 350.
 //!
-//! Measured (2-core development machine, loaded by other builds, `OMP_NUM_THREADS=1`,
-//! about 1.05 s per update): NOT solved yet. The curve (update -> greedy return):
-//! 50 -13.1, 200 -11.0, 300 -8.7, 350 -7.8, 500 -9.7, 800 -9.3, 1000 -7.9, 1050 -7.1,
-//! 1300 -6.7, 1500 -6.4, 1800 -6.2, 1900 -6.0, 2100 -5.8, 2400 -5.6 (best), 2500 -6.0;
-//! still rising slowly when the run was stopped at update 2500 (57 min); the flat agent
-//! passed -4.66 at update 1050.
+//! `director_reads_a_random_target_from_pixels` (ignored, an hour or more): target random
+//! too, bar -4.66 (random -8.81, oracle -0.51). NOT solved yet (session 2, one thread,
+//! ~1.05 s per update): 50 -13.1, 300 -8.7, 1000 -7.9, 1500 -6.4, 2100 -5.8, 2400 -5.6
+//! (best), 2500 -6.0, still rising slowly when stopped at update 2500; the flat agent passed
+//! -4.66 at update 1050 (session 1).
 
 mod common;
 
 use common::point_reach::{train_until_solved, Setup};
 use hrl_agent::{build, AgentConfig};
 
-const MAX_UPDATES: usize = 3000;
+const MAX_UPDATES: usize = 1500;
 
-#[test]
-#[ignore = "an hour or more on 2 cores, past nextest's 15 min limit for learning tests: run with `OMP_NUM_THREADS=1 cargo test -p hrl-agent --test director_point_reach -- --ignored --nocapture`"]
-fn director_learns_point_reach_from_pixels() {
-    // The flat test's learning rates (tuned for ~10^3 CPU updates), for every component.
+fn director() -> Box<dyn hrl_agent::Agent> {
     let config = AgentConfig::preset(
         "tiny",
         &[
@@ -37,25 +39,30 @@ fn director_learns_point_reach_from_pixels() {
         ],
     )
     .unwrap();
-    let mut agent = build(config).unwrap();
-    let outcome = train_until_solved(
-        agent.as_mut(),
-        Setup::random_target(MAX_UPDATES, 1),
-        &[
-            "image_loss",
-            "reward_loss",
-            "vae_rec_loss",
-            "worker_reward",
-            "manager_extrinsic_return",
-            "manager_entropy",
-        ],
-    );
-    let best = outcome.best();
-    assert!(
-        best >= outcome.threshold,
-        "not solved in {MAX_UPDATES} updates: best greedy return {best:.2} < {:.2} (random {:.2}, oracle {:.2})",
-        outcome.threshold,
-        outcome.random_return,
-        outcome.oracle_return
-    );
+    build(config).unwrap()
+}
+
+const REPORT: &[&str] = &[
+    "image_loss",
+    "reward_loss",
+    "vae_rec_loss",
+    "worker_reward",
+    "manager_extrinsic_return",
+    "manager_entropy",
+];
+
+#[test]
+fn director_learns_point_reach_from_pixels() {
+    let mut agent = director();
+    let outcome = train_until_solved(agent.as_mut(), Setup::centre_target(MAX_UPDATES), REPORT);
+    assert!(outcome.constant_return < outcome.threshold);
+    outcome.assert_solved(MAX_UPDATES);
+}
+
+#[test]
+#[ignore = "an hour or more on 2 cores: `cargo nextest run -p hrl-agent --run-ignored all --test director_point_reach director_reads`"]
+fn director_reads_a_random_target_from_pixels() {
+    let mut agent = director();
+    let outcome = train_until_solved(agent.as_mut(), Setup::random_target(3000, 2), REPORT);
+    outcome.assert_solved(3000);
 }

@@ -21,7 +21,7 @@
 
 mod common;
 
-use common::point_reach::{train_until_solved, Outcome, Setup};
+use common::point_reach::{train_until_solved, Setup};
 use hrl_agent::{build, AgentConfig};
 
 const MAX_UPDATES: usize = 700;
@@ -43,18 +43,6 @@ fn flat_agent() -> Box<dyn hrl_agent::Agent> {
     build(config).unwrap()
 }
 
-fn assert_solved(outcome: &Outcome, max_updates: usize) {
-    let best = outcome.best();
-    assert!(
-        best >= outcome.threshold,
-        "not solved in {max_updates} updates: best greedy return {best:.2} < {:.2} (random {:.2}, best constant action {:.2}, oracle {:.2})",
-        outcome.threshold,
-        outcome.random_return,
-        outcome.constant_return,
-        outcome.oracle_return
-    );
-}
-
 #[test]
 fn flat_agent_learns_point_reach_from_pixels() {
     let mut agent = flat_agent();
@@ -69,7 +57,7 @@ fn flat_agent_learns_point_reach_from_pixels() {
         outcome.threshold,
         outcome.constant_return
     );
-    assert_solved(&outcome, MAX_UPDATES);
+    outcome.assert_solved(MAX_UPDATES);
 }
 
 #[test]
@@ -81,5 +69,5 @@ fn flat_agent_reads_a_random_target_from_pixels() {
         Setup::random_target(1400, 2),
         &["image_loss", "reward_loss", "actor_loss"],
     );
-    assert_solved(&outcome, 1400);
+    outcome.assert_solved(1400);
 }

@@ -245,6 +245,19 @@ impl Outcome {
     pub fn best(&self) -> f32 {
         self.curve.iter().map(|(_, r)| *r).fold(f32::MIN, f32::max)
     }
+
+    /// Panics unless the best greedy return reached the threshold.
+    pub fn assert_solved(&self, max_updates: usize) {
+        let best = self.best();
+        assert!(
+            best >= self.threshold,
+            "not solved in {max_updates} updates: best greedy return {best:.2} < {:.2} (random {:.2}, best constant action {:.2}, oracle {:.2})",
+            self.threshold,
+            self.random_return,
+            self.constant_return,
+            self.oracle_return
+        );
+    }
 }
 
 /// How the loop trains.
