@@ -166,7 +166,8 @@ async fn insert_stream(
     let (read, mut requests) = mpsc::channel(INSERT_READ_AHEAD);
     let reading = shutdown.clone();
     // Set when the client's stream fails (not on a clean end of stream: then every chunk it
-    // sent is still stored and acknowledged).
+    // sent is still stored and acknowledged, unless the client is gone before its ack, which
+    // `acks.is_closed()` tells: a killed client's request stream may end cleanly first).
     let hung_up = Arc::new(AtomicBool::new(false));
     let reader_hung_up = hung_up.clone();
     tokio::spawn(async move {
@@ -202,15 +203,21 @@ async fn insert_stream(
                 None => break,
             },
         };
-        if hung_up.load(Ordering::SeqCst) {
+        if hung_up.load(Ordering::SeqCst) || acks.is_closed() {
             abandon(&replay, &request);
             while let Ok(request) = requests.try_recv() {
                 abandon(&replay, &request);
             }
             break;
         }
-        let Some(ack) =
-            insert_one(replay.clone(), shutdown.clone(), hung_up.clone(), request).await
+        let Some(ack) = insert_one(
+            replay.clone(),
+            shutdown.clone(),
+            hung_up.clone(),
+            acks.clone(),
+            request,
+        )
+        .await
         else {
             continue;
         };
@@ -231,11 +238,13 @@ fn abandon(replay: &Replay, request: &pb::InsertRequest) {
 }
 
 /// Stores one chunk on the blocking pool and says what happened; `None` when the sender hung
-/// up while the chunk waited for the rate limiter (dropped unstored, counted as abandoned).
+/// up (its stream failed, or nobody reads `acks` any more) while the chunk waited for the
+/// rate limiter (dropped unstored, counted as abandoned).
 async fn insert_one(
     replay: Arc<Replay>,
     shutdown: Shutdown,
     hung_up: Arc<AtomicBool>,
+    acks: mpsc::Sender<Result<pb::InsertAck, Status>>,
     request: pb::InsertRequest,
 ) -> Option<pb::InsertAck> {
     let id = ChunkId::peek(&request.chunk);
@@ -245,7 +254,7 @@ async fn insert_one(
     let waiting = replay.clone();
     let result = tokio::task::spawn_blocking(move || {
         let outcome = insert_when_admitted(&waiting, &request.table, &request.chunk, || {
-            !shutdown.is_triggered() && !hung_up.load(Ordering::SeqCst)
+            !shutdown.is_triggered() && !hung_up.load(Ordering::SeqCst) && !acks.is_closed()
         });
         if matches!(outcome, Ok(None)) && !shutdown.is_triggered() {
             abandon(&waiting, &request);

@@ -346,7 +346,11 @@ fn chunks_of_a_hung_up_insert_stream_are_abandoned_not_stored_later() {
     eventually("the fourth chunk waits for the rate limiter", || {
         runtime.block_on(table_stats(address)).0.rejected["rate_limited"] >= 1
     });
-    drop((acks, sender));
+    // The request stream ends cleanly first (as when the killed process's socket flushed its
+    // END_STREAM), then the connection goes: replay must still see that nobody waits for acks.
+    drop(sender);
+    std::thread::sleep(Duration::from_millis(300));
+    drop(acks);
     drop(actor);
     eventually(
         "replay notices the hang-up and drops the waiting chunk",
