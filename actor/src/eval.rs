@@ -15,7 +15,8 @@
 //! episodes = 1          # per suite entry
 //! seed = 0
 //! action_repeat = 2     # as in training (DreamerV3 2, Director 1)
-//! policy = "sample"     # or "greedy"
+//! policy = "sample"     # or "greedy", or "sampled_goal_greedy_action" (Director: sampled
+//!                        # manager, worker's mode, as the reference evaluates)
 //! max_envs = 16         # envs stepped together (one policy batch)
 //! torch_threads = 2
 //! ```
@@ -39,11 +40,17 @@ use crate::{EnvError, EnvSpec, EnvVec, TopDown};
 /// `hrl-eval` prints each result line after this prefix on stdout, too.
 pub const RESULT_PREFIX: &str = "hrl-eval result ";
 
+/// How the evaluated policy picks, per level (`hrl_agent::PolicyMode`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "snake_case")]
 pub enum PolicyChoice {
+    /// Sample goals and actions.
     Sample,
+    /// The mode of both.
     Greedy,
+    /// Sample Director's goals, take the worker's mode (the reference's evaluation); the
+    /// flat agent takes its mode.
+    SampledGoalGreedyAction,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -182,6 +189,7 @@ pub fn run(
     let mode = match config.policy {
         PolicyChoice::Sample => PolicyMode::Sample,
         PolicyChoice::Greedy => PolicyMode::Greedy,
+        PolicyChoice::SampledGoalGreedyAction => PolicyMode::SampledGoalGreedyAction,
     };
     let slots: Vec<Slot> = (0..suite.len())
         .flat_map(|entry| (0..config.episodes).map(move |episode| Slot { entry, episode }))

@@ -236,7 +236,7 @@ impl ActorCritic {
             let actor_loss =
                 ((-&advantage - &entropy * self.entropy_scale) * &weight).mean(Kind::Float);
             log.mean("actor_loss", &actor_loss);
-            log.mean("advantage", &advantage);
+            log.mean_std("advantage", &advantage);
             let step = opt.minimize(&actor_loss, train_critic);
             grad_norms.push(("actor_grad_norm", step.grad_norm));
         }

@@ -12,13 +12,34 @@ use crate::dreamer::DreamerV3;
 use crate::error::{AgentError, BatchError};
 use crate::metrics::Metrics;
 
-/// How `Agent::policy` picks actions.
+/// How `Agent::policy` picks actions, per level of the policy: the goal (Director's
+/// manager picks a skill, which its goal autoencoder turns into a goal) and the action (the
+/// flat actor, or Director's worker). The flat agent has the action level only.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PolicyMode {
-    /// Sample from the policy (training data, and evaluation as in the reference).
+    /// Sample both levels (training data).
     Sample,
-    /// The policy's mode.
+    /// The mode of both levels.
     Greedy,
+    /// Sample the goal, take the action's mode: Director's evaluation policy in the
+    /// reference (`danijar/director`, `eval` policy), where a greedy manager's argmax flips
+    /// with small logit changes. The flat agent takes its action's mode, as `Greedy`.
+    SampledGoalGreedyAction,
+}
+
+impl PolicyMode {
+    /// Whether the goal level samples.
+    pub fn samples_goal(self) -> bool {
+        matches!(
+            self,
+            PolicyMode::Sample | PolicyMode::SampledGoalGreedyAction
+        )
+    }
+
+    /// Whether the action level samples.
+    pub fn samples_action(self) -> bool {
+        self == PolicyMode::Sample
+    }
 }
 
 /// Per-environment recurrent state of acting: named tensors whose first axis is the env
@@ -52,6 +73,19 @@ impl PolicyState {
 
     pub fn get(&self, name: &str) -> Option<&Tensor> {
         self.tensors.iter().find(|(n, _)| n == name).map(|(_, t)| t)
+    }
+
+    /// An error unless this state is for `n` environments (`obs.n`).
+    pub fn expect_envs(&self, n: usize) -> Result<(), BatchError> {
+        if self.n == n {
+            Ok(())
+        } else {
+            Err(BatchError::Size {
+                field: "policy state n",
+                expected: n,
+                actual: self.n,
+            })
+        }
     }
 
     /// The tensor `name`, which must have shape `[n, rest..]`.

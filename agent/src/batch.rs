@@ -188,6 +188,37 @@ impl Obs {
     }
 }
 
+/// An `Obs` on the agent's device: images stay u8 until the encoder.
+pub struct ObsTensors {
+    /// `[N, 64, 64, 3]`, u8.
+    pub image: Tensor,
+    /// `[N, P]`.
+    pub proprio: Tensor,
+    /// `[N]`.
+    pub reward: Tensor,
+    /// `[N]`, 0/1 floats.
+    pub is_first: Tensor,
+}
+
+impl Obs {
+    /// One copy per field onto `device`; call `validate_for` first.
+    pub fn to_tensors(&self, device: Device) -> ObsTensors {
+        let (n, s) = (self.n as i64, IMAGE_SIZE as i64);
+        ObsTensors {
+            image: Tensor::from_slice(&self.image)
+                .view([n, s, s, IMAGE_CHANNELS as i64])
+                .to_device(device),
+            proprio: Tensor::from_slice(&self.proprio)
+                .view([n, self.proprio.len() as i64 / n])
+                .to_device(device),
+            reward: Tensor::from_slice(&self.reward).to_device(device),
+            is_first: Tensor::from_slice(&self.is_first)
+                .to_device(device)
+                .to_kind(Kind::Float),
+        }
+    }
+}
+
 fn check_len(
     field: &'static str,
     actual: usize,

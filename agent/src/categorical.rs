@@ -44,6 +44,20 @@ pub fn kl(log_p: &Tensor, log_q: &Tensor) -> Tensor {
     (log_p.exp() * (log_p - log_q)).sum_dim_intlist([-2, -1].as_slice(), false, Kind::Float)
 }
 
+/// How many classes of each latent are the most likely one for at least one state of the
+/// batch, averaged over the latents: `[.., stoch, classes] -> []`. A latent stuck on one class
+/// carries nothing; `classes` means every class is in use.
+pub fn classes_used(log_p: &Tensor) -> Tensor {
+    let shape = log_p.size();
+    let flat = log_p
+        .detach()
+        .view([-1, shape[shape.len() - 2], shape[shape.len() - 1]]);
+    mode(&flat)
+        .amax(0, false)
+        .sum_dim_intlist(-1, false, Kind::Float)
+        .mean(Kind::Float)
+}
+
 /// Entropy summed over latents: `[.., stoch, classes] -> [..]`.
 pub fn entropy(log_p: &Tensor) -> Tensor {
     -(log_p.exp() * log_p).sum_dim_intlist([-2, -1].as_slice(), false, Kind::Float)
@@ -131,6 +145,23 @@ mod tests {
         assert!((far - (0.25f64 / 0.0099).ln()).abs() < 1e-4, "{far}");
         let (dyn_far, _) = kl_balance(&p, &q_far, 1.0);
         assert!((dyn_far.double_value(&[0]) - far).abs() < 1e-6);
+    }
+
+    #[test]
+    fn classes_used_counts_the_distinct_most_likely_classes_per_latent() {
+        // Three states, two latents of four classes: latent 0 picks classes 0, 2, 2 (two in
+        // use), latent 1 picks class 3 every time (one): mean 1.5.
+        let probs = |first: usize, second: usize| {
+            let mut p = [0.1f32; 8];
+            p[first] = 0.7;
+            p[4 + second] = 0.7;
+            p
+        };
+        let values: Vec<f32> = [probs(0, 3), probs(2, 3), probs(2, 3)].concat();
+        let log_p = Tensor::from_slice(&values).log().view([3, 2, 4]);
+        assert_eq!(classes_used(&log_p).double_value(&[]), 1.5);
+        // Leading axes are flattened: [1, 3, 2, 4] gives the same.
+        assert_eq!(classes_used(&log_p.unsqueeze(0)).double_value(&[]), 1.5);
     }
 
     #[test]

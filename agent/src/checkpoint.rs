@@ -12,7 +12,7 @@ use std::path::Path;
 use safetensors::tensor::{Dtype, SafeTensors, View};
 use tch::{Device, Kind, Tensor};
 
-use crate::error::CheckpointError;
+use crate::error::{AgentError, CheckpointError};
 use crate::optim::Adam;
 use crate::params::ParamSet;
 
@@ -132,6 +132,66 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>, CheckpointError> {
         path: path.to_path_buf(),
         source,
     })
+}
+
+/// What an agent hands the one checkpoint path of both agents (`save`, `load`, `params`,
+/// `load_params` below): its tensors, its counters as metadata, and how to take them back.
+pub trait Checkpointed {
+    /// The agent kind written into every checkpoint and blob (`AgentKind::name`).
+    fn kind_name(&self) -> &'static str;
+    /// Every tensor a checkpoint holds, in a fixed order.
+    fn checkpoint_tensors(&self) -> Vec<(String, Tensor)>;
+    /// The tensors acting needs (the parameter blob actors load).
+    fn acting_tensors(&self) -> Vec<(String, Tensor)>;
+    /// Counters, seed, acting-RNG position and config, as strings.
+    fn metadata(&self) -> BTreeMap<String, String>;
+    /// The learner step the parameter blob is tagged with.
+    fn learner_step(&self) -> u64;
+    /// Checks everything in `decoded` first, then copies it in; on an error nothing changed.
+    fn restore(&mut self, decoded: &Decoded) -> Result<(), AgentError>;
+}
+
+/// Writes `agent`'s full checkpoint to `path` (atomically).
+pub fn save(agent: &impl Checkpointed, path: &Path) -> Result<(), AgentError> {
+    let bytes = encode(
+        CHECKPOINT_FORMAT,
+        agent.kind_name(),
+        &agent.checkpoint_tensors(),
+        agent.metadata(),
+    );
+    Ok(write_file(path, &bytes)?)
+}
+
+/// Loads the checkpoint at `path` into `agent`, or leaves it unchanged with the error.
+pub fn load(agent: &mut impl Checkpointed, path: &Path) -> Result<(), AgentError> {
+    let bytes = read_file(path)?;
+    let decoded = decode(
+        &path.display().to_string(),
+        &bytes,
+        CHECKPOINT_FORMAT,
+        agent.kind_name(),
+    )?;
+    agent.restore(&decoded)
+}
+
+/// The acting weights of `agent` as a parameter blob tagged with its step.
+pub fn params(agent: &impl Checkpointed) -> Vec<u8> {
+    let meta = BTreeMap::from([("step".to_string(), agent.learner_step().to_string())]);
+    encode(
+        PARAMS_FORMAT,
+        agent.kind_name(),
+        &agent.acting_tensors(),
+        meta,
+    )
+}
+
+/// Copies a parameter blob's acting weights into `agent` (all checked before any is copied).
+pub fn load_params(agent: &impl Checkpointed, blob: &[u8]) -> Result<(), AgentError> {
+    let decoded = decode("parameter blob", blob, PARAMS_FORMAT, agent.kind_name())?;
+    let tensors = agent.acting_tensors();
+    decoded.check(&tensors)?;
+    decoded.copy_into(&tensors);
+    Ok(())
 }
 
 /// A parsed and checksum-verified checkpoint or blob.

@@ -12,10 +12,8 @@ use tch::{Device, Kind, Tensor};
 
 use crate::actor_critic::{ActorCritic, ActorCriticOptimizers};
 use crate::agent::{Agent, PolicyMode, PolicyState};
-use crate::batch::{Batch, Obs, IMAGE_CHANNELS, IMAGE_SIZE};
-use crate::checkpoint::{
-    self, optimizer_tensors, prefixed, Decoded, CHECKPOINT_FORMAT, PARAMS_FORMAT,
-};
+use crate::batch::{Batch, Obs};
+use crate::checkpoint::{self, optimizer_tensors, prefixed, Checkpointed, Decoded};
 use crate::config::AgentConfig;
 use crate::error::AgentError;
 use crate::freeze::FreezeMask;
@@ -57,6 +55,16 @@ impl DreamerV3 {
             ac,
             step: 0,
         })
+    }
+}
+
+impl Checkpointed for DreamerV3 {
+    fn kind_name(&self) -> &'static str {
+        self.config.agent.name()
+    }
+
+    fn learner_step(&self) -> u64 {
+        self.step
     }
 
     /// Every tensor a checkpoint holds, in a fixed order.
@@ -220,30 +228,13 @@ impl Agent for DreamerV3 {
         obs.validate_for(&self.config)?;
         let n = obs.n as i64;
         let a = self.config.action_size as i64;
-        if state.n() != obs.n {
-            return Err(crate::error::BatchError::Size {
-                field: "policy state n",
-                expected: obs.n,
-                actual: state.n(),
-            }
-            .into());
-        }
+        state.expect_envs(obs.n)?;
         let deter = state.expect("deter", &[self.wm.rssm.deter_size()])?;
         let stoch = state.expect("stoch", &[self.wm.rssm.stoch_size()])?;
         let prev_action = state.expect("action", &[a])?;
         let _guard = tch::no_grad_guard();
         let dev = self.device;
-        let s = IMAGE_SIZE as i64;
-        let image = Tensor::from_slice(&obs.image)
-            .view([n, s, s, IMAGE_CHANNELS as i64])
-            .to_device(dev);
-        let proprio = Tensor::from_slice(&obs.proprio)
-            .view([n, self.config.proprio_size as i64])
-            .to_device(dev);
-        let reward = Tensor::from_slice(&obs.reward).to_device(dev);
-        let is_first = Tensor::from_slice(&obs.is_first)
-            .to_device(dev)
-            .to_kind(Kind::Float);
+        let obs_t = obs.to_tensors(dev);
         let (uniform, normal) = {
             let mut noise = self.act_noise.lock().expect("acting noise lock");
             (
@@ -251,12 +242,12 @@ impl Agent for DreamerV3 {
                 noise.normal(&[n, a], dev),
             )
         };
-        let embed = self.wm.embed(&image, &proprio, &reward);
-        let latent = self
-            .wm
-            .rssm
-            .obs_step(deter, stoch, prev_action, &embed, &is_first, &uniform);
-        let action = self.ac.act(&latent, &normal, mode == PolicyMode::Greedy);
+        let embed = self.wm.embed(&obs_t.image, &obs_t.proprio, &obs_t.reward);
+        let latent =
+            self.wm
+                .rssm
+                .obs_step(deter, stoch, prev_action, &embed, &obs_t.is_first, &uniform);
+        let action = self.ac.act(&latent, &normal, !mode.samples_action());
         let out = Vec::<f32>::try_from(action.to_device(Device::Cpu).flatten(0, -1))?;
         state.set("deter", latent.deter);
         state.set("stoch", latent.stoch);
@@ -265,47 +256,19 @@ impl Agent for DreamerV3 {
     }
 
     fn save(&self, path: &Path) -> Result<(), AgentError> {
-        let bytes = checkpoint::encode(
-            CHECKPOINT_FORMAT,
-            self.config.agent.name(),
-            &self.checkpoint_tensors(),
-            self.metadata(),
-        );
-        Ok(checkpoint::write_file(path, &bytes)?)
+        checkpoint::save(self, path)
     }
 
     fn load(&mut self, path: &Path) -> Result<(), AgentError> {
-        let bytes = checkpoint::read_file(path)?;
-        let decoded = checkpoint::decode(
-            &path.display().to_string(),
-            &bytes,
-            CHECKPOINT_FORMAT,
-            self.config.agent.name(),
-        )?;
-        self.restore(&decoded)
+        checkpoint::load(self, path)
     }
 
     fn params(&self) -> Result<Vec<u8>, AgentError> {
-        let meta = BTreeMap::from([("step".to_string(), self.step.to_string())]);
-        Ok(checkpoint::encode(
-            PARAMS_FORMAT,
-            self.config.agent.name(),
-            &self.acting_tensors(),
-            meta,
-        ))
+        Ok(checkpoint::params(self))
     }
 
     fn load_params(&mut self, blob: &[u8]) -> Result<(), AgentError> {
-        let decoded = checkpoint::decode(
-            "parameter blob",
-            blob,
-            PARAMS_FORMAT,
-            self.config.agent.name(),
-        )?;
-        let tensors = self.acting_tensors();
-        decoded.check(&tensors)?;
-        decoded.copy_into(&tensors);
-        Ok(())
+        checkpoint::load_params(self, blob)
     }
 
     fn config(&self) -> &AgentConfig {

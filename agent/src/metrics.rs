@@ -22,6 +22,14 @@ impl ScalarLog {
         ));
     }
 
+    /// Records the mean of `value` under `name` and its standard deviation (over every
+    /// element) under `name_std`.
+    pub fn mean_std(&mut self, name: &str, value: &Tensor) {
+        self.mean(name, value);
+        let value = value.detach().to_kind(Kind::Float);
+        self.entries.push((format!("{name}_std"), value.std(false)));
+    }
+
     /// Takes over every scalar of `other`.
     pub fn append(&mut self, other: ScalarLog) {
         self.entries.extend(other.entries);

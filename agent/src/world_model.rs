@@ -10,7 +10,7 @@
 use tch::{Kind, Reduction, Tensor};
 
 use crate::batch::{BatchTensors, IMAGE_CHANNELS, IMAGE_SIZE};
-use crate::categorical::{entropy, kl_balance};
+use crate::categorical::{classes_used, entropy, kl_balance};
 use crate::config::{AgentConfig, TaskConditioning};
 use crate::metrics::ScalarLog;
 use crate::nets::{ConvDecoder, ConvEncoder, Dense, Mlp, Post};
@@ -291,7 +291,12 @@ impl WorldModel {
     pub fn loss(&self, batch: &BatchTensors, noise: &mut Noise) -> WorldModelLoss {
         let scales = &self.config.loss_scales;
         let embed = self.embed(&batch.image, &batch.proprio, &batch.reward);
-        let (post, prior) = self.observe(&embed, &batch.action, &batch.is_first, None, noise);
+        // Every sequence starts from the initial state, so its first step is a start (as the
+        // reference's replay marks it): a sequence sampled mid-episode does not feed its
+        // first action into a state that never saw the steps before.
+        let is_first = batch.is_first.copy();
+        let _ = is_first.narrow(1, 0, 1).fill_(1.0);
+        let (post, prior) = self.observe(&embed, &batch.action, &is_first, None, noise);
         let feat = post.feat();
         let mut metrics = ScalarLog::default();
 
@@ -329,6 +334,7 @@ impl WorldModel {
         metrics.mean("model_loss", &loss);
         metrics.mean("prior_entropy", &entropy(&prior));
         metrics.mean("post_entropy", &entropy(&post.log_probs));
+        metrics.mean("post_classes_used", &classes_used(&post.log_probs));
         WorldModelLoss {
             loss,
             metrics,
@@ -439,6 +445,35 @@ mod tests {
         let (_, wm_none) = model(&["task_conditioning=\"none\""]);
         let e_none = wm_none.embed(&t.image, &t.proprio, &t.reward);
         assert_eq!(embed.size()[2] - e_none.size()[2], 32);
+    }
+
+    #[test]
+    fn a_sequence_sampled_mid_episode_starts_like_an_episode_start() {
+        // The loss starts every sequence from the initial state, so the first action of a
+        // sequence that starts mid-episode (is_first = 0) is dropped as at an episode start,
+        // and the caller's is_first is left as it was.
+        let (_, wm) = model(&[]);
+        let mut batch = Batch::zeros(1, 3, 0, 2);
+        batch
+            .image
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, p)| *p = (i % 253) as u8);
+        let loss_of = |batch: &Batch| {
+            let t = batch.to_tensors(Device::Cpu);
+            let out = wm.loss(&t, &mut Noise::for_update(0, 0));
+            (out.loss.double_value(&[]), t.is_first)
+        };
+        let (at_start, _) = loss_of(&batch);
+        batch.is_first[0] = 0;
+        batch.action[0] = 0.9;
+        batch.action[1] = -0.4;
+        let (mid_episode, is_first) = loss_of(&batch);
+        assert_eq!(at_start, mid_episode);
+        assert_eq!(is_first.double_value(&[0, 0]), 0.0);
+        // A later action still counts.
+        batch.action[2] = 0.9;
+        assert_ne!(loss_of(&batch).0, at_start);
     }
 
     #[test]

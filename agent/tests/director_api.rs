@@ -362,3 +362,38 @@ fn task_conditioning_switch_reaches_the_directors_world_model() {
         "reward reached the unconditioned posterior"
     );
 }
+
+/// The goal and action of one `policy` call in `mode` of a fresh seed-9 agent on 4 envs.
+fn first_goal_and_action(mode: PolicyMode) -> (Tensor, Vec<f32>) {
+    let agent = director(&["seed=9"]);
+    let mut state = agent.initial_state(4);
+    let action = agent.policy(&obs(4, 0, 1), &mut state, mode).unwrap();
+    (state.get("goal").unwrap().copy(), action)
+}
+
+#[test]
+fn sampled_goal_greedy_action_samples_the_manager_and_takes_the_workers_mode() {
+    let (sampled_goal, sampled_action) = first_goal_and_action(PolicyMode::Sample);
+    let (greedy_goal, greedy_action) = first_goal_and_action(PolicyMode::Greedy);
+    let (mixed_goal, mixed_action) = first_goal_and_action(PolicyMode::SampledGoalGreedyAction);
+    // The same acting noise: the manager's sample is the one `Sample` draws.
+    assert!(mixed_goal.equal(&sampled_goal));
+    assert!(!mixed_goal.equal(&greedy_goal));
+    // The worker's mode under the sampled goal: neither the sampled action nor the fully
+    // greedy one (whose goal differs).
+    assert_ne!(mixed_action, sampled_action);
+    assert_ne!(mixed_action, greedy_action);
+    let agent = director(&["seed=9"]);
+    let mut state = agent.initial_state(4);
+    agent
+        .policy(
+            &obs(4, 0, 1),
+            &mut state,
+            PolicyMode::SampledGoalGreedyAction,
+        )
+        .unwrap();
+    assert_eq!(
+        Vec::<f32>::try_from(state.get("action").unwrap().flatten(0, -1)).unwrap(),
+        mixed_action
+    );
+}

@@ -106,7 +106,9 @@ impl Manager {
             let value = stream.critic.bins.decode(&logits);
             let ret = lambda_returns(&reward, &value.detach(), &disc, lambda);
             let (_, ret_scale) = stream.return_norm.update(&ret);
-            advantage += (&ret - value.narrow(0, 0, m).detach()) / &ret_scale * scale;
+            let stream_advantage = (&ret - value.narrow(0, 0, m).detach()) / &ret_scale;
+            log.mean_std(&format!("manager_{name}_advantage"), &stream_advantage);
+            advantage += stream_advantage * scale;
             let (critic_loss, norm) = stream.train(
                 &logits.narrow(0, 0, m),
                 &feat.narrow(0, 0, m),
@@ -128,7 +130,7 @@ impl Manager {
         let entropy_bonus = (&entropy * &entropy_weight).sum_dim_intlist(-1, false, Kind::Float);
         let policy_loss =
             ((-&log_pi * advantage.detach() - entropy_bonus) * &weight).mean(Kind::Float);
-        log.mean("manager_advantage", &advantage);
+        log.mean_std("manager_advantage", &advantage);
         log.mean("manager_entropy", &entropy);
         log.mean("manager_entropy_weight", &entropy_weight);
         log.mean("manager_policy_loss", &policy_loss);

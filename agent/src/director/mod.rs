@@ -28,12 +28,10 @@ use std::sync::Mutex;
 use tch::{Device, Kind, Tensor};
 
 use crate::agent::{Agent, PolicyMode, PolicyState};
-use crate::batch::{Batch, Obs, IMAGE_CHANNELS, IMAGE_SIZE};
-use crate::checkpoint::{
-    self, optimizer_tensors, prefixed, Decoded, CHECKPOINT_FORMAT, PARAMS_FORMAT,
-};
+use crate::batch::{Batch, Obs};
+use crate::checkpoint::{self, optimizer_tensors, prefixed, Checkpointed, Decoded};
 use crate::config::AgentConfig;
-use crate::error::{AgentError, BatchError};
+use crate::error::AgentError;
 use crate::freeze::FreezeMask;
 use crate::metrics::{Metrics, ScalarLog};
 use crate::noise::Noise;
@@ -110,6 +108,48 @@ impl Director {
         })
     }
 
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        let (m, w) = (&self.manager, &self.worker);
+        vec![
+            ("step", self.step),
+            ("opt/wm/step", self.wm_opt.step),
+            ("opt/vae/step", self.vae_opt.step),
+            ("opt/manager/policy/step", m.policy_opt.step),
+            ("opt/manager/extrinsic/step", m.extrinsic.opt.step),
+            ("opt/manager/exploration/step", m.exploration.opt.step),
+            ("opt/worker/actor/step", w.actor_opt.step),
+            ("opt/worker/goal/step", w.value.opt.step),
+            ("manager/extrinsic/critic_updates", m.extrinsic.updates),
+            ("manager/exploration/critic_updates", m.exploration.updates),
+            ("worker/goal/critic_updates", w.value.updates),
+        ]
+    }
+
+    /// An imagined rollout under the hierarchy from `start` (see `imagination.rs`).
+    fn imagine(&self, start: &Latent, start_cont: &Tensor, noise: &mut Noise) -> HierarchyRollout {
+        let d = &self.config.director;
+        Imagine {
+            wm: &self.wm,
+            vae: &self.vae,
+            manager: &self.manager.policy,
+            worker: &self.worker,
+            goal_horizon: d.goal_horizon as i64,
+            horizon: d.imag_horizon as i64,
+            discount: d.discount,
+        }
+        .rollout(start, start_cont, noise)
+    }
+}
+
+impl Checkpointed for Director {
+    fn kind_name(&self) -> &'static str {
+        self.config.agent.name()
+    }
+
+    fn learner_step(&self) -> u64 {
+        self.step
+    }
+
     /// Every tensor a checkpoint holds, in a fixed order. Names start with the component
     /// (`wm/`, `vae/`, `manager/`, `worker/`), optimizer moments with `opt/<component>/`.
     fn checkpoint_tensors(&self) -> Vec<(String, Tensor)> {
@@ -161,23 +201,6 @@ impl Director {
         all
     }
 
-    fn counters(&self) -> Vec<(&'static str, u64)> {
-        let (m, w) = (&self.manager, &self.worker);
-        vec![
-            ("step", self.step),
-            ("opt/wm/step", self.wm_opt.step),
-            ("opt/vae/step", self.vae_opt.step),
-            ("opt/manager/policy/step", m.policy_opt.step),
-            ("opt/manager/extrinsic/step", m.extrinsic.opt.step),
-            ("opt/manager/exploration/step", m.exploration.opt.step),
-            ("opt/worker/actor/step", w.actor_opt.step),
-            ("opt/worker/goal/step", w.value.opt.step),
-            ("manager/extrinsic/critic_updates", m.extrinsic.updates),
-            ("manager/exploration/critic_updates", m.exploration.updates),
-            ("worker/goal/critic_updates", w.value.updates),
-        ]
-    }
-
     fn metadata(&self) -> BTreeMap<String, String> {
         let position = self.act_noise.lock().expect("acting noise lock").position();
         let mut meta: BTreeMap<String, String> = self
@@ -223,21 +246,6 @@ impl Director {
         self.config.seed = seed;
         *self.act_noise.lock().expect("acting noise lock") = Noise::for_acting(seed, position);
         Ok(())
-    }
-
-    /// An imagined rollout under the hierarchy from `start` (see `imagination.rs`).
-    fn imagine(&self, start: &Latent, start_cont: &Tensor, noise: &mut Noise) -> HierarchyRollout {
-        let d = &self.config.director;
-        Imagine {
-            wm: &self.wm,
-            vae: &self.vae,
-            manager: &self.manager.policy,
-            worker: &self.worker,
-            goal_horizon: d.goal_horizon as i64,
-            horizon: d.imag_horizon as i64,
-            discount: d.discount,
-        }
-        .rollout(start, start_cont, noise)
     }
 }
 
@@ -347,14 +355,7 @@ impl Agent for Director {
         obs.validate_for(&self.config)?;
         let n = obs.n as i64;
         let a = self.config.action_size as i64;
-        if state.n() != obs.n {
-            return Err(BatchError::Size {
-                field: "policy state n",
-                expected: obs.n,
-                actual: state.n(),
-            }
-            .into());
-        }
+        state.expect_envs(obs.n)?;
         let d = self.wm.rssm.deter_size();
         let deter = state.expect("deter", &[d])?;
         let stoch = state.expect("stoch", &[self.wm.rssm.stoch_size()])?;
@@ -363,17 +364,7 @@ impl Agent for Director {
         let goal_step = state.expect("goal_step", &[])?;
         let _guard = tch::no_grad_guard();
         let dev = self.device;
-        let s = IMAGE_SIZE as i64;
-        let image = Tensor::from_slice(&obs.image)
-            .view([n, s, s, IMAGE_CHANNELS as i64])
-            .to_device(dev);
-        let proprio = Tensor::from_slice(&obs.proprio)
-            .view([n, self.config.proprio_size as i64])
-            .to_device(dev);
-        let reward = Tensor::from_slice(&obs.reward).to_device(dev);
-        let is_first = Tensor::from_slice(&obs.is_first)
-            .to_device(dev)
-            .to_kind(Kind::Float);
+        let obs_t = obs.to_tensors(dev);
         let (uniform, skill_uniform, normal) = {
             let mut noise = self.act_noise.lock().expect("acting noise lock");
             (
@@ -382,26 +373,32 @@ impl Agent for Director {
                 noise.normal(&[n, a], dev),
             )
         };
-        let embed = self.wm.embed(&image, &proprio, &reward);
-        let latent = self
-            .wm
-            .rssm
-            .obs_step(deter, stoch, prev_action, &embed, &is_first, &uniform);
+        let embed = self.wm.embed(&obs_t.image, &obs_t.proprio, &obs_t.reward);
+        let latent =
+            self.wm
+                .rssm
+                .obs_step(deter, stoch, prev_action, &embed, &obs_t.is_first, &uniform);
         let feat = latent.feat();
-        let greedy = mode == PolicyMode::Greedy;
         // The step within the episode restarts at is_first; the manager decides at
         // multiples of the goal horizon (the rule of `imagination::manager_decides`).
-        let step: Tensor = goal_step * (1.0 - &is_first);
+        let step: Tensor = goal_step * (1.0 - &obs_t.is_first);
         let decides = step
             .fmod(self.config.director.goal_horizon as i64)
             .eq(0.0)
             .to_kind(Kind::Float)
             .unsqueeze(-1);
-        let skill = self.manager.policy.act(&feat, &skill_uniform, greedy);
+        let skill = self
+            .manager
+            .policy
+            .act(&feat, &skill_uniform, !mode.samples_goal());
         let new_goal = self.vae.decode(&skill);
         let goal = &new_goal * &decides + prev_goal * (1.0 - &decides);
         let (mean, std) = self.worker.dist(&feat, &goal);
-        let action = if greedy { mean } else { mean + std * normal };
+        let action = if mode.samples_action() {
+            mean + std * normal
+        } else {
+            mean
+        };
         let action = action.clamp(-1.0, 1.0);
         let out = Vec::<f32>::try_from(action.to_device(Device::Cpu).flatten(0, -1))?;
         state.set("deter", latent.deter);
@@ -413,47 +410,19 @@ impl Agent for Director {
     }
 
     fn save(&self, path: &Path) -> Result<(), AgentError> {
-        let bytes = checkpoint::encode(
-            CHECKPOINT_FORMAT,
-            self.config.agent.name(),
-            &self.checkpoint_tensors(),
-            self.metadata(),
-        );
-        Ok(checkpoint::write_file(path, &bytes)?)
+        checkpoint::save(self, path)
     }
 
     fn load(&mut self, path: &Path) -> Result<(), AgentError> {
-        let bytes = checkpoint::read_file(path)?;
-        let decoded = checkpoint::decode(
-            &path.display().to_string(),
-            &bytes,
-            CHECKPOINT_FORMAT,
-            self.config.agent.name(),
-        )?;
-        self.restore(&decoded)
+        checkpoint::load(self, path)
     }
 
     fn params(&self) -> Result<Vec<u8>, AgentError> {
-        let meta = BTreeMap::from([("step".to_string(), self.step.to_string())]);
-        Ok(checkpoint::encode(
-            PARAMS_FORMAT,
-            self.config.agent.name(),
-            &self.acting_tensors(),
-            meta,
-        ))
+        Ok(checkpoint::params(self))
     }
 
     fn load_params(&mut self, blob: &[u8]) -> Result<(), AgentError> {
-        let decoded = checkpoint::decode(
-            "parameter blob",
-            blob,
-            PARAMS_FORMAT,
-            self.config.agent.name(),
-        )?;
-        let tensors = self.acting_tensors();
-        decoded.check(&tensors)?;
-        decoded.copy_into(&tensors);
-        Ok(())
+        checkpoint::load_params(self, blob)
     }
 
     fn config(&self) -> &AgentConfig {

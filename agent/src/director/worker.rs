@@ -109,6 +109,7 @@ impl Worker {
         log.mean("worker_value", &value);
         log.mean("worker_return_scale", &scale);
         log.mean("worker_entropy", &entropy);
+        log.mean_std("worker_advantage", &advantage);
         log.mean("worker_actor_loss", &actor_loss);
         let actor_step = self.actor_opt.minimize(&actor_loss, true);
         let (critic_loss, critic_norm) = self.value.train(

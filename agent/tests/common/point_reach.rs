@@ -24,7 +24,7 @@ const EPISODE: usize = 16;
 const EVAL_EPISODES: usize = 32;
 
 /// Tiny deterministic generator for the task (independent of the agent's).
-struct Lcg(u64);
+pub struct Lcg(u64);
 
 impl Lcg {
     fn next(&mut self) -> f32 {
@@ -81,8 +81,7 @@ impl PointReach {
             px.copy_from_slice(&[24, 24, 24]);
         }
         let mut draw = |pos: [f32; 2], colour: [u8; 3]| {
-            let x0 = (pos[0] * (SIZE - SQUARE) as f32).round() as usize;
-            let y0 = (pos[1] * (SIZE - SQUARE) as f32).round() as usize;
+            let (x0, y0) = square_origin(pos);
             for y in y0..y0 + SQUARE {
                 for x in x0..x0 + SQUARE {
                     let i = (y * SIZE + x) * 3;
@@ -107,10 +106,12 @@ impl PointReach {
 
 /// One stored episode: `EPISODE + 1` steps (the reset step first).
 #[derive(Default)]
-struct Episode {
+pub struct Episode {
     image: Vec<u8>,
     action: Vec<f32>,
     reward: Vec<f32>,
+    /// The agent's and the target's positions at each step (for the world-model probe).
+    positions: Vec<([f32; 2], [f32; 2])>,
 }
 
 impl Episode {
@@ -120,6 +121,7 @@ impl Episode {
         env.render(&mut self.image[start..]);
         self.action.extend(action_that_led_here);
         self.reward.push(reward);
+        self.positions.push((env.agent, env.target));
     }
 
     fn len(&self) -> usize {
@@ -127,7 +129,75 @@ impl Episode {
     }
 }
 
-fn sample_batch(episodes: &[Episode], (b, t): (usize, usize), rng: &mut Lcg) -> Batch {
+/// The top-left pixel `(x, y)` of a square drawn at `pos`.
+fn square_origin(pos: [f32; 2]) -> (usize, usize) {
+    let x0 = (pos[0] * (SIZE - SQUARE) as f32).round() as usize;
+    let y0 = (pos[1] * (SIZE - SQUARE) as f32).round() as usize;
+    (x0, y0)
+}
+
+fn in_square(pos: [f32; 2], x: usize, y: usize) -> bool {
+    let (x0, y0) = square_origin(pos);
+    (x0..x0 + SQUARE).contains(&x) && (y0..y0 + SQUARE).contains(&y)
+}
+
+/// `count` episodes of uniformly random actions (the world-model probe's data).
+pub fn random_episodes(count: usize, seed: u64, target: Option<[f32; 2]>) -> Vec<Episode> {
+    let envs = 16;
+    let mut rng = Lcg(seed.wrapping_mul(0x2545F4914F6CDD1D) | 1);
+    let mut collector = Collector::new(envs, seed, target);
+    let mut episodes = Vec::new();
+    while episodes.len() < count {
+        let actions: Vec<[f32; 2]> = (0..envs)
+            .map(|_| [rng.next() * 2.0 - 1.0, rng.next() * 2.0 - 1.0])
+            .collect();
+        episodes.extend(collector.step(&actions).into_iter().map(|(e, _)| e));
+    }
+    episodes.truncate(count);
+    episodes
+}
+
+/// A batch of `t` steps of each of `episodes` from its start, and per step (row-major
+/// `[B, T]`) which pixels show the target and which the agent: masks `[B, T, 64, 64]` with 1
+/// on the target's pixels (not covered by the agent) and on the agent's, for splitting the
+/// image loss by object.
+pub fn episode_batch(episodes: &[Episode], t: usize) -> (Batch, Vec<f32>, Vec<f32>) {
+    let b = episodes.len();
+    let mut batch = Batch::zeros(b, t, 0, 2);
+    let frame = SIZE * SIZE * 3;
+    let mut target_mask = vec![0f32; b * t * SIZE * SIZE];
+    let mut agent_mask = vec![0f32; b * t * SIZE * SIZE];
+    for (row, ep) in episodes.iter().enumerate() {
+        let base = row * t;
+        batch.image[base * frame..(base + t) * frame].copy_from_slice(&ep.image[..t * frame]);
+        batch.action[base * 2..(base + t) * 2].copy_from_slice(&ep.action[..t * 2]);
+        batch.reward[base..base + t].copy_from_slice(&ep.reward[..t]);
+        for step in 0..t {
+            batch.is_first[base + step] = (step == 0) as u8;
+            batch.is_last[base + step] = (step == EPISODE) as u8;
+            let (agent, target) = ep.positions[step];
+            let masks = (base + step) * SIZE * SIZE;
+            for y in 0..SIZE {
+                for x in 0..SIZE {
+                    let on_agent = in_square(agent, x, y);
+                    agent_mask[masks + y * SIZE + x] = on_agent as u8 as f32;
+                    target_mask[masks + y * SIZE + x] =
+                        (!on_agent && in_square(target, x, y)) as u8 as f32;
+                }
+            }
+        }
+    }
+    (batch, target_mask, agent_mask)
+}
+
+/// A generator for `sample_batch` seeded with `seed`.
+pub fn batch_rng(seed: u64) -> Lcg {
+    Lcg(seed.wrapping_mul(0x9E3779B97F4A7C15) | 1)
+}
+
+/// `b` sequences of `t` steps from uniformly drawn episodes and start steps. A sequence
+/// that starts after an episode's first step has `is_first = 0` at its start.
+pub fn sample_batch(episodes: &[Episode], (b, t): (usize, usize), rng: &mut Lcg) -> Batch {
     let mut batch = Batch::zeros(b, t, 0, 2);
     let frame = SIZE * SIZE * 3;
     for row in 0..b {
@@ -352,7 +422,9 @@ pub fn train_until_solved(agent: &mut dyn Agent, setup: Setup, report: &[&str]) 
             .policy(&collector.obs, &mut state, PolicyMode::Sample)
             .unwrap();
         episodes.extend(collector.step(&pairs(&actions)).into_iter().map(|(e, _)| e));
-        let metrics = agent.train(&sample_batch(&episodes, batch, &mut rng)).unwrap();
+        let metrics = agent
+            .train(&sample_batch(&episodes, batch, &mut rng))
+            .unwrap();
         if update % eval_every == 0 {
             let ret = agent_return(agent, 99, target);
             let values: Vec<String> = report
