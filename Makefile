@@ -3,7 +3,7 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 PY := .venv/bin/python
 
-.PHONY: help setup test test-rust test-envs task-pictures bench-envvec demo
+.PHONY: help setup test test-rust test-envs task-pictures bench-envvec demo learning-curves
 
 help:
 	@echo "make setup          idempotent: Debian packages, venv (~/.cache/hrl), build env"
@@ -11,6 +11,7 @@ help:
 	@echo "make task-pictures  redraw docs/tasks/*.png (top views and 64x64 views)"
 	@echo "make bench-envvec   env steps/s: Rust EnvVec vs a bare Python loop"
 	@echo "make demo           train Director and DreamerV3 briefly, evaluate on the speed grid, table + plots"
+	@echo "make learning-curves  3 seeds x 2 agents on the random-target point reach: docs/learning/ (resumable)"
 
 setup:
 	@bash scripts/setup.sh
@@ -33,3 +34,6 @@ bench-envvec: setup
 demo: setup
 	cargo build --workspace --bins
 	bash scripts/demo.sh
+
+learning-curves: setup
+	bash scripts/learning_curves.sh

@@ -269,6 +269,12 @@ pub struct DirectorConfig {
     /// autoencoder's reconstruction error of the state).
     pub extrinsic_weight: f64,
     pub exploration_weight: f64,
+    /// Normalise the manager's summed advantage and the worker's advantage by an EMA of their
+    /// mean and standard deviation (the reference's `advnorm: {impl: mean_std}`), after each
+    /// stream's return normalisation.
+    pub normalise_advantage: bool,
+    /// Decay of that EMA (the reference: 0.99).
+    pub advantage_decay: f64,
 }
 
 impl Default for DirectorConfig {
@@ -323,6 +329,8 @@ impl Default for DirectorConfig {
             },
             extrinsic_weight: 1.0,
             exploration_weight: 0.1,
+            normalise_advantage: false,
+            advantage_decay: 0.99,
         }
     }
 }
@@ -674,6 +682,12 @@ impl AgentConfig {
             "director.lambda",
             d.lambda.to_string(),
             "must be in [0, 1]",
+        )?;
+        check(
+            (0.0..1.0).contains(&d.advantage_decay),
+            "director.advantage_decay",
+            d.advantage_decay.to_string(),
+            "must be in [0, 1)",
         )?;
         check(
             (0.0..1.0).contains(&d.manager_unimix),

@@ -60,6 +60,46 @@ impl ReturnNorm {
     }
 }
 
+/// EMA of the mean and the mean square of advantages (the reference's `Normalize`,
+/// `impl: mean_std`), bias-corrected for its start at zero; advantages become
+/// `(A - mean) / std`. The statistics are tensors on the agent's device.
+pub struct AdvantageNorm {
+    decay: f64,
+    pub mean: Tensor,
+    pub mean_square: Tensor,
+    /// Updates folded in so far (a float tensor, for the bias correction).
+    pub count: Tensor,
+}
+
+impl AdvantageNorm {
+    pub fn new(decay: f64, device: tch::Device) -> AdvantageNorm {
+        let zero = || Tensor::zeros([], (Kind::Float, device));
+        AdvantageNorm {
+            decay,
+            mean: zero(),
+            mean_square: zero(),
+            count: zero(),
+        }
+    }
+
+    /// Folds `advantage`'s mean and mean square into the EMA and returns it normalised
+    /// (the statistics carry no gradient; the advantage keeps its own).
+    pub fn normalise(&mut self, advantage: &Tensor) -> Tensor {
+        let (offset, scale) = tch::no_grad(|| {
+            let x = advantage.detach().to_kind(Kind::Float);
+            let m = self.decay;
+            self.mean = &self.mean * m + x.mean(Kind::Float) * (1.0 - m);
+            self.mean_square = &self.mean_square * m + x.square().mean(Kind::Float) * (1.0 - m);
+            self.count = &self.count + 1.0;
+            let correction = 1.0 - (&self.count * m.ln()).exp();
+            let mean = &self.mean / &correction;
+            let var = (&self.mean_square / &correction - mean.square()).clamp_min(0.0);
+            (mean, var.sqrt().clamp_min(1e-8))
+        });
+        (advantage - offset) / scale
+    }
+}
+
 /// The `q`-th percentile (0..100) with linear interpolation between order statistics, as
 /// numpy's default.
 pub fn percentile(values: &Tensor, q: f64) -> Tensor {
@@ -127,6 +167,24 @@ mod tests {
         assert!((scalar(&percentile(&returns, 10.0)) - 2.0).abs() < 1e-6);
         let two = Tensor::from_slice(&[10.0f32, 0.0]);
         assert!((scalar(&percentile(&two, 10.0)) - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn advantage_norm_is_the_bias_corrected_ema_of_mean_and_std() {
+        let mut norm = AdvantageNorm::new(0.5, tch::Device::Cpu);
+        // First update: the corrected EMA is this batch's own mean 2 and std 1.
+        let a = Tensor::from_slice(&[1.0f32, 3.0]);
+        let out = Vec::<f32>::try_from(norm.normalise(&a)).unwrap();
+        assert_eq!(out, [-1.0, 1.0]);
+        // Second: mean EMA (0.5 * 1 + 0.5 * 10) / 0.75 = 7.333, mean square
+        // (0.5 * 2.5 + 0.5 * 116) / 0.75 = 79, std sqrt(79 - 53.78) = 5.022.
+        let b = Tensor::from_slice(&[6.0f32, 14.0]);
+        let out = Vec::<f32>::try_from(norm.normalise(&b)).unwrap();
+        let (mean, std) = (22.0f32 / 3.0, (79.0f32 - (22.0f32 / 3.0).powi(2)).sqrt());
+        for (got, want) in out.iter().zip([(6.0 - mean) / std, (14.0 - mean) / std]) {
+            assert!((got - want).abs() < 1e-4, "{out:?}");
+        }
+        assert_eq!(norm.count.double_value(&[]), 2.0);
     }
 
     #[test]

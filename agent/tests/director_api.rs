@@ -114,6 +114,11 @@ fn train_reports_every_components_losses_and_timings() {
         "manager_extrinsic_critic_loss",
         "manager_exploration_critic_loss",
         "manager_policy_grad_norm",
+        "manager_advantage_std",
+        "manager_extrinsic_advantage_std",
+        "manager_exploration_advantage",
+        "worker_advantage_std",
+        "post_classes_used",
         "time_world_model_ms",
         "time_goal_vae_ms",
         "time_imagination_ms",
@@ -396,4 +401,20 @@ fn sampled_goal_greedy_action_samples_the_manager_and_takes_the_workers_mode() {
         Vec::<f32>::try_from(state.get("action").unwrap().flatten(0, -1)).unwrap(),
         mixed_action
     );
+}
+
+#[test]
+fn normalise_advantage_gives_the_first_updates_advantages_zero_mean_and_unit_std() {
+    // The bias-corrected EMA of one update is that update's own mean and std.
+    let metrics = director(&["director.normalise_advantage=true"])
+        .train(&batch(2, 8, 0))
+        .unwrap();
+    for name in ["manager_advantage", "worker_advantage"] {
+        let (mean, std) = (metrics[name], metrics[&format!("{name}_std")]);
+        assert!(mean.abs() < 1e-4, "{name} mean {mean}");
+        assert!((std - 1.0).abs() < 1e-3, "{name} std {std}");
+    }
+    // Without it the advantages keep their own scale.
+    let plain = director(&[]).train(&batch(2, 8, 0)).unwrap();
+    assert!((plain["worker_advantage_std"] - 1.0).abs() > 1e-2, "{plain:?}");
 }

@@ -19,28 +19,9 @@
 
 mod common;
 
-use common::point_reach::{train_until_solved, Setup};
-use hrl_agent::{build, AgentConfig};
+use common::point_reach::{director, train_until_solved, Setup};
 
 const MAX_UPDATES: usize = 1500;
-
-fn director() -> Box<dyn hrl_agent::Agent> {
-    let config = AgentConfig::preset(
-        "tiny",
-        &[
-            "agent=\"director\"",
-            "action_size=2",
-            "seed=1",
-            "model_opt.lr=1e-3",
-            "actor_opt.lr=3e-4",
-            "critic_opt.lr=3e-4",
-            "director.manager_opt.lr=3e-4",
-            "director.vae_opt.lr=1e-3",
-        ],
-    )
-    .unwrap();
-    build(config).unwrap()
-}
 
 const REPORT: &[&str] = &[
     "image_loss",
@@ -53,7 +34,7 @@ const REPORT: &[&str] = &[
 
 #[test]
 fn director_learns_point_reach_from_pixels() {
-    let mut agent = director();
+    let mut agent = director(1, &[]);
     let outcome = train_until_solved(agent.as_mut(), Setup::centre_target(MAX_UPDATES), REPORT);
     assert!(outcome.constant_return < outcome.threshold);
     outcome.assert_solved(MAX_UPDATES);
@@ -62,7 +43,7 @@ fn director_learns_point_reach_from_pixels() {
 #[test]
 #[ignore = "an hour or more on 2 cores: `cargo nextest run -p hrl-agent --run-ignored all --test director_point_reach director_reads`"]
 fn director_reads_a_random_target_from_pixels() {
-    let mut agent = director();
+    let mut agent = director(1, &[]);
     let outcome = train_until_solved(agent.as_mut(), Setup::random_target(3000, 2), REPORT);
     outcome.assert_solved(3000);
 }

@@ -18,7 +18,7 @@ use crate::metrics::ScalarLog;
 use crate::noise::Noise;
 use crate::optim::Adam;
 use crate::params::{Init, ParamSet, WeightInit};
-use crate::returns::lambda_returns;
+use crate::returns::{lambda_returns, AdvantageNorm};
 use crate::world_model::Head;
 
 /// The manager: skill policy, its optimizer, entropy weight and one critic per reward
@@ -34,6 +34,9 @@ pub struct Manager {
     pub extrinsic: ValueStream,
     /// Critic of the exploration reward (`expl`).
     pub exploration: ValueStream,
+    /// Normalises the summed advantage when `director.normalise_advantage`.
+    normalise_advantage: bool,
+    pub advantage_norm: AdvantageNorm,
 }
 
 /// The manager's rewards along a rollout, `[H, N]` each (reward on arriving at state t + 1).
@@ -58,6 +61,8 @@ impl Manager {
             entropy_weight: AutoAdapt::new(&d.manager_entropy, &[policy.latents()], true, device),
             extrinsic: ValueStream::new(config, feat_size, noise, device),
             exploration: ValueStream::new(config, feat_size, noise, device),
+            normalise_advantage: d.normalise_advantage,
+            advantage_norm: AdvantageNorm::new(d.advantage_decay, device),
             policy,
         }
     }
@@ -122,6 +127,11 @@ impl Manager {
             norms.push(norm);
         }
 
+        let advantage = if self.normalise_advantage {
+            self.advantage_norm.normalise(&advantage)
+        } else {
+            advantage
+        };
         let skills = rollout.skills.narrow(0, 0, m);
         let log_probs = self.policy.log_probs(&feat.narrow(0, 0, m));
         let log_pi = self.policy.log_prob(&log_probs, &skills);

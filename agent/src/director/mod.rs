@@ -36,6 +36,7 @@ use crate::freeze::FreezeMask;
 use crate::metrics::{Metrics, ScalarLog};
 use crate::noise::Noise;
 use crate::optim::Adam;
+use crate::returns::AdvantageNorm;
 use crate::rssm::Latent;
 use crate::world_model::WorldModel;
 
@@ -79,6 +80,23 @@ fn value_tensors(prefix: &str, stream: &ValueStream) -> Vec<(String, Tensor)> {
         &stream.opt,
     ));
     all
+}
+
+fn advantage_norm_tensors(prefix: &str, norm: &AdvantageNorm) -> Vec<(String, Tensor)> {
+    vec![
+        (
+            format!("{prefix}/advantage_norm/mean"),
+            norm.mean.shallow_clone(),
+        ),
+        (
+            format!("{prefix}/advantage_norm/mean_square"),
+            norm.mean_square.shallow_clone(),
+        ),
+        (
+            format!("{prefix}/advantage_norm/count"),
+            norm.count.shallow_clone(),
+        ),
+    ]
 }
 
 impl Director {
@@ -174,6 +192,7 @@ impl Checkpointed for Director {
         ));
         all.extend(value_tensors("manager/extrinsic", &m.extrinsic));
         all.extend(value_tensors("manager/exploration", &m.exploration));
+        all.extend(advantage_norm_tensors("manager", &m.advantage_norm));
         let w = &self.worker;
         all.extend(prefixed("worker/actor", &w.actor.params));
         all.extend(optimizer_tensors(
@@ -182,6 +201,7 @@ impl Checkpointed for Director {
             &w.actor_opt,
         ));
         all.extend(value_tensors("worker/goal", &w.value));
+        all.extend(advantage_norm_tensors("worker", &w.advantage_norm));
         all
     }
 

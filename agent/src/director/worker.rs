@@ -17,7 +17,7 @@ use crate::director::value::ValueStream;
 use crate::metrics::ScalarLog;
 use crate::noise::Noise;
 use crate::optim::Adam;
-use crate::returns::lambda_returns;
+use crate::returns::{lambda_returns, AdvantageNorm};
 
 pub struct Worker {
     entropy_scale: f64,
@@ -26,6 +26,9 @@ pub struct Worker {
     pub actor_opt: Adam,
     /// The goal-reward critic on `[deter, stoch, goal]`.
     pub value: ValueStream,
+    /// Normalises the advantage when `director.normalise_advantage`.
+    normalise_advantage: bool,
+    pub advantage_norm: AdvantageNorm,
 }
 
 impl Worker {
@@ -49,6 +52,8 @@ impl Worker {
             action_size: config.action_size as i64,
             actor_opt: Adam::new(&config.actor_opt, &actor.params),
             value: ValueStream::new(config, inputs, noise, device),
+            normalise_advantage: config.director.normalise_advantage,
+            advantage_norm: AdvantageNorm::new(config.director.advantage_decay, device),
             actor,
         }
     }
@@ -102,6 +107,11 @@ impl Worker {
         let weight = traj.weight.narrow(0, 0, horizon);
         let entropy = Actor::entropy(&rollout.worker_std.narrow(0, 0, horizon));
         let advantage = (&ret - &value) / &scale;
+        let advantage = if self.normalise_advantage {
+            self.advantage_norm.normalise(&advantage)
+        } else {
+            advantage
+        };
         let actor_loss =
             ((-&advantage - &entropy * self.entropy_scale) * &weight).mean(Kind::Float);
         log.mean("worker_reward", &Tensor::cat(&rewards, 0));

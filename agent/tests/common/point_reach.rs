@@ -8,20 +8,52 @@
 //!
 //! The loop fills an in-memory buffer of whole episodes itself (replay comes with the data
 //! plane): `Setup::envs` envs step once per update, each update trains on a `Setup::batch`
-//! of sequences, and every `eval_every` updates the greedy policy is evaluated on
-//! `EVAL_EPISODES` episodes.
+//! of sequences, and every `eval_every` updates the policy is evaluated on `EVAL_EPISODES`
+//! episodes, picking as `Setup::eval_mode` says (greedy, or Director's sampled goal with
+//! the worker's mode).
 //! Solved: the greedy return reaches at least halfway from the random policy's return to
 //! the oracle's (straight at the target at full speed). The target is random each episode
 //! or fixed (`Setup::target`); the best constant action's return is measured too, so that
 //! a test can check that its bar needs the pixels.
 
-use hrl_agent::{Agent, Batch, Obs, PolicyMode};
+use hrl_agent::{build, Agent, AgentConfig, Batch, Obs, PolicyMode};
 
 const SIZE: usize = 64;
 const SQUARE: usize = 16;
 const SPEED: f32 = 0.2;
 const EPISODE: usize = 16;
 const EVAL_EPISODES: usize = 32;
+
+/// The learning tests' flat agent: the tiny preset with these tests' learning rates (the
+/// reference's are tuned for 10^5+ updates; a CPU test has ~10^3), then `extra` overrides.
+pub fn flat_agent(seed: u64, extra: &[String]) -> Box<dyn Agent> {
+    let mut overrides: Vec<String> = [
+        "action_size=2",
+        "model_opt.lr=1e-3",
+        "actor_opt.lr=3e-4",
+        "critic_opt.lr=3e-4",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    overrides.push(format!("seed={seed}"));
+    overrides.extend_from_slice(extra);
+    build(AgentConfig::preset("tiny", &overrides).unwrap()).unwrap()
+}
+
+/// The learning tests' Director: the flat agent's learning rates for every component.
+pub fn director(seed: u64, extra: &[String]) -> Box<dyn Agent> {
+    let mut overrides: Vec<String> = [
+        "agent=\"director\"",
+        "director.manager_opt.lr=3e-4",
+        "director.vae_opt.lr=1e-3",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    overrides.extend_from_slice(extra);
+    flat_agent(seed, &overrides)
+}
 
 /// Tiny deterministic generator for the task (independent of the agent's).
 pub struct Lcg(u64);
@@ -288,14 +320,10 @@ fn evaluate(
     returns.iter().take(EVAL_EPISODES).sum::<f32>() / EVAL_EPISODES as f32
 }
 
-fn agent_return(agent: &dyn Agent, seed: u64, target: Option<[f32; 2]>) -> f32 {
+fn agent_return(agent: &dyn Agent, seed: u64, target: Option<[f32; 2]>, mode: PolicyMode) -> f32 {
     let mut state = agent.initial_state(EVAL_EPISODES);
     evaluate(seed, target, |c| {
-        pairs(
-            &agent
-                .policy(&c.obs, &mut state, PolicyMode::Greedy)
-                .unwrap(),
-        )
+        pairs(&agent.policy(&c.obs, &mut state, mode).unwrap())
     })
 }
 
@@ -345,6 +373,11 @@ pub struct Setup {
     /// Where every episode's target is (None: a random place each episode, so the policy
     /// has to read it from the pixels).
     pub target: Option<[f32; 2]>,
+    /// How the evaluated policy picks at each level (`Greedy`, or Director's
+    /// `SampledGoalGreedyAction`).
+    pub eval_mode: PolicyMode,
+    /// End the loop at the first evaluation that reaches the bar (false: whole curves).
+    pub stop_when_solved: bool,
 }
 
 impl Setup {
@@ -358,6 +391,8 @@ impl Setup {
             max_updates,
             threads: 2,
             target: Some([0.5, 0.5]),
+            eval_mode: PolicyMode::Greedy,
+            stop_when_solved: true,
         }
     }
 
@@ -370,6 +405,8 @@ impl Setup {
             max_updates,
             threads,
             target: None,
+            eval_mode: PolicyMode::Greedy,
+            stop_when_solved: true,
         }
     }
 }
@@ -384,6 +421,8 @@ pub fn train_until_solved(agent: &mut dyn Agent, setup: Setup, report: &[&str]) 
         max_updates,
         threads,
         target,
+        eval_mode,
+        stop_when_solved,
     } = setup;
     tch::set_num_threads(threads);
     println!("{setup:?}");
@@ -426,7 +465,7 @@ pub fn train_until_solved(agent: &mut dyn Agent, setup: Setup, report: &[&str]) 
             .train(&sample_batch(&episodes, batch, &mut rng))
             .unwrap();
         if update % eval_every == 0 {
-            let ret = agent_return(agent, 99, target);
+            let ret = agent_return(agent, 99, target, eval_mode);
             let values: Vec<String> = report
                 .iter()
                 .map(|k| format!("{k} {:.3}", metrics[*k]))
@@ -437,7 +476,7 @@ pub fn train_until_solved(agent: &mut dyn Agent, setup: Setup, report: &[&str]) 
                 values.join(", ")
             );
             curve.push((update, ret));
-            if ret >= threshold {
+            if ret >= threshold && stop_when_solved {
                 break;
             }
         }
