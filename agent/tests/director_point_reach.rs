@@ -6,10 +6,11 @@
 //! target at the centre and a random start, so the policy has to read its own position
 //! (best constant action -6.19). Stated result: the greedy return reaches at least halfway
 //! from the random policy's (-6.44) to the oracle's (-0.18), i.e. -3.31, within
-//! `MAX_UPDATES` (1500) updates. Measured (2-core development machine, session 5, two torch
-//! threads, ~0.46 s per update alone): solved at update 900 (-3.26). The curve (update ->
-//! greedy return): 50 -10.3, 200 -8.6, 300 -5.8, 350 -4.9, 400 -3.86, 500 -5.1, 600 -6.0,
-//! 700 -5.6, 800 -4.7, 850 -4.7, 900 -3.26; the flat agent passed the bar at update 350.
+//! `MAX_UPDATES` (1500) updates. Measured (2-core development machine, session 6, two torch
+//! threads, 0.22 s per update alone, after sequences sampled mid-episode start as episode
+//! starts): solved at update 850 (-2.92) in 185 s. The curve (update -> greedy return):
+//! 50 -9.5, 200 -10.7, 250 -8.1, 350 -7.1, 450 -8.4, 600 -6.4, 700 -3.96, 750 -3.35,
+//! 800 -3.33, 850 -2.92. Session 5 (before that change): solved at update 900 (-3.26).
 //!
 //! `director_reads_a_random_target_from_pixels` (ignored, an hour or more): target random
 //! too, bar -4.66 (random -8.81, oracle -0.51). NOT solved yet (session 2, one thread,
