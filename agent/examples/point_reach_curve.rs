@@ -62,12 +62,13 @@ fn parse() -> Result<Args, String> {
                 args.setup.eval_mode = match value(&a, it.next())?.as_str() {
                     "greedy" => PolicyMode::Greedy,
                     "sampled_goal_greedy_action" => PolicyMode::SampledGoalGreedyAction,
-                    other => return Err(format!(
+                    other => {
+                        return Err(format!(
                         "unknown --eval-mode '{other}'; known: greedy, sampled_goal_greedy_action"
-                    )),
+                    ))
+                    }
                 }
             }
-            "--bench" => {}
             other if other.starts_with("--") => return Err(format!("unknown flag {other}")),
             _ => args.overrides.push(a),
         }

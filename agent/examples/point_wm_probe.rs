@@ -70,7 +70,6 @@ fn parse_args() -> Result<Args, String> {
                     t.parse().map_err(|e| format!("--batch T: {e}"))?,
                 );
             }
-            "--bench" => {}
             other if other.starts_with("--") => return Err(format!("unknown flag {other}")),
             _ => args.overrides.push(a),
         }

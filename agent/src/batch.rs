@@ -186,21 +186,7 @@ impl Obs {
         check_binary("is_first", &self.is_first)?;
         Ok(())
     }
-}
 
-/// An `Obs` on the agent's device: images stay u8 until the encoder.
-pub struct ObsTensors {
-    /// `[N, 64, 64, 3]`, u8.
-    pub image: Tensor,
-    /// `[N, P]`.
-    pub proprio: Tensor,
-    /// `[N]`.
-    pub reward: Tensor,
-    /// `[N]`, 0/1 floats.
-    pub is_first: Tensor,
-}
-
-impl Obs {
     /// One copy per field onto `device`; call `validate_for` first.
     pub fn to_tensors(&self, device: Device) -> ObsTensors {
         let (n, s) = (self.n as i64, IMAGE_SIZE as i64);
@@ -217,6 +203,18 @@ impl Obs {
                 .to_kind(Kind::Float),
         }
     }
+}
+
+/// An `Obs` on the agent's device: images stay u8 until the encoder.
+pub struct ObsTensors {
+    /// `[N, 64, 64, 3]`, u8.
+    pub image: Tensor,
+    /// `[N, P]`.
+    pub proprio: Tensor,
+    /// `[N]`.
+    pub reward: Tensor,
+    /// `[N]`, 0/1 floats.
+    pub is_first: Tensor,
 }
 
 fn check_len(

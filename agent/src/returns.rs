@@ -62,8 +62,10 @@ impl ReturnNorm {
 
 /// EMA of the mean and the mean square of advantages (the reference's `Normalize`,
 /// `impl: mean_std`), bias-corrected for its start at zero; advantages become
-/// `(A - mean) / std`. The statistics are tensors on the agent's device.
+/// `(A - mean) / std`. Switched off, it passes advantages through and keeps its statistics
+/// at zero. The statistics are tensors on the agent's device.
 pub struct AdvantageNorm {
+    enabled: bool,
     decay: f64,
     pub mean: Tensor,
     pub mean_square: Tensor,
@@ -72,9 +74,10 @@ pub struct AdvantageNorm {
 }
 
 impl AdvantageNorm {
-    pub fn new(decay: f64, device: tch::Device) -> AdvantageNorm {
+    pub fn new(enabled: bool, decay: f64, device: tch::Device) -> AdvantageNorm {
         let zero = || Tensor::zeros([], (Kind::Float, device));
         AdvantageNorm {
+            enabled,
             decay,
             mean: zero(),
             mean_square: zero(),
@@ -85,6 +88,9 @@ impl AdvantageNorm {
     /// Folds `advantage`'s mean and mean square into the EMA and returns it normalised
     /// (the statistics carry no gradient; the advantage keeps its own).
     pub fn normalise(&mut self, advantage: &Tensor) -> Tensor {
+        if !self.enabled {
+            return advantage.shallow_clone();
+        }
         let (offset, scale) = tch::no_grad(|| {
             let x = advantage.detach().to_kind(Kind::Float);
             let m = self.decay;
@@ -171,7 +177,7 @@ mod tests {
 
     #[test]
     fn advantage_norm_is_the_bias_corrected_ema_of_mean_and_std() {
-        let mut norm = AdvantageNorm::new(0.5, tch::Device::Cpu);
+        let mut norm = AdvantageNorm::new(true, 0.5, tch::Device::Cpu);
         // First update: the corrected EMA is this batch's own mean 2 and std 1.
         let a = Tensor::from_slice(&[1.0f32, 3.0]);
         let out = Vec::<f32>::try_from(norm.normalise(&a)).unwrap();

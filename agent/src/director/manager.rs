@@ -35,7 +35,6 @@ pub struct Manager {
     /// Critic of the exploration reward (`expl`).
     pub exploration: ValueStream,
     /// Normalises the summed advantage when `director.normalise_advantage`.
-    normalise_advantage: bool,
     pub advantage_norm: AdvantageNorm,
 }
 
@@ -61,8 +60,7 @@ impl Manager {
             entropy_weight: AutoAdapt::new(&d.manager_entropy, &[policy.latents()], true, device),
             extrinsic: ValueStream::new(config, feat_size, noise, device),
             exploration: ValueStream::new(config, feat_size, noise, device),
-            normalise_advantage: d.normalise_advantage,
-            advantage_norm: AdvantageNorm::new(d.advantage_decay, device),
+            advantage_norm: AdvantageNorm::new(d.normalise_advantage, d.advantage_decay, device),
             policy,
         }
     }
@@ -127,11 +125,7 @@ impl Manager {
             norms.push(norm);
         }
 
-        let advantage = if self.normalise_advantage {
-            self.advantage_norm.normalise(&advantage)
-        } else {
-            advantage
-        };
+        let advantage = self.advantage_norm.normalise(&advantage);
         let skills = rollout.skills.narrow(0, 0, m);
         let log_probs = self.policy.log_probs(&feat.narrow(0, 0, m));
         let log_pi = self.policy.log_prob(&log_probs, &skills);

@@ -27,7 +27,6 @@ pub struct Worker {
     /// The goal-reward critic on `[deter, stoch, goal]`.
     pub value: ValueStream,
     /// Normalises the advantage when `director.normalise_advantage`.
-    normalise_advantage: bool,
     pub advantage_norm: AdvantageNorm,
 }
 
@@ -52,8 +51,11 @@ impl Worker {
             action_size: config.action_size as i64,
             actor_opt: Adam::new(&config.actor_opt, &actor.params),
             value: ValueStream::new(config, inputs, noise, device),
-            normalise_advantage: config.director.normalise_advantage,
-            advantage_norm: AdvantageNorm::new(config.director.advantage_decay, device),
+            advantage_norm: AdvantageNorm::new(
+                config.director.normalise_advantage,
+                config.director.advantage_decay,
+                device,
+            ),
             actor,
         }
     }
@@ -107,11 +109,7 @@ impl Worker {
         let weight = traj.weight.narrow(0, 0, horizon);
         let entropy = Actor::entropy(&rollout.worker_std.narrow(0, 0, horizon));
         let advantage = (&ret - &value) / &scale;
-        let advantage = if self.normalise_advantage {
-            self.advantage_norm.normalise(&advantage)
-        } else {
-            advantage
-        };
+        let advantage = self.advantage_norm.normalise(&advantage);
         let actor_loss =
             ((-&advantage - &entropy * self.entropy_scale) * &weight).mean(Kind::Float);
         log.mean("worker_reward", &Tensor::cat(&rewards, 0));
