@@ -19,36 +19,8 @@ say() { echo "[demo $(( $(date +%s) - started ))s] $*" >&2; }
 rm -rf "$OUT"
 mkdir -p "$OUT"
 OUT="$(cd "$OUT" && pwd)"
-export HRL_TOKEN="demo-$(od -An -N8 -tx8 /dev/urandom | tr -d ' ')"
-
-# A data-plane shape for a brief CPU run: training starts after 512 env steps, and the
-# learner is never held back by the train ratio (a demo has one actor per job).
-cat > "$OUT/orchestrator.toml" <<EOF
-listen = "127.0.0.1:0"
-data_dir = "$OUT/data"
-
-[run]
-batch_size = 16
-seq_len = 32
-chunk_steps = 32
-samples_per_insert = 64.0
-tolerance = 1000000000.0
-min_size = 512
-publish_every = 10
-log_every = 5
-EOF
-
-say "starting hrl-orchestrator (logs: $OUT/orchestrator.log)"
-"$BIN/hrl-orchestrator" --config "$OUT/orchestrator.toml" >"$OUT/orchestrator.stdout" 2>"$OUT/orchestrator.log" &
-ORCH=$!
-trap 'kill -TERM $ORCH 2>/dev/null || true; wait $ORCH 2>/dev/null || true' EXIT
-for _ in $(seq 1 600); do
-  grep -q "^hrl-orchestrator listening on " "$OUT/orchestrator.stdout" 2>/dev/null && break
-  kill -0 $ORCH 2>/dev/null || { cat "$OUT/orchestrator.log" >&2; exit 1; }
-  sleep 0.1
-done
-export HRL_ADDRESS="http://$(sed -n 's/^hrl-orchestrator listening on //p' "$OUT/orchestrator.stdout" | head -1)"
-say "orchestrator at $HRL_ADDRESS"
+source scripts/local_orchestrator.sh
+start_orchestrator "$OUT"
 
 hrl() { "$BIN/hrl" "$@"; }
 

@@ -275,6 +275,13 @@ pub struct DirectorConfig {
     pub normalise_advantage: bool,
     /// Decay of that EMA (the reference: 0.99).
     pub advantage_decay: f64,
+    /// Steer the worker's entropy weight per action dimension toward `worker_entropy.target`
+    /// of normalised entropy (0 at `actor.min_std`, 1 at `actor.max_std`), starting at
+    /// `actor.entropy` (the reference's `actent: {impl: mult, target: 0.5}` with
+    /// `actent_norm` and `actent_perdim`). Off: the fixed bonus `actor.entropy` on the raw
+    /// entropy, as the flat actor has.
+    pub adapt_worker_entropy: bool,
+    pub worker_entropy: AutoAdaptConfig,
 }
 
 impl Default for DirectorConfig {
@@ -331,6 +338,14 @@ impl Default for DirectorConfig {
             exploration_weight: 0.1,
             normalise_advantage: false,
             advantage_decay: 0.99,
+            adapt_worker_entropy: false,
+            worker_entropy: AutoAdaptConfig {
+                target: 0.5,
+                min: 1e-5,
+                max: 100.0,
+                rate: 0.1,
+                tolerance: 0.1,
+            },
         }
     }
 }
@@ -698,6 +713,7 @@ impl AgentConfig {
         for (field, a) in [
             ("director.vae_kl", &d.vae_kl),
             ("director.manager_entropy", &d.manager_entropy),
+            ("director.worker_entropy", &d.worker_entropy),
         ] {
             check(
                 0.0 < a.min && a.min <= a.max && a.rate >= 0.0 && a.tolerance >= 0.0,

@@ -421,3 +421,32 @@ fn normalise_advantage_gives_the_first_updates_advantages_zero_mean_and_unit_std
         "{plain:?}"
     );
 }
+
+#[test]
+fn adapted_worker_entropy_weight_starts_at_the_actor_bonus_and_moves_toward_the_target() {
+    // A fresh actor's std sits near max_std (sigmoid(0 + 2) of the range): normalised
+    // entropy ~0.9, above the 0.5 target, so the weight of the bonus falls by 1 + rate.
+    let mut agent = director(&["director.adapt_worker_entropy=true", "actor.entropy=0.003"]);
+    let first = agent.train(&batch(2, 8, 0)).unwrap();
+    let normalised = first["worker_entropy_normalised"];
+    assert!(normalised > 0.55 && normalised <= 1.0, "{normalised}");
+    let weight = first["worker_entropy_weight"];
+    assert!(
+        (weight - 0.003 / 1.1).abs() < 1e-6,
+        "one step down from 0.003: {weight}"
+    );
+    let second = agent.train(&batch(2, 8, 1)).unwrap();
+    assert!(second["worker_entropy_weight"] < weight, "{second:?}");
+    // Checkpointed: a reloaded agent goes on from the adapted weight.
+    let dir = TempDir::new("adapt-worker-entropy");
+    let path = dir.path("adapt.ckpt");
+    agent.save(&path).unwrap();
+    let mut reloaded = director(&["director.adapt_worker_entropy=true", "actor.entropy=0.003"]);
+    reloaded.load(&path).unwrap();
+    let a = agent.train(&batch(2, 8, 2)).unwrap();
+    let b = reloaded.train(&batch(2, 8, 2)).unwrap();
+    assert_eq!(a["worker_entropy_weight"], b["worker_entropy_weight"]);
+    // Off (the default): no adapted weight is logged.
+    let plain = director(&[]).train(&batch(2, 8, 0)).unwrap();
+    assert!(!plain.contains_key("worker_entropy_weight"), "{plain:?}");
+}

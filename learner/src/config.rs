@@ -4,6 +4,7 @@
 //! ```toml
 //! run_dir = "runs/walker"          # checkpoints/, metrics.jsonl
 //! max_updates = 0                  # 0: train until SIGTERM
+//! episode_param_bin = 0.5          # episode_return/<param>=<bin> grid width; 0: off
 //!
 //! [agent]
 //! preset = "tiny"
@@ -174,6 +175,11 @@ pub struct LearnerConfig {
     pub max_updates: u64,
     /// Updates between two metrics records.
     pub log_every: u64,
+    /// Each metrics record carries the actors' episodes that finished since the last one
+    /// (from replay's Episodes); their mean return per task parameter is logged as
+    /// `episode_return/<key>=<bin>`, `bin` the parameter rounded to a grid of this width.
+    /// 0: no per-parameter returns.
+    pub episode_param_bin: f64,
     /// Applied on start (also when resuming); empty: train every component.
     pub freeze: Vec<String>,
     /// Start from this checkpoint when `run_dir` holds none (fine-tuning).
@@ -190,6 +196,7 @@ impl Default for LearnerConfig {
             run_dir: PathBuf::from("run"),
             max_updates: 0,
             log_every: 10,
+            episode_param_bin: 0.5,
             freeze: Vec::new(),
             init_checkpoint: None,
             agent: AgentSection::default(),
@@ -233,6 +240,13 @@ impl LearnerConfig {
         }
         if self.log_every == 0 {
             return bad("log_every", "0".into(), "must be at least 1");
+        }
+        if !(self.episode_param_bin.is_finite() && self.episode_param_bin >= 0.0) {
+            return bad(
+                "episode_param_bin",
+                self.episode_param_bin.to_string(),
+                "must be a finite width >= 0 (0 turns per-parameter returns off)",
+            );
         }
         if !(self.checkpoint.every_minutes > 0.0) {
             return bad(

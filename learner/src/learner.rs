@@ -214,6 +214,14 @@ impl Learner {
         let mut checkpoint_due = Instant::now() + self.checkpoint_interval();
         let mut window = Window::new(self.agent.step());
         let mut train_errors = 0u64;
+        // The newest episode already in a record: a resumed learner starts after the episodes
+        // replay finished before it came back (they are in its earlier records).
+        let mut episodes_seen = 0u64;
+        if self.agent.step() > 0 {
+            if let Some(since) = self.query_episodes(&stats_address, &table, u64::MAX) {
+                episodes_seen = since.finished;
+            }
+        }
         let started = Instant::now();
         info!(step = self.agent.step(), grpc = %self.grpc_address, "training");
         loop {
@@ -263,6 +271,7 @@ impl Learner {
                     record.push(("replay_steps".into(), ratio.1));
                     record.push(("replay_inserted_steps".into(), ratio.2));
                 }
+                record.extend(self.episodes(&stats_address, &table, &mut episodes_seen));
                 info!(
                     step,
                     loss = record
@@ -325,6 +334,56 @@ impl Learner {
             *due = Instant::now() + self.checkpoint_interval();
         }
         Ok(())
+    }
+
+    /// What a metrics record says about the actors' episodes: `env_steps` (steps replay's
+    /// table received), `episodes` (finished so far) and, for the episodes finished since
+    /// `seen` (which it advances), their return, length and return per task parameter
+    /// ([`hrl_replay::episodes::episode_metrics`]). Empty if replay does not answer.
+    fn episodes(&self, address: &str, table: &str, seen: &mut u64) -> Vec<(String, f64)> {
+        let Some(since) = self.query_episodes(address, table, *seen) else {
+            return Vec::new();
+        };
+        let new: Vec<hrl_replay::FinishedEpisode> =
+            since.episodes.into_iter().map(Into::into).collect();
+        if let Some(last) = new.last() {
+            *seen = last.index;
+        }
+        let mut out = vec![
+            ("env_steps".to_string(), since.env_steps as f64),
+            ("episodes".to_string(), since.finished as f64),
+        ];
+        out.extend(hrl_replay::episodes::episode_metrics(
+            &new,
+            self.config.episode_param_bin,
+        ));
+        out
+    }
+
+    /// Replay's answer to Episodes(`table`, after `after`); `None` if it does not answer
+    /// within a second.
+    fn query_episodes(
+        &self,
+        address: &str,
+        table: &str,
+        after: u64,
+    ) -> Option<pb::EpisodesResponse> {
+        let uri = format!("http://{address}");
+        self.runtime.block_on(async {
+            let call = async {
+                let mut client = pb::replay_client::ReplayClient::connect(uri).await.ok()?;
+                let request = pb::EpisodesRequest {
+                    table: table.to_string(),
+                    after,
+                    limit: 0,
+                };
+                Some(client.episodes(request).await.ok()?.into_inner())
+            };
+            tokio::time::timeout(Duration::from_secs(1), call)
+                .await
+                .ok()
+                .flatten()
+        })
     }
 
     /// (samples per insert, stored steps, inserted steps) of the table, from replay's Stats

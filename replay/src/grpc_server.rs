@@ -150,7 +150,39 @@ impl pb::replay_server::Replay for ReplayGrpc {
             Err(e) => Err(Status::internal(e.to_string())),
         }
     }
+
+    #[tracing::instrument(skip_all, fields(table))]
+    async fn episodes(
+        &self,
+        request: Request<pb::EpisodesRequest>,
+    ) -> Result<Response<pb::EpisodesResponse>, Status> {
+        let request = request.into_inner();
+        tracing::Span::current().record("table", request.table.as_str());
+        let limit = match request.limit {
+            0 => EPISODES_LIMIT,
+            n => (n as usize).min(EPISODES_LIMIT),
+        };
+        let replay = self.replay.clone();
+        let found = tokio::task::spawn_blocking(move || {
+            replay.episodes_after(&request.table, request.after, limit)
+        })
+        .await
+        .map_err(|e| Status::internal(format!("episodes task failed: {e}")))?;
+        match found {
+            Ok(since) => Ok(Response::new(pb::EpisodesResponse {
+                episodes: since.episodes.into_iter().map(Into::into).collect(),
+                finished: since.finished,
+                env_steps: since.env_steps,
+                dropped: since.dropped,
+            })),
+            Err(e @ ReplayError::UnknownTable { .. }) => Err(Status::not_found(e.to_string())),
+            Err(e) => Err(Status::internal(e.to_string())),
+        }
+    }
 }
+
+/// The most episodes one Episodes answer carries.
+pub const EPISODES_LIMIT: usize = 1024;
 
 /// Chunks of one Insert stream read and decoded ahead of the one being stored, so reading
 /// the next chunk off the socket overlaps with storing this one.

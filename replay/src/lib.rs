@@ -5,6 +5,8 @@
 //!   survive a crash.
 //! - [`table`]: a [`Table`] composes a [`Sampler`] ([`UniformSampler`]), a [`Remover`]
 //!   ([`FifoRemover`]) and a [`RateLimiter`] ([`SampleToInsertRatio`]) over a [`ChunkStore`].
+//! - [`episodes`]: the episodes the actors finished, read from the steps a table receives
+//!   (returns, lengths, tasks against env steps), for the learner's curves.
 //! - [`replay`]: [`Replay`] holds the configured tables and their logs and is the insert path
 //!   (decode, validate, dedupe, log, store, acknowledge) that front ends call.
 //!
@@ -26,6 +28,7 @@ pub mod batch;
 pub mod batch_layout;
 pub mod chunk;
 pub mod config;
+pub mod episodes;
 pub mod grpc_client;
 pub mod grpc_server;
 pub mod log;
@@ -51,6 +54,7 @@ pub use chunk::{
     Chunk, ChunkError, ChunkId, ChunkLayout, Task, IMAGE_BYTES, IMAGE_SHAPE, LAYOUT_VERSION, MAGIC,
 };
 pub use config::{ConfigError, LogConfig, ReplayConfig, TableConfig};
+pub use episodes::{EpisodeLog, EpisodesSince, FinishedEpisode};
 pub use grpc_client::{GrpcBatchSource, GrpcChunkSink};
 pub use log::{FsyncPolicy, LogError, LogOptions, RecordId, Recovery, SegmentInfo, SegmentLog};
 pub use rate_limiter::{RateLimiter, SampleToInsertRatio};

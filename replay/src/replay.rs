@@ -236,6 +236,16 @@ impl Replay {
         Ok(self.logged(table)?.table.max_sequence(actor_id))
     }
 
+    /// The episodes `table` saw finish after the `after`-th, at most `limit` of them.
+    pub fn episodes_after(
+        &self,
+        table: &str,
+        after: u64,
+        limit: usize,
+    ) -> Result<crate::EpisodesSince, ReplayError> {
+        Ok(self.logged(table)?.table.episodes_after(after, limit))
+    }
+
     /// What each table's log held on open (records read, torn tail cut).
     pub fn recovery(&self) -> &BTreeMap<String, Recovery> {
         &self.recovery

@@ -24,6 +24,7 @@ use thiserror::Error;
 use crate::batch::fill_batch;
 use crate::chunk::Chunk;
 use crate::config::TableConfig;
+use crate::episodes::{EpisodeLog, EpisodesSince};
 use crate::rate_limiter::{RateLimiter, SampleToInsertRatio};
 use crate::remover::{FifoRemover, Remover};
 use crate::sampler::{Sampler, UniformSampler};
@@ -104,6 +105,7 @@ struct TableState {
     /// Whether the sizes came from the config (else from the first chunk).
     sizes_configured: (bool, bool),
     counters: Counters,
+    episodes: EpisodeLog,
 }
 
 #[derive(Debug)]
@@ -166,6 +168,7 @@ impl Table {
                 insert_rate: RateMeter::new(now),
                 sample_rate: RateMeter::new(now),
             },
+            episodes: EpisodeLog::default(),
         };
         Table {
             name: name.into(),
@@ -419,6 +422,11 @@ impl Table {
         self.lock().store.chunks()
     }
 
+    /// The finished episodes after the `after`-th, at most `limit` (see [`crate::episodes`]).
+    pub fn episodes_after(&self, after: u64, limit: usize) -> EpisodesSince {
+        self.lock().episodes.after(after, limit)
+    }
+
     pub fn stats(&self) -> TableStats {
         let state = self.lock();
         let c = &state.counters;
@@ -541,6 +549,7 @@ impl TableState {
         self.proprio_size.get_or_insert(chunk.proprio_size);
         self.action_size.get_or_insert(chunk.action_size);
         self.sequences.insert(chunk.actor_id, chunk.sequence);
+        self.episodes.observe(&chunk);
         self.store.push(Arc::new(chunk));
         match origin {
             Origin::Insert => {

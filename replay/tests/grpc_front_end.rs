@@ -487,3 +487,73 @@ fn grpc_sink_reports_rejections_and_does_not_retry_them() {
     drop(sink);
     stop(&runtime, server);
 }
+
+#[test]
+fn episodes_reports_finished_episodes_with_their_returns_and_again_after_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let runtime = runtime();
+    let mut service = config(dir.path(), "grpc_episodes", free_table());
+    let server = start(&runtime, service.clone());
+    let address = server.grpc_address();
+    // Actor 5: episode 1 is steps 0-15 (rewards 1..=15 after its first step), episode 2
+    // starts at step 16 and ends at step 19 (rewards 17, 18, 19); a third is in progress.
+    let mut second = chunk(5, 1);
+    second.is_last[7] = 1;
+    let mut third = chunk(5, 2);
+    third.is_first[0] = 1;
+    third.is_last[3] = 1;
+    third.is_first[4] = 1;
+    third.task.params.insert("v_target".into(), 3.5);
+    let requests = [chunk(5, 0), second, third]
+        .iter()
+        .map(|c| request("train", c.encode()))
+        .collect();
+    let acks = runtime.block_on(insert_all(address, requests));
+    assert!(acks
+        .iter()
+        .all(|a| Outcome::try_from(a.outcome) == Ok(Outcome::Stored)));
+    let episodes = |after: u64, table: &str| {
+        runtime.block_on(async {
+            grpc_client(address)
+                .await
+                .episodes(pb::EpisodesRequest {
+                    table: table.into(),
+                    after,
+                    limit: 0,
+                })
+                .await
+        })
+    };
+    let check = |reply: pb::EpisodesResponse| {
+        assert_eq!((reply.finished, reply.env_steps, reply.dropped), (2, 24, 0));
+        let got: Vec<_> = reply
+            .episodes
+            .iter()
+            .map(|e| {
+                (
+                    e.index,
+                    e.actor_id,
+                    e.score,
+                    e.length,
+                    e.env_steps,
+                    e.params["v_target"],
+                )
+            })
+            .collect();
+        assert_eq!(got, [(1, 5, 120.0, 15, 16, 2.0), (2, 5, 54.0, 3, 20, 3.5)]);
+        assert!(reply.episodes.iter().all(|e| e.task == "walker_speed"));
+    };
+    check(episodes(0, "train").unwrap().into_inner());
+    let newer = episodes(1, "train").unwrap().into_inner();
+    assert_eq!(newer.episodes.len(), 1);
+    assert_eq!(newer.episodes[0].index, 2);
+    let e = episodes(0, "nope").unwrap_err();
+    assert_eq!(e.code(), tonic::Code::NotFound, "{e}");
+
+    // A restarted replay reads its log back through the same path: the same episodes.
+    stop(&runtime, server);
+    service.server.grpc_listen = address.to_string();
+    let server = start(&runtime, service);
+    check(episodes(0, "train").unwrap().into_inner());
+    stop(&runtime, server);
+}

@@ -127,6 +127,22 @@ fn two_actors_feed_one_learner_over_shm_and_grpc_and_survive_an_actor_kill() {
         "{last}"
     );
     assert!(last["params_version"].as_f64().unwrap() >= 5.0, "{last}");
+    // Every record says how many env steps the actors had taken (replay's Episodes), which
+    // only grows, and never more than replay received in the end.
+    let env_steps: Vec<f64> = records
+        .iter()
+        .map(|r| r["env_steps"].as_f64().unwrap_or(f64::NAN))
+        .collect();
+    assert!(
+        env_steps.windows(2).all(|w| w[0] <= w[1]) && env_steps[0] > 0.0,
+        "{env_steps:?}"
+    );
+    let received = (stats.inserted_steps + stats.recovered_steps) as f64;
+    assert!(
+        *env_steps.last().unwrap() <= received,
+        "{env_steps:?} vs {received}"
+    );
+    assert!(last["episodes"].as_f64().is_some(), "{last}");
     assert!(replay.terminate(START).success(), "{}", replay.log_text());
 }
 

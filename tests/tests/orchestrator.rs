@@ -385,6 +385,13 @@ fn train_scale_cancel_and_evaluate_through_the_grpc_api() {
         assert_eq!(steps, (1..=12).collect::<BTreeSet<_>>(), "{events:?}");
         let last = metrics.iter().filter(|m| m.step == 12).last().unwrap();
         assert!(last.values["model_loss"].is_finite(), "{last:?}");
+        // The learner reads batches over shared memory and reached replay's gRPC Stats and
+        // Episodes at the address the launcher gave it (replay asked for port 0).
+        assert!(last.values["env_steps"] > 0.0, "{last:?}");
+        assert!(
+            last.values.contains_key("replay_samples_per_insert"),
+            "{last:?}"
+        );
         assert_eq!(done.metric_rows, 12);
         let checkpoints = std::path::Path::new(&done.work_dir).join("learner/checkpoints");
         let steps: Vec<u64> = std::fs::read_dir(&checkpoints)

@@ -33,6 +33,19 @@ impl AutoAdapt {
         }
     }
 
+    /// The same, starting at `initial` instead of 1 (clipped to `[min, max]`).
+    pub fn starting_at(
+        config: &AutoAdaptConfig,
+        shape: &[i64],
+        inverse: bool,
+        initial: f64,
+        device: tch::Device,
+    ) -> AutoAdapt {
+        let mut adapt = AutoAdapt::new(config, shape, inverse, device);
+        adapt.weight = adapt.weight * initial.clamp(config.min, config.max);
+        adapt
+    }
+
     /// Moves the weight one step given this update's term `[.., shape]` (averaged over the
     /// leading axes) and returns the new weight (detached).
     pub fn update(&mut self, term: &Tensor) -> Tensor {

@@ -202,6 +202,9 @@ impl Checkpointed for Director {
         ));
         all.extend(value_tensors("worker/goal", &w.value));
         all.extend(advantage_norm_tensors("worker", &w.advantage_norm));
+        if let Some(adapt) = &w.entropy_weight {
+            all.push(("worker/entropy_weight".into(), adapt.weight.shallow_clone()));
+        }
         all
     }
 

@@ -11,6 +11,7 @@ use tch::{Kind, Tensor};
 
 use crate::actor_critic::Actor;
 use crate::config::AgentConfig;
+use crate::director::auto_adapt::AutoAdapt;
 use crate::director::cosine::cosine_max;
 use crate::director::imagination::HierarchyRollout;
 use crate::director::value::ValueStream;
@@ -21,6 +22,10 @@ use crate::returns::{lambda_returns, AdvantageNorm};
 
 pub struct Worker {
     entropy_scale: f64,
+    /// `(ln min_std, ln max_std)`: the bounds of the normalised entropy per dimension.
+    log_std_bounds: (f64, f64),
+    /// `director.adapt_worker_entropy`: one weight per action dimension.
+    pub entropy_weight: Option<AutoAdapt>,
     action_size: i64,
     pub actor: Actor,
     pub actor_opt: Adam,
@@ -46,8 +51,19 @@ impl Worker {
             noise,
             device,
         );
+        let d = &config.director;
         Worker {
             entropy_scale: config.actor.entropy,
+            log_std_bounds: (config.actor.min_std.ln(), config.actor.max_std.ln()),
+            entropy_weight: d.adapt_worker_entropy.then(|| {
+                AutoAdapt::starting_at(
+                    &d.worker_entropy,
+                    &[config.action_size as i64],
+                    true,
+                    config.actor.entropy,
+                    device,
+                )
+            }),
             action_size: config.action_size as i64,
             actor_opt: Adam::new(&config.actor_opt, &actor.params),
             value: ValueStream::new(config, inputs, noise, device),
@@ -107,11 +123,23 @@ impl Worker {
         let value = Tensor::cat(&values, 0);
         let (_, scale) = self.value.return_norm.update(&ret);
         let weight = traj.weight.narrow(0, 0, horizon);
-        let entropy = Actor::entropy(&rollout.worker_std.narrow(0, 0, horizon));
+        let std = rollout.worker_std.narrow(0, 0, horizon);
+        let entropy = Actor::entropy(&std);
         let advantage = (&ret - &value) / &scale;
         let advantage = self.advantage_norm.normalise(&advantage);
-        let actor_loss =
-            ((-&advantage - &entropy * self.entropy_scale) * &weight).mean(Kind::Float);
+        let bonus = match self.entropy_weight.as_mut() {
+            None => &entropy * self.entropy_scale,
+            Some(adapt) => {
+                let (lo, hi) = self.log_std_bounds;
+                // Per dimension, the Gaussian's entropy minus that at min_std, over the range.
+                let normalised = (std.log() - lo) / (hi - lo);
+                let weight = adapt.update(&normalised);
+                log.mean("worker_entropy_normalised", &normalised);
+                log.mean("worker_entropy_weight", &weight);
+                (&normalised * &weight).sum_dim_intlist(-1, false, Kind::Float)
+            }
+        };
+        let actor_loss = ((-&advantage - bonus) * &weight).mean(Kind::Float);
         log.mean("worker_reward", &Tensor::cat(&rewards, 0));
         log.mean("worker_return", &ret);
         log.mean("worker_value", &value);

@@ -70,14 +70,20 @@ pub enum Command {
         #[arg(long, value_enum, default_value_t = ResultsFormat::Table)]
         format: ResultsFormat,
     },
-    /// PNG charts of jobs: learning curves (Train, FineTune), return vs target speed
-    /// (Evaluate).
+    /// PNG charts of jobs: learning curves (Train, FineTune: the actors' episode return
+    /// against env steps, the jobs of one agent as a mean with a min-max band), return vs
+    /// target speed (Evaluate), top-down trajectories (navigation). All jobs of one chart must
+    /// be of one task.
     Plot {
         #[arg(required = true)]
         jobs: Vec<String>,
         /// Directory the PNGs are written to (created if missing).
         #[arg(long)]
         out: PathBuf,
+        /// The learner metric drawn against env steps (default episode_return; e.g.
+        /// episode_length, or episode_return/v_target=1.5 for one parameter bin).
+        #[arg(long)]
+        metric: Option<String>,
     },
     /// Cancel a job (its processes get SIGTERM).
     Cancel { job: String },

@@ -64,8 +64,8 @@ async fn dispatch(cli: &Cli) -> Result<u8, CliError> {
             print!("{}", results(&mut client, jobs, *format).await?);
             Ok(0)
         }
-        Command::Plot { jobs, out } => {
-            let report = plot(&mut client, jobs, out).await?;
+        Command::Plot { jobs, out, metric } => {
+            let report = plot(&mut client, jobs, out, metric.as_deref()).await?;
             for note in &report.notes {
                 eprintln!("hrl plot: note: {note}");
             }
@@ -318,13 +318,48 @@ pub struct PlotReport {
 pub const NO_TRAJECTORIES: &str = "no top-down views recorded (the evaluation ran before \
     hrl-eval recorded paths); trajectories.png left out";
 
-/// `hrl plot`: `learning-curves.png` from the Train/FineTune jobs, `return-vs-speed.png` from
-/// the Evaluate jobs of tasks with a parameter, `trajectories.png` from the Evaluate jobs of
-/// navigation tasks (one panel per job and suite entry), into `out`.
-pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotReport, CliError> {
+/// The task a job trains on (Train, FineTune) or the suite it evaluates (Evaluate).
+fn task_of(job: &pb::Job) -> &str {
+    match job.spec.as_ref().and_then(|s| s.kind.as_ref()) {
+        Some(Kind::Train(t)) => &t.task,
+        Some(Kind::Finetune(f)) => &f.task,
+        Some(Kind::Evaluate(e)) => &e.suite,
+        None => "",
+    }
+}
+
+/// Refuses to draw jobs of different tasks on one axis: `jobs` are `(id, task)` of one chart.
+fn one_task(chart: &str, jobs: &[(String, String)]) -> Result<(), CliError> {
+    let mut tasks: Vec<&str> = jobs.iter().map(|(_, t)| t.as_str()).collect();
+    tasks.sort();
+    tasks.dedup();
+    if tasks.len() <= 1 {
+        return Ok(());
+    }
+    let listed: Vec<String> = jobs.iter().map(|(id, t)| format!("{id} ({t})")).collect();
+    Err(CliError::Invalid(format!(
+        "{chart} would put jobs of different tasks on one axis: {}; plot each task's jobs \
+         in their own `hrl plot`",
+        listed.join(", ")
+    )))
+}
+
+/// `hrl plot`: `learning-curves.png` from the Train/FineTune jobs (`metric`, default
+/// [`plot::EPISODE_RETURN`], against env steps; seeds of one agent as a band),
+/// `return-vs-speed.png` from the Evaluate jobs of tasks with a parameter,
+/// `trajectories.png` from the Evaluate jobs of navigation tasks (one panel per job and suite
+/// entry), into `out`. Jobs of different tasks in one chart, or a `metric` that no job
+/// logged, are errors that name them, and nothing is written.
+pub async fn plot(
+    client: &mut Jobs,
+    ids: &[String],
+    out: &Path,
+    metric: Option<&str>,
+) -> Result<PlotReport, CliError> {
     let all = list_jobs(client).await?;
     let mut report = PlotReport::default();
-    let mut curves = Vec::new();
+    let mut curves: Vec<plot::CurveJob> = Vec::new();
+    let (mut trained_tasks, mut evaluated_tasks) = (Vec::new(), Vec::new());
     let mut speeds: Vec<Series> = Vec::new();
     let mut x_names = std::collections::BTreeSet::new();
     let mut navigation = false;
@@ -342,9 +377,15 @@ pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotR
                     .notes
                     .push(format!("{id}: no metric rows yet; left out"));
             }
-            curves.push((label, rows));
+            trained_tasks.push((id.clone(), task_of(&job).to_string()));
+            curves.push(plot::CurveJob {
+                id: id.clone(),
+                agent: agent_of(&job, &all),
+                rows,
+            });
             continue;
         }
+        evaluated_tasks.push((id.clone(), task_of(&job).to_string()));
         let table = client
             .get_evaluation(pb::GetEvaluationRequest { job_id: id.clone() })
             .await?
@@ -385,7 +426,46 @@ pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotR
             continue;
         }
         points.sort_by(|a, b| a.0.total_cmp(&b.0));
-        speeds.push(Series { label, points });
+        speeds.push(Series {
+            label,
+            points,
+            ..Default::default()
+        });
+    }
+    one_task("learning-curves.png", &trained_tasks)?;
+    one_task("return-vs-speed.png", &evaluated_tasks)?;
+    let logged = |name: &str| {
+        curves
+            .iter()
+            .any(|c| c.rows.iter().any(|r| r.values.contains_key(name)))
+    };
+    let with_rows = curves.iter().any(|c| !c.rows.is_empty());
+    if let Some(name) = metric {
+        if with_rows && !logged(name) {
+            let mut names: Vec<&String> = curves
+                .iter()
+                .flat_map(|c| c.rows.iter().flat_map(|r| r.values.keys()))
+                .collect();
+            names.sort();
+            names.dedup();
+            let ids: Vec<&str> = curves.iter().map(|c| c.id.as_str()).collect();
+            return Err(CliError::Invalid(format!(
+                "no job logged the metric '{name}' ({}); they log: {}",
+                ids.join(", "),
+                names
+                    .iter()
+                    .map(|n| n.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        }
+    }
+    let metric = metric.unwrap_or(plot::EPISODE_RETURN);
+    if with_rows && !logged(metric) {
+        report.notes.push(format!(
+            "no job logged {metric} (no actor episode finished yet, or a learner older than \
+             its episode metrics); learning-curves.png has the learner's panels only"
+        ));
     }
     if navigation {
         report.notes.push(NO_TRAJECTORIES.into());
@@ -395,9 +475,9 @@ pub async fn plot(client: &mut Jobs, ids: &[String], out: &Path) -> Result<PlotR
         path: out.into(),
         source,
     })?;
-    if curves.iter().any(|(_, rows)| !rows.is_empty()) {
+    if with_rows {
         let path = out.join("learning-curves.png");
-        plot::learning_curves(&path, &curves)?;
+        plot::learning_curves(&path, &curves, metric)?;
         report.written.push(path);
     }
     if !speeds.is_empty() {
@@ -689,7 +769,7 @@ mod tests {
         // job-1 is still PENDING: its stream never ends, the snapshot must stop by itself.
         let report = tokio::time::timeout(
             Duration::from_secs(30),
-            plot(&mut f.client, &[trained, evaluated], &out),
+            plot(&mut f.client, &[trained, evaluated], &out, None),
         )
         .await
         .expect("plot of a running job returned")
@@ -705,7 +785,111 @@ mod tests {
             let bytes = std::fs::read(path).unwrap();
             assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{}", path.display());
         }
+        // Its learner logged no real episodes: the chart has the learner's panels, and says so.
+        assert_eq!(report.notes.len(), 1, "{:?}", report.notes);
+        assert!(
+            report.notes[0].starts_with("no job logged episode_return"),
+            "{:?}",
+            report.notes
+        );
+    }
+
+    /// A Train job of `agent` on `task` whose learner logged `records` rows of real episode
+    /// returns (rising with `slope` per 1000 env steps) and model losses.
+    fn train_job_with_episodes(
+        f: &Fixture,
+        agent: &str,
+        task: &str,
+        slope: f64,
+        records: i64,
+    ) -> String {
+        let train = spec(Kind::Train(pb::TrainJob {
+            agent: agent.into(),
+            task: task.into(),
+            steps: 100,
+            ..Default::default()
+        }));
+        let id = f
+            .store
+            .insert_job(&train, |id| format!("/data/jobs/{id}"))
+            .unwrap();
+        for step in 1..=records {
+            let env_steps = 250.0 * step as f64;
+            let values = [
+                ("model_loss".to_string(), 10.0 / step as f64),
+                ("imag_return".to_string(), step as f64),
+                ("env_steps".to_string(), env_steps),
+                (
+                    "episode_return".to_string(),
+                    -100.0 + slope * env_steps / 1000.0,
+                ),
+            ]
+            .into();
+            f.store
+                .put_metric(&id, "learner", step * 10, step * 1000, &values)
+                .unwrap();
+        }
+        id
+    }
+
+    #[tokio::test]
+    async fn plot_draws_seeds_of_one_agent_as_a_band_against_env_steps() {
+        let mut f = fixture().await;
+        let seeds: Vec<String> = [5.0, 8.0, 11.0]
+            .iter()
+            .map(|slope| train_job_with_episodes(&f, "dreamerv3", "walker_speed", *slope, 6))
+            .collect();
+        let other = train_job_with_episodes(&f, "director", "walker_speed", 2.0, 4);
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("plots");
+        let mut ids = seeds.clone();
+        ids.push(other);
+        let report = plot(&mut f.client, &ids, &out, None).await.unwrap();
+        assert_eq!(report.written, [out.join("learning-curves.png")]);
         assert!(report.notes.is_empty(), "{:?}", report.notes);
+        let png = std::fs::read(&report.written[0]).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        // Another metric the learner logged is drawn the same way.
+        plot(&mut f.client, &seeds, &out, Some("imag_return"))
+            .await
+            .unwrap();
+        assert_ne!(std::fs::read(&report.written[0]).unwrap(), png);
+    }
+
+    #[tokio::test]
+    async fn plot_refuses_a_metric_no_job_logged_and_jobs_of_different_tasks() {
+        let mut f = fixture().await;
+        let walker = train_job_with_episodes(&f, "dreamerv3", "walker_speed", 5.0, 3);
+        let ant = train_job_with_episodes(&f, "dreamerv3", "ant_box5", 5.0, 3);
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("plots");
+        let e = plot(
+            &mut f.client,
+            std::slice::from_ref(&walker),
+            &out,
+            Some("episode_retrun"),
+        )
+        .await
+        .unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains("no job logged the metric 'episode_retrun'"),
+            "{text}"
+        );
+        assert!(
+            text.contains(&walker) && text.contains("episode_return"),
+            "{text}"
+        );
+        let e = plot(&mut f.client, &[walker.clone(), ant.clone()], &out, None)
+            .await
+            .unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains(&format!("{walker} (walker_speed)"))
+                && text.contains(&format!("{ant} (ant_box5)")),
+            "{text}"
+        );
+        assert!(!out.exists(), "a refused plot wrote {}", out.display());
     }
 
     #[tokio::test]
@@ -755,7 +939,7 @@ mod tests {
 
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("plots");
-        let report = plot(&mut f.client, &[id], &out).await.unwrap();
+        let report = plot(&mut f.client, &[id], &out, None).await.unwrap();
         assert_eq!(report.written, [out.join("trajectories.png")]);
         assert!(report.notes.is_empty(), "{:?}", report.notes);
         let bytes = std::fs::read(&report.written[0]).unwrap();

@@ -1,7 +1,9 @@
 //! PNG charts of `hrl plot`, drawn with plotters into an RGB buffer and encoded with `png`:
 //!
-//! - `learning-curves.png`: `model_loss` and a return-like metric of the learner
-//!   ([`RETURN_METRICS`]) against the learner step, one line per Train/FineTune job;
+//! - `learning-curves.png`: the actors' real episode return (or another metric the learner
+//!   logs) against env steps, several jobs of one agent (seeds) drawn as their mean with a
+//!   min-max band; then `model_loss` and the imagined return ([`RETURN_METRICS`]) against the
+//!   learner step, one line per Train/FineTune job;
 //! - `return-vs-speed.png`: an Evaluate job's mean `return` per suite entry against the
 //!   entry's target speed (`v_target`, else its first parameter), one line per job;
 //! - `trajectories.png`: navigation evaluations seen from above, one square panel per job
@@ -20,6 +22,13 @@ pub const FONT_PATH: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 /// Learner metrics plotted as "return", the first one a job has: the agent's imagined
 /// returns (DreamerV3 `imag_return`, Director's worker `worker_return`).
 pub const RETURN_METRICS: &[&str] = &["return", "imag_return", "worker_return"];
+/// The learner metric `learning-curves.png` draws first by default: the mean return of the
+/// actors' episodes that finished since the previous record.
+pub const EPISODE_RETURN: &str = "episode_return";
+/// The x axis of that panel: steps the actors took (replay received), over all actors.
+pub const ENV_STEPS: &str = "env_steps";
+/// Points on the common x grid of a seed band.
+const BAND_POINTS: usize = 60;
 
 const SIZE: (u32, u32) = (1000, 700);
 
@@ -41,11 +50,104 @@ pub enum PlotError {
     NoData(String),
 }
 
-/// One line of a chart: a label and its points, in x order.
-#[derive(Clone, Debug, PartialEq)]
+/// One line of a chart: a label and its points, in x order; optionally a shaded band
+/// `(x, low, high)` around it (the spread over seeds).
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Series {
     pub label: String,
     pub points: Vec<(f64, f64)>,
+    pub band: Vec<(f64, f64, f64)>,
+}
+
+/// One Train or FineTune job's learner metric rows, for `learning-curves.png`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CurveJob {
+    pub id: String,
+    /// Jobs of one agent are the seeds of one curve.
+    pub agent: Option<String>,
+    pub rows: Vec<hrl_proto::v1::MetricRow>,
+}
+
+impl CurveJob {
+    fn label(&self) -> String {
+        match &self.agent {
+            Some(agent) => format!("{} {agent}", self.id),
+            None => self.id.clone(),
+        }
+    }
+
+    /// `(x, y)` of the rows that have both, in x order.
+    fn curve(&self, x: &str, y: &str) -> Vec<(f64, f64)> {
+        let mut points: Vec<(f64, f64)> = self
+            .rows
+            .iter()
+            .filter_map(|r| {
+                let x = if x == "step" {
+                    r.step as f64
+                } else {
+                    *r.values.get(x)?
+                };
+                Some((x, *r.values.get(y)?))
+            })
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .collect();
+        points.sort_by(|a, b| a.0.total_cmp(&b.0));
+        points
+    }
+}
+
+/// `curve`'s y at `x` by linear interpolation (`x` within its x range; points in x order).
+fn interpolate(curve: &[(f64, f64)], x: f64) -> f64 {
+    let i = curve.partition_point(|p| p.0 < x);
+    if i == 0 {
+        return curve[0].1;
+    }
+    if i == curve.len() {
+        return curve[i - 1].1;
+    }
+    let ((x0, y0), (x1, y1)) = (curve[i - 1], curve[i]);
+    if x1 == x0 {
+        return y1;
+    }
+    y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+}
+
+/// The mean of `curves` on a common grid over the x range they all cover, with the min-max
+/// band; `None` when their ranges do not overlap (or one is empty).
+pub fn seed_band(curves: &[Vec<(f64, f64)>]) -> Option<(Vec<(f64, f64)>, Vec<(f64, f64, f64)>)> {
+    let lo = curves
+        .iter()
+        .map(|c| c.first().map(|p| p.0))
+        .collect::<Option<Vec<f64>>>()?
+        .into_iter()
+        .fold(f64::NEG_INFINITY, f64::max);
+    let hi = curves
+        .iter()
+        .map(|c| c.last().map(|p| p.0))
+        .collect::<Option<Vec<f64>>>()?
+        .into_iter()
+        .fold(f64::INFINITY, f64::min);
+    if !(lo <= hi) {
+        return None;
+    }
+    let n = if lo == hi { 1 } else { BAND_POINTS };
+    let (mut mean, mut band) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for k in 0..n {
+        let x = if n == 1 {
+            lo
+        } else {
+            lo + (hi - lo) * k as f64 / (n - 1) as f64
+        };
+        let ys: Vec<f64> = curves.iter().map(|c| interpolate(c, x)).collect();
+        let (min, max) = ys
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
+                (a.min(*y), b.max(*y))
+            });
+        mean.push((x, ys.iter().sum::<f64>() / ys.len() as f64));
+        band.push((x, min, max));
+    }
+    Some((mean, band))
 }
 
 /// One panel of a chart: a y quantity and its lines.
@@ -165,7 +267,12 @@ fn draw_panel<DB: DrawingBackend>(
         panel
             .series
             .iter()
-            .flat_map(|s| s.points.iter().copied())
+            .flat_map(|s| {
+                s.points
+                    .iter()
+                    .copied()
+                    .chain(s.band.iter().flat_map(|(x, lo, hi)| [(*x, *lo), (*x, *hi)]))
+            })
             .filter(|(x, y)| x.is_finite() && y.is_finite())
     };
     let x_range = range(points().map(|p| p.0)).expect("the panel has a finite point");
@@ -187,6 +294,21 @@ fn draw_panel<DB: DrawingBackend>(
         .map_err(|e| e.to_string())?;
     for (index, series) in panel.series.iter().enumerate() {
         let color = Palette99::pick(index).to_rgba();
+        if !series.band.is_empty() {
+            let outline: Vec<(f64, f64)> = series
+                .band
+                .iter()
+                .map(|(x, _, hi)| (*x, *hi))
+                .chain(series.band.iter().rev().map(|(x, lo, _)| (*x, *lo)))
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    outline,
+                    color.mix(0.2).filled(),
+                )))
+                .map_err(|e| e.to_string())?;
+        }
         let finite: Vec<(f64, f64)> = series
             .points
             .iter()
@@ -236,19 +358,57 @@ fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), Plo
     writer.finish().map_err(|e| write_error(e.to_string()))
 }
 
-/// Learning curves: one job's metric rows as `(label, rows)`; panels `model_loss` and the
-/// first of [`RETURN_METRICS`] each job has.
-pub fn learning_curves(
-    path: &Path,
-    jobs: &[(String, Vec<hrl_proto::v1::MetricRow>)],
-) -> Result<(), PlotError> {
-    let curve = |rows: &[hrl_proto::v1::MetricRow], metric: &str| -> Vec<(f64, f64)> {
-        let mut points: Vec<(f64, f64)> = rows
+/// Learning curves of `jobs`: `metric` (by default [`EPISODE_RETURN`]) against
+/// [`ENV_STEPS`], the jobs of one agent as their mean with a min-max band when there are
+/// several (drawn as lines when their env-step ranges do not overlap); then `model_loss` and
+/// the first of [`RETURN_METRICS`] each job has, against the learner step.
+pub fn learning_curves(path: &Path, jobs: &[CurveJob], metric: &str) -> Result<(), PlotError> {
+    let mut groups: Vec<(String, Vec<&CurveJob>)> = Vec::new();
+    for job in jobs {
+        let key = job.agent.clone().unwrap_or_else(|| job.id.clone());
+        match groups.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, members)) => members.push(job),
+            None => groups.push((key, vec![job])),
+        }
+    }
+    let mut episodes = Vec::new();
+    for (agent, members) in &groups {
+        let curves: Vec<(&CurveJob, Vec<(f64, f64)>)> = members
             .iter()
-            .filter_map(|r| r.values.get(metric).map(|v| (r.step as f64, *v)))
+            .map(|job| (*job, job.curve(ENV_STEPS, metric)))
+            .filter(|(_, c)| !c.is_empty())
             .collect();
-        points.sort_by(|a, b| a.0.total_cmp(&b.0));
-        points
+        let band = if curves.len() >= 2 {
+            seed_band(&curves.iter().map(|(_, c)| c.clone()).collect::<Vec<_>>())
+        } else {
+            None
+        };
+        match band {
+            Some((points, band)) => episodes.push(Series {
+                label: format!(
+                    "{agent}: mean of {} jobs ({}), band min-max",
+                    curves.len(),
+                    curves
+                        .iter()
+                        .map(|(j, _)| j.id.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+                points,
+                band,
+            }),
+            None => episodes.extend(curves.into_iter().map(|(job, points)| Series {
+                label: job.label(),
+                points,
+                ..Default::default()
+            })),
+        }
+    }
+    let real = Panel {
+        title: format!("{metric} of the actors' episodes (real, not imagined)"),
+        x_label: "env steps (all actors)".into(),
+        y_label: metric.into(),
+        series: episodes,
     };
     let loss = Panel {
         title: "world-model loss".into(),
@@ -256,30 +416,32 @@ pub fn learning_curves(
         y_label: "model_loss".into(),
         series: jobs
             .iter()
-            .map(|(label, rows)| Series {
-                label: label.clone(),
-                points: curve(rows, "model_loss"),
+            .map(|job| Series {
+                label: job.label(),
+                points: job.curve("step", "model_loss"),
+                ..Default::default()
             })
             .collect(),
     };
-    let returns = Panel {
+    let imagined = Panel {
         title: "return (imagined, from the learner)".into(),
         x_label: "learner step".into(),
         y_label: "return".into(),
         series: jobs
             .iter()
-            .filter_map(|(label, rows)| {
+            .filter_map(|job| {
                 let metric = RETURN_METRICS
                     .iter()
-                    .find(|m| rows.iter().any(|r| r.values.contains_key(**m)))?;
+                    .find(|m| job.rows.iter().any(|r| r.values.contains_key(**m)))?;
                 Some(Series {
-                    label: format!("{label} ({metric})"),
-                    points: curve(rows, metric),
+                    label: format!("{} ({metric})", job.label()),
+                    points: job.curve("step", metric),
+                    ..Default::default()
                 })
             })
             .collect(),
     };
-    draw_panels(path, "learning curves", &[loss, returns])
+    draw_panels(path, "learning curves", &[real, loss, imagined])
 }
 
 /// Return vs target speed: per job `(label, [(speed, mean return)])`.
@@ -450,13 +612,24 @@ mod tests {
     fn learning_curves_are_a_real_png_that_depends_on_the_data() {
         let dir = tempfile::tempdir().unwrap();
         let (a, b) = (dir.path().join("a.png"), dir.path().join("b.png"));
-        learning_curves(&a, &[("job-1 director".into(), rows(&[3.0, 2.0, 1.5]))]).unwrap();
+        let job = |id: &str, agent: &str, losses: &[f64]| CurveJob {
+            id: id.into(),
+            agent: Some(agent.into()),
+            rows: rows(losses),
+        };
+        learning_curves(
+            &a,
+            &[job("job-1", "director", &[3.0, 2.0, 1.5])],
+            EPISODE_RETURN,
+        )
+        .unwrap();
         learning_curves(
             &b,
             &[
-                ("job-1 director".into(), rows(&[3.0, 2.0, 1.5])),
-                ("job-2 dreamerv3".into(), rows(&[5.0, 1.0, 0.5, 0.2])),
+                job("job-1", "director", &[3.0, 2.0, 1.5]),
+                job("job-2", "dreamerv3", &[5.0, 1.0, 0.5, 0.2]),
             ],
+            EPISODE_RETURN,
         )
         .unwrap();
         let (width, height, color, pixels) = decode(&a);
@@ -468,6 +641,76 @@ mod tests {
             .count();
         assert!(dark > 2000, "{dark} dark pixels");
         assert_ne!(decode(&b).3, pixels, "different data drew the same picture");
+    }
+
+    #[test]
+    fn a_seed_band_is_the_mean_and_min_max_over_the_common_range() {
+        let a = vec![(0.0, 0.0), (10.0, 10.0), (20.0, 20.0)];
+        let b = vec![(5.0, 5.0), (15.0, -5.0)];
+        let (mean, band) = seed_band(&[a.clone(), b.clone()]).unwrap();
+        assert_eq!(mean.len(), BAND_POINTS);
+        assert_eq!((mean[0].0, mean.last().unwrap().0), (5.0, 15.0));
+        // At x = 5: a is 5, b is 5. At x = 15: a is 15, b is -5.
+        assert_eq!(mean[0].1, 5.0);
+        assert_eq!(mean.last().unwrap().1, 5.0);
+        assert_eq!(*band.last().unwrap(), (15.0, -5.0, 15.0));
+        for ((x, m), (bx, lo, hi)) in mean.iter().zip(&band) {
+            assert_eq!(x, bx);
+            assert!(lo <= m && m <= hi, "{lo} {m} {hi}");
+        }
+        assert!(seed_band(&[a.clone(), vec![(30.0, 1.0), (40.0, 2.0)]]).is_none());
+        assert!(seed_band(&[a, vec![]]).is_none());
+    }
+
+    #[test]
+    fn learning_curves_draw_the_episode_return_band_of_several_seeds() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("seeds.png");
+        let seed = |id: &str, slope: f64| CurveJob {
+            id: id.into(),
+            agent: Some("dreamerv3".into()),
+            rows: (1..=8)
+                .map(|k| MetricRow {
+                    step: 10 * k,
+                    values: [
+                        ("model_loss".to_string(), 1.0 / k as f64),
+                        ("env_steps".to_string(), 100.0 * k as f64),
+                        ("episode_return".to_string(), slope * k as f64),
+                    ]
+                    .into(),
+                    ..Default::default()
+                })
+                .collect(),
+        };
+        let seeds = [seed("job-1", 1.0), seed("job-2", 2.0), seed("job-3", 4.0)];
+        learning_curves(&path, &seeds, EPISODE_RETURN).unwrap();
+        let (width, height, _, pixels) = decode(&path);
+        // Two panels (the rows have no imagined return), the first with the band.
+        assert_eq!((width, height), (1000, 720));
+        // The band is the line's colour mixed 20% onto white: a light shade of Palette99's
+        // first colour fills many pixels.
+        let first = Palette99::pick(0).to_rgba();
+        let light = |c: u8| (255.0 - 0.2 * (255.0 - f64::from(c))).round() as i32;
+        let shade = [light(first.0), light(first.1), light(first.2)];
+        let count_shaded = |rgb: &[u8]| {
+            rgb.chunks(3)
+                .filter(|p| {
+                    p.iter()
+                        .zip(&shade)
+                        .all(|(c, s)| (i32::from(*c) - s).abs() <= 2)
+                })
+                .count()
+        };
+        let shaded = count_shaded(&pixels);
+        assert!(shaded > 5000, "{shaded} band pixels");
+        let single = dir.path().join("single.png");
+        learning_curves(&single, &seeds[..1], EPISODE_RETURN).unwrap();
+        let (_, _, _, one) = decode(&single);
+        let shaded_one = count_shaded(&one);
+        assert!(
+            shaded_one < shaded / 10,
+            "one seed drew a band: {shaded_one}"
+        );
     }
 
     #[test]
@@ -488,6 +731,7 @@ mod tests {
             points: (0..9)
                 .map(|v| (v as f64, 100.0 - slope * v as f64))
                 .collect(),
+            ..Default::default()
         };
         return_vs_speed(
             &path,
@@ -509,6 +753,7 @@ mod tests {
             &[Series {
                 label: "x".into(),
                 points: vec![(1.0, f64::NAN)],
+                ..Default::default()
             }],
         )
         .unwrap_err();

@@ -145,6 +145,30 @@ fn write_config(layout: &JobLayout, name: &str, text: String) -> Result<PathBuf,
     Ok(path)
 }
 
+/// Once replay is listening at `address` (its config asked for port 0): its config is
+/// pinned to that address, so a restarted replay comes back where the learner looks for it,
+/// and the learner's `[replay] address` is set to it. The learner reads batches over shared
+/// memory but asks replay's gRPC Stats and Episodes for each metrics record (the ratio, the
+/// env steps and the actors' real episode returns).
+fn pin_replay_address(layout: &JobLayout, address: &str) -> Result<(), String> {
+    let edit = |name: &str, section: &str, key: &str| -> Result<(), String> {
+        let path = layout.configs().join(name);
+        let text =
+            std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let mut table: toml::Table = text
+            .parse()
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        let Some(toml::Value::Table(section)) = table.get_mut(section) else {
+            return Err(format!("{}: no [{section}] section", path.display()));
+        };
+        section.insert(key.into(), toml::Value::String(address.into()));
+        let text = toml::to_string(&table).map_err(|e| format!("{}: {e}", path.display()))?;
+        std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))
+    };
+    edit("replay.toml", "server", "grpc_listen")?;
+    edit("learner.toml", "replay", "address")
+}
+
 /// Actor `id` of a training job (its config written).
 fn actor_spec(
     bin_dir: &Path,
@@ -421,13 +445,24 @@ impl Supervisor {
             }
             return None;
         };
+        let mut replay_address = None;
         while let Ok(line) = running.lines.try_recv() {
             if !running.ready && line.starts_with(&process.spec.ready) {
                 running.ready = true;
+                if process.spec.name == "replay" {
+                    replay_address = Some(line[process.spec.ready.len()..].trim().to_string());
+                }
             }
             if line.starts_with(done_line) {
                 running.done = true;
             }
+        }
+        if let Some(address) = replay_address {
+            // Before the learner starts (it waits for replay to be ready).
+            if let Err(e) = pin_replay_address(&self.layout, &address) {
+                warn!(error = %e, "cannot give the learner replay's gRPC address");
+            }
+            return None;
         }
         let exit = match running.child.try_wait() {
             Ok(Some(status)) => Some((status.to_string(), status.success())),

@@ -83,7 +83,9 @@ impl Outcome {
             Outcome::Cancelled => (pb::JobState::Cancelled, "cancelled by request".to_string()),
         };
         info!(?state, %reason, "job finished");
-        record(store, job, |store, job| store.set_state(job, state, &reason).map(drop));
+        record(store, job, |store, job| {
+            store.set_state(job, state, &reason).map(drop)
+        });
     }
 }
 
