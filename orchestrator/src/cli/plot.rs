@@ -115,18 +115,11 @@ fn interpolate(curve: &[(f64, f64)], x: f64) -> f64 {
 /// The mean of `curves` on a common grid over the x range they all cover, with the min-max
 /// band; `None` when their ranges do not overlap (or one is empty).
 pub fn seed_band(curves: &[Vec<(f64, f64)>]) -> Option<(Vec<(f64, f64)>, Vec<(f64, f64, f64)>)> {
-    let lo = curves
-        .iter()
-        .map(|c| c.first().map(|p| p.0))
-        .collect::<Option<Vec<f64>>>()?
-        .into_iter()
-        .fold(f64::NEG_INFINITY, f64::max);
-    let hi = curves
-        .iter()
-        .map(|c| c.last().map(|p| p.0))
-        .collect::<Option<Vec<f64>>>()?
-        .into_iter()
-        .fold(f64::INFINITY, f64::min);
+    let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+    for curve in curves {
+        lo = lo.max(curve.first()?.0);
+        hi = hi.min(curve.last()?.0);
+    }
     if !(lo <= hi) {
         return None;
     }
