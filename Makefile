@@ -3,13 +3,14 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 PY := .venv/bin/python
 
-.PHONY: help setup test test-rust test-envs task-pictures bench-envvec demo learning-curves
+.PHONY: help setup test test-rust test-envs task-pictures bench-envvec bench-vs demo learning-curves
 
 help:
 	@echo "make setup          idempotent: Debian packages, venv (~/.cache/hrl), build env"
 	@echo "make test           setup, then cargo nextest (workspace) and pytest envs/"
 	@echo "make task-pictures  redraw docs/tasks/*.png (top views and 64x64 views)"
 	@echo "make bench-envvec   env steps/s: Rust EnvVec vs a bare Python loop"
+	@echo "make bench-vs BASE=REV  agent update time, this checkout vs REV, built side by side, interleaved"
 	@echo "make demo           train Director and DreamerV3 briefly, evaluate on the speed grid, table + plots"
 	@echo "make learning-curves  3 seeds x 2 agents on the random-target point reach: docs/learning/ (resumable)"
 
@@ -30,6 +31,12 @@ task-pictures: setup
 
 bench-envvec: setup
 	cargo bench -p hrl-actor --bench envvec
+
+# PRESETS, AGENTS, ROUNDS, UPDATES, BATCH override the defaults of scripts/bench_vs.py.
+bench-vs: setup
+	$(PY) scripts/bench_vs.py $(BASE) --presets "$(or $(PRESETS),tiny small)" \
+	  --agents "$(or $(AGENTS),dreamerv3 director)" --rounds $(or $(ROUNDS),3) \
+	  --updates $(or $(UPDATES),3) --batch $(or $(BATCH),16x64)
 
 demo: setup
 	cargo build --workspace --bins

@@ -21,6 +21,7 @@ pub mod director;
 pub mod dreamer;
 pub mod error;
 pub mod freeze;
+pub mod host;
 pub mod metrics;
 pub mod nets;
 pub mod noise;

@@ -280,6 +280,12 @@ impl ConvDecoder {
 
     /// `[N, inputs]` -> `[N, H, W, C]` image means.
     pub fn forward(&self, feat: &Tensor) -> Tensor {
+        self.forward_centred(feat) + 0.5
+    }
+
+    /// `forward` - 0.5 (the output of the last transposed convolution), for a loss against
+    /// images centred on 0.
+    pub fn forward_centred(&self, feat: &Tensor) -> Tensor {
         let n = feat.size()[0];
         let mut x = self
             .input
@@ -292,7 +298,7 @@ impl ConvDecoder {
                 x = norm.forward_channels(&x).silu();
             }
         }
-        x.permute([0, 2, 3, 1]) + 0.5
+        x.permute([0, 2, 3, 1])
     }
 }
 

@@ -85,14 +85,25 @@ impl Adam {
         let t = self.step as i32;
         let correction1 = 1.0 - c.beta1.powi(t);
         let correction2 = 1.0 - c.beta2.powi(t);
+        // In place where torch allows it: three temporaries per tensor (g^2, the
+        // denominator, the step) instead of seven.
+        let (sqrt_c2, step_scale) = (correction2.sqrt(), -c.lr / correction1);
         for (((p, g), m), v) in self.params.iter().zip(grads).zip(&self.m).zip(&self.v) {
-            let g = g * clip_scale;
+            let g = if clip_scale == 1.0 {
+                g.shallow_clone()
+            } else {
+                g * clip_scale
+            };
             let (mut p, mut m, mut v) = (p.shallow_clone(), m.shallow_clone(), v.shallow_clone());
+            // m += (1 - b1)(g - m); v += (1 - b2)(g^2 - v).
             let _ = m.lerp_(&g, 1.0 - c.beta1);
-            v *= c.beta2;
-            let _ = v.addcmul_(&(&g * (1.0 - c.beta2)), &g);
-            let denom = v.sqrt() / correction2.sqrt() + c.eps;
-            p += &m / denom * (-c.lr / correction1);
+            let _ = v.lerp_(&g.square(), 1.0 - c.beta2);
+            let mut denom = v.sqrt();
+            denom /= sqrt_c2;
+            denom += c.eps;
+            let mut step = &m / &denom;
+            step *= step_scale;
+            p += step;
         }
         Step {
             grad_norm,

@@ -31,6 +31,15 @@ impl Latent {
         Tensor::cat(&[&self.deter, &self.stoch], -1)
     }
 
+    /// The same tensors (shallow clones, sharing storage and graph).
+    pub fn shallow_clone(&self) -> Latent {
+        Latent {
+            deter: self.deter.shallow_clone(),
+            stoch: self.stoch.shallow_clone(),
+            log_probs: self.log_probs.shallow_clone(),
+        }
+    }
+
     pub fn detach(&self) -> Latent {
         Latent {
             deter: self.deter.detach(),
@@ -271,19 +280,16 @@ impl Rssm {
     ) -> (Latent, Tensor) {
         let size = embed.size();
         let (b, t) = (size[0], size[1]);
+        let initial = self.initial(b);
         let mut state = match start {
-            Some(s) => Latent {
-                deter: s.deter.shallow_clone(),
-                stoch: s.stoch.shallow_clone(),
-                log_probs: s.log_probs.shallow_clone(),
-            },
-            None => self.initial(b),
-        };
+            Some(s) => s,
+            None => &initial,
+        }
+        .shallow_clone();
         let embed_part = self.embed_part(embed);
         let first = is_first.unsqueeze(-1);
         let keep = 1.0 - &first;
         let action_part = self.action_part(action) * &keep;
-        let initial = self.initial(b);
         // Steps where no sequence starts skip the reset arithmetic (one host read per call).
         let starts = is_first
             .sum_dim_intlist(0, false, Kind::Float)

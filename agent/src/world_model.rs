@@ -81,6 +81,15 @@ pub struct WorldModelLoss {
     pub post: Latent,
 }
 
+/// u8 images as floats in [-0.5, 0.5] (`x / 255 - 0.5`), the encoder's input range; one
+/// allocation, converted in place.
+pub fn centred_image(image: &Tensor) -> Tensor {
+    let mut x = image.to_kind(Kind::Float);
+    x *= 1.0 / 255.0;
+    x -= 0.5;
+    x
+}
+
 pub struct WorldModel {
     config: AgentConfig,
     encoder: ConvEncoder,
@@ -97,6 +106,7 @@ pub struct WorldModel {
 
 impl WorldModel {
     pub fn new(config: &AgentConfig, noise: &mut Noise) -> WorldModel {
+        crate::host::tune_allocator();
         let device = config
             .tch_device()
             .expect("device checked by AgentConfig::validate");
@@ -180,8 +190,13 @@ impl WorldModel {
     /// The embedding `[.., E]` of images `[.., H, W, C]` (u8), proprio `[.., P]` and the
     /// reward received on arriving `[..]` (used only under task conditioning).
     pub fn embed(&self, image: &Tensor, proprio: &Tensor, reward: &Tensor) -> Tensor {
+        self.embed_centred(&centred_image(image), proprio, reward)
+    }
+
+    /// `embed` of images already converted by `centred_image`.
+    fn embed_centred(&self, image: &Tensor, proprio: &Tensor, reward: &Tensor) -> Tensor {
         let lead: Vec<i64> = reward.size();
-        let image = image.flatten(0, lead.len() as i64 - 1).to_kind(Kind::Float) / 255.0 - 0.5;
+        let image = image.flatten(0, lead.len() as i64 - 1);
         let mut parts = vec![self.encoder.forward(&image)];
         if let Some(mlp) = &self.proprio_encoder {
             parts.push(mlp.forward(&symlog(&proprio.flatten(0, lead.len() as i64 - 1))));
@@ -278,10 +293,15 @@ impl WorldModel {
 
     /// Decoded image means `[.., H, W, C]` in about [0, 1] for features `[.., F]`.
     pub fn decode_image(&self, feat: &Tensor) -> Tensor {
+        self.decode_centred(feat) + 0.5
+    }
+
+    /// `decode_image` - 0.5, in the range of `centred_image`.
+    fn decode_centred(&self, feat: &Tensor) -> Tensor {
         let lead = &feat.size()[..feat.dim() - 1];
         let image = self
             .image_decoder
-            .forward(&feat.flatten(0, lead.len() as i64 - 1));
+            .forward_centred(&feat.flatten(0, lead.len() as i64 - 1));
         let mut shape = lead.to_vec();
         shape.extend([IMAGE_SIZE as i64, IMAGE_SIZE as i64, IMAGE_CHANNELS as i64]);
         image.view(shape.as_slice())
@@ -290,7 +310,10 @@ impl WorldModel {
     /// The world-model loss of a batch: terms per step `[B, T]`, weighted and averaged.
     pub fn loss(&self, batch: &BatchTensors, noise: &mut Noise) -> WorldModelLoss {
         let scales = &self.config.loss_scales;
-        let embed = self.embed(&batch.image, &batch.proprio, &batch.reward);
+        // One float copy of the images serves the encoder and the image loss (whose target
+        // and prediction are both shifted by -0.5).
+        let image = centred_image(&batch.image);
+        let embed = self.embed_centred(&image, &batch.proprio, &batch.reward);
         // Every sequence starts from the initial state, so its first step is a start (as the
         // reference's replay marks it): a sequence sampled mid-episode does not feed its
         // first action into a state that never saw the steps before.
@@ -300,8 +323,7 @@ impl WorldModel {
         let feat = post.feat();
         let mut metrics = ScalarLog::default();
 
-        let target = batch.image.to_kind(Kind::Float) / 255.0;
-        let image_loss = (self.decode_image(&feat) - target)
+        let image_loss = (self.decode_centred(&feat) - &image)
             .square()
             .sum_dim_intlist([-3, -2, -1].as_slice(), false, Kind::Float);
         let mut loss = &image_loss * scales.image;

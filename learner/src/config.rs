@@ -5,6 +5,8 @@
 //! run_dir = "runs/walker"          # checkpoints/, metrics.jsonl
 //! max_updates = 0                  # 0: train until SIGTERM
 //! episode_param_bin = 0.5          # episode_return/<param>=<bin> grid width; 0: off
+//! prefetch = true                  # read the next batch on its own thread while training
+//! torch_threads = 0                # torch intra-op threads; 0: one per core
 //!
 //! [agent]
 //! preset = "tiny"
@@ -180,6 +182,12 @@ pub struct LearnerConfig {
     /// `episode_return/<key>=<bin>`, `bin` the parameter rounded to a grid of this width.
     /// 0: no per-parameter returns.
     pub episode_param_bin: f64,
+    /// Read the next batch on a thread of its own while the current one trains (false:
+    /// read it between updates, on the training thread).
+    pub prefetch: bool,
+    /// Intra-op threads of torch for training (the actors' and `hrl-eval`'s setting of the
+    /// same name is theirs); 0: torch's default, one per core.
+    pub torch_threads: usize,
     /// Applied on start (also when resuming); empty: train every component.
     pub freeze: Vec<String>,
     /// Start from this checkpoint when `run_dir` holds none (fine-tuning).
@@ -197,6 +205,8 @@ impl Default for LearnerConfig {
             max_updates: 0,
             log_every: 10,
             episode_param_bin: 0.5,
+            prefetch: true,
+            torch_threads: 0,
             freeze: Vec::new(),
             init_checkpoint: None,
             agent: AgentSection::default(),

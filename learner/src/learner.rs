@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hrl_agent::{build, Agent, AgentError, Batch};
+use hrl_agent::{build, Agent, AgentError};
 use hrl_proto::v1 as pb;
 use hrl_replay::grpc_server::HealthGrpc;
 use hrl_replay::{
@@ -26,6 +26,7 @@ use crate::checkpoints::{CheckpointDir, CheckpointDirError};
 use crate::config::{ConfigError, LearnerConfig, Transport};
 use crate::metrics_log::MetricsLog;
 use crate::params_bus::{ParamsError, ParamsPublisher, ParamsUpdate, MAX_PARAMS_BYTES};
+use crate::prefetch::{Batches, Inline, Prefetcher};
 
 #[derive(Debug, Error)]
 pub enum LearnerError {
@@ -87,6 +88,9 @@ impl Learner {
             move |source| LearnerError::Io { what, path, source }
         };
         std::fs::create_dir_all(&config.run_dir).map_err(io("creating", &config.run_dir))?;
+        if config.torch_threads > 0 {
+            tch::set_num_threads(config.torch_threads as i32);
+        }
         let mut agent = build(config.agent.agent_config()?)?;
         let checkpoints =
             CheckpointDir::open(&config.run_dir.join("checkpoints"), config.checkpoint.keep)?;
@@ -202,13 +206,17 @@ impl Learner {
         let replay = &self.config.replay;
         let options =
             SourceOptions::new(replay.table.clone()).shape(replay.batch_size, replay.seq_len);
-        let mut source: Box<dyn BatchSource> = match replay.transport {
+        let source: Box<dyn BatchSource> = match replay.transport {
             Transport::Shm => Box::new(ShmBatchSource::new(&replay.shm_prefix, options)?),
             Transport::Grpc => Box::new(GrpcBatchSource::connect(&replay.address, options)?),
         };
+        let mut batches: Box<dyn Batches> = if self.config.prefetch {
+            Box::new(Prefetcher::start(source, 2))
+        } else {
+            Box::new(Inline::new(source))
+        };
         let stats_address = replay.address.clone();
         let table = replay.table.clone();
-        let mut batch = Batch::zeros(0, 0, 0, 0);
         let mut last_checkpoint = None;
         let mut checkpointed_step = self.agent.step();
         let mut checkpoint_due = Instant::now() + self.checkpoint_interval();
@@ -235,8 +243,9 @@ impl Learner {
                 info!(step = self.agent.step(), "max_updates reached");
                 break;
             }
-            match source.next_batch_into(&mut batch, Duration::from_millis(500)) {
-                Ok(()) => {}
+            let waiting = Instant::now();
+            let batch = match batches.next(Duration::from_millis(500)) {
+                Ok(batch) => batch,
                 Err(SourceError::Timeout { .. }) => {
                     self.maybe_checkpoint(
                         &mut checkpoint_due,
@@ -246,8 +255,12 @@ impl Learner {
                     continue;
                 }
                 Err(e) => return Err(e.into()),
-            }
-            let metrics = match self.agent.train(&batch) {
+            };
+            let waited_ms = waiting.elapsed().as_secs_f64() * 1e3;
+            let trained = self.agent.train(&batch);
+            let steps = batch.b * batch.t;
+            batches.recycle(batch);
+            let mut metrics = match trained {
                 Ok(metrics) => metrics,
                 Err(e) => {
                     // The agent is unchanged (see the Agent contract); skip this batch.
@@ -257,7 +270,9 @@ impl Learner {
                 }
             };
             let step = self.agent.step();
-            window.add(&metrics, batch.b * batch.t);
+            // Time the loop stood waiting for this batch (the last wait of an idle spell).
+            metrics.insert("time_batch_wait_ms".into(), waited_ms);
+            window.add(&metrics, steps);
             if step % self.config.params.publish_every == 0 {
                 self.publish()?;
             }

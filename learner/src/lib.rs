@@ -10,6 +10,7 @@ pub mod config;
 pub mod learner;
 pub mod metrics_log;
 pub mod params_bus;
+pub mod prefetch;
 
 pub use checkpoints::CheckpointDir;
 pub use config::{
