@@ -36,6 +36,12 @@
 //! publish_every = 10
 //! log_every = 1
 //! checkpoint_every_minutes = 10.0
+//!
+//! [run.torch_threads]               # torch intra-op threads of each job process
+//! learner = 0                       # 0: one per core (2 beat 1 by 1.2x beside two actors
+//!                                   # on 2 cores: scripts/learner_compare.sh)
+//! actor = 1                         # policy inference on a few envs
+//! eval = 2                          # hrl-eval
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -175,6 +181,28 @@ pub struct RunShape {
     pub publish_every: u64,
     pub log_every: u64,
     pub checkpoint_every_minutes: f64,
+    pub torch_threads: TorchThreads,
+}
+
+/// The one setting that decides torch's intra-op threads for every process of a job: it is
+/// written into the learner's, each actor's and the evaluator's config (`torch_threads`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TorchThreads {
+    /// 0: torch's default, one per core.
+    pub learner: usize,
+    pub actor: usize,
+    pub eval: usize,
+}
+
+impl Default for TorchThreads {
+    fn default() -> Self {
+        Self {
+            learner: 0,
+            actor: 1,
+            eval: 2,
+        }
+    }
 }
 
 impl Default for RunShape {
@@ -191,6 +219,7 @@ impl Default for RunShape {
             publish_every: 10,
             log_every: 1,
             checkpoint_every_minutes: 10.0,
+            torch_threads: TorchThreads::default(),
         }
     }
 }
@@ -248,6 +277,9 @@ impl OrchestratorConfig {
             ("run.seq_len", run.seq_len),
             ("run.chunk_steps", run.chunk_steps),
             ("run.envs_per_actor", run.envs_per_actor),
+            // The learner's 0 means one per core; actors and hrl-eval need a number.
+            ("run.torch_threads.actor", run.torch_threads.actor),
+            ("run.torch_threads.eval", run.torch_threads.eval),
         ] {
             if value == 0 {
                 return bad(field, "0".into(), "must be at least 1");
@@ -379,6 +411,10 @@ mod tests {
         );
         let e = OrchestratorConfig::from_toml_str("[local]\nrestart_limt = 2").unwrap_err();
         assert!(e.to_string().contains("restart_limt"), "{e}");
+        let e = OrchestratorConfig::from_toml_str("[run.torch_threads]\nactor = 0").unwrap_err();
+        assert!(e.to_string().contains("run.torch_threads.actor"), "{e}");
+        let e = OrchestratorConfig::from_toml_str("[run.torch_threads]\nlerner = 2").unwrap_err();
+        assert!(e.to_string().contains("lerner"), "{e}");
         let e = OrchestratorConfig::from_toml_str("[run]\nseq_len = 0").unwrap_err();
         assert!(e.to_string().contains("run.seq_len"), "{e}");
     }

@@ -174,6 +174,7 @@ pub fn learner_toml(layout: &JobLayout, shape: &RunShape, plan: &TrainPlan) -> S
         r#"run_dir = {run_dir}
 max_updates = {max_updates}
 log_every = {log_every}
+torch_threads = {threads}
 freeze = [{freeze}]
 {init}
 {agent}
@@ -193,6 +194,7 @@ every_minutes = {every:?}
         run_dir = path(&layout.learner_run_dir()),
         max_updates = plan.max_updates,
         log_every = shape.log_every,
+        threads = shape.torch_threads.learner,
         freeze = freeze.join(", "),
         agent = agent_section(plan),
         replay = replay_link(layout),
@@ -215,6 +217,7 @@ pub fn actor_toml(layout: &JobLayout, shape: &RunShape, plan: &TrainPlan, id: u3
         r#"actor_id = {id}
 run_dir = {run_dir}
 chunk_steps = {chunk}
+torch_threads = {threads}
 
 [envs]
 task = {task}
@@ -234,6 +237,7 @@ action_repeat = {repeat}
             |c| c.actor_run_dir.clone()
         )),
         chunk = shape.chunk_steps,
+        threads = shape.torch_threads.actor,
         task = quoted(plan.task.name),
         count = shape.envs_per_actor,
         seed = plan.seed,
@@ -254,16 +258,18 @@ action_repeat = {repeat}
 }
 
 /// The evaluator of an Evaluate job: the checkpoint's agent on every entry of the suite.
-pub fn eval_toml(layout: &JobLayout, plan: &EvalPlan) -> String {
+pub fn eval_toml(layout: &JobLayout, shape: &RunShape, plan: &EvalPlan) -> String {
     format!(
         r#"checkpoint = {checkpoint}
 output = {output}
+torch_threads = {threads}
 suite = {suite}
 episodes = {episodes}
 seed = {seed}
 action_repeat = {repeat}
 "#,
         checkpoint = path(&plan.checkpoint),
+        threads = shape.torch_threads.eval,
         output = path(
             &layout
                 .cluster
@@ -333,6 +339,19 @@ mod tests {
         assert_eq!(actor["actor_id"].as_integer(), Some(2));
         assert_eq!(actor["envs"]["action_repeat"].as_integer(), Some(2));
         assert_eq!(learner["agent"], actor["agent"]);
+        // One setting, [run.torch_threads], reaches every process of the job.
+        let shape = RunShape {
+            torch_threads: crate::config::TorchThreads {
+                learner: 3,
+                actor: 2,
+                eval: 5,
+            },
+            ..RunShape::default()
+        };
+        let learner: toml::Table = learner_toml(&layout, &shape, &plan).parse().unwrap();
+        let actor: toml::Table = actor_toml(&layout, &shape, &plan, 1).parse().unwrap();
+        assert_eq!(learner["torch_threads"].as_integer(), Some(3));
+        assert_eq!(actor["torch_threads"].as_integer(), Some(2));
         assert_eq!(
             replay["tables"]["train"]["action_size"].as_integer(),
             Some(6)

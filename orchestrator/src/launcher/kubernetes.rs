@@ -237,7 +237,7 @@ pub fn render_job(context: &RenderContext, plan: &JobPlan) -> Result<JobObjects,
         JobPlan::Evaluate(eval) => {
             files.insert(
                 "eval.toml".to_string(),
-                job_configs::eval_toml(layout, eval),
+                job_configs::eval_toml(layout, shape, eval),
             );
             objects.evaluator = Some(render("evaluator-job.yaml", EVALUATOR_JOB, &values)?);
         }

@@ -127,7 +127,11 @@ impl LocalLauncher {
         Ok(vec![Spec {
             name: "evaluator".into(),
             binary: self.bin_dir.join("hrl-eval"),
-            config: write_config(layout, "eval.toml", job_configs::eval_toml(layout, plan))?,
+            config: write_config(
+                layout,
+                "eval.toml",
+                job_configs::eval_toml(layout, &self.shape, plan),
+            )?,
             ready: "hrl-eval evaluating ".into(),
             after: None,
         }])
