@@ -101,7 +101,7 @@ impl Prefetcher {
                         if ready_tx
                             .try_send(Err(SourceError::Timeout {
                                 waited: READ_TIMEOUT,
-                                last_error: "probe".into(),
+                                last_error: "still waiting for replay".into(),
                             }))
                             .is_err_and(|e| matches!(e, mpsc::TrySendError::Disconnected(_)))
                         {
@@ -140,11 +140,11 @@ impl Batches for Prefetcher {
                         last_error: "replay has sent no batch to the prefetch thread yet".into(),
                     })
                 }
+                // Only after a panic: a source error is sent before the thread ends.
                 Err(RecvTimeoutError::Disconnected) => {
-                    return Err(SourceError::Timeout {
-                        waited: timeout,
-                        last_error: "the batch prefetch thread has stopped".into(),
-                    })
+                    return Err(SourceError::Setup(
+                        "the batch prefetch thread has stopped".into(),
+                    ))
                 }
             }
         }
