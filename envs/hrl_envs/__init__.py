@@ -1,4 +1,4 @@
-"""hrl_envs: the hrl task suite on dm_control (DESIGN.md section 6).
+"""hrl_envs: the hrl task suite on dm_control, and its numpy point proxy (DESIGN.md section 6).
 
     env = hrl_envs.make("walker_speed", mode="eval", seed=0, action_repeat=2, v_target=4.0)
     obs = env.reset()            # dict, is_first=True, reward 0.0
@@ -35,7 +35,8 @@ def make(name, mode="train", seed=0, action_repeat=1, **params) -> Env:
       seed: non-negative int; the same seed gives the same first observation
         and the same sequence of sampled task parameters.
       action_repeat: env steps per agent step (>= 1).
-      **params: task parameters, e.g. v_target=2.0 (see describe(name)).
+      **params: task parameters, e.g. v_target=2.0 (see describe(name)); floats,
+        except a navigation task's optional `layout` (the text of a grid).
 
     Raises:
       ValueError: unknown name, mode, parameter, out-of-range value, or bad
@@ -53,5 +54,8 @@ def _make(name, mode, seed, action_repeat, params, render_size=64) -> Env:
     if spec.kind == "speed":
         from .locomotion import SpeedEnv
         return SpeedEnv(spec, mode, seed, action_repeat, params, render_size=render_size)
+    if spec.kind == "point":
+        from .point import PointEnv
+        return PointEnv(spec, mode, seed, action_repeat, params)  # draws any size on request
     from .navigation import NavEnv
     return NavEnv(spec, mode, seed, action_repeat, params, render_size=render_size)

@@ -87,15 +87,16 @@ class Env(ABC):
 
     def _top_down(self) -> Optional[dict]:
         """What a top-down plot of the finished episode needs, for tasks that have a floor
-        plan (navigation): `path` ([x, y] of the torso after reset and after every env
-        step), `targets` (each target's [x, y], in the order they appeared) and `walls`
-        ([cx, cy, half_x, half_y] boxes). None for tasks without one."""
+        plan (navigation): `path` ([x, y] of the torso (ant) or disc (point) after reset
+        and after every env step), `targets` (each target's [x, y], in the order they
+        appeared) and `walls` ([cx, cy, half_x, half_y] boxes). None for tasks without
+        one."""
         return None
 
     @property
     @abstractmethod
     def physics(self):
-        """The dm_control physics of this task."""
+        """The dm_control physics of this task; None for the point tasks (numpy only)."""
 
     # -- protocol ------------------------------------------------------------
     def reset(self) -> dict:
@@ -122,12 +123,12 @@ class Env(ABC):
             raise ValueError(
                 f"{self.name}: action must be a 1-D array of length {self.action_size}, "
                 f"got shape {a.shape}")
-        if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+        if a.dtype.kind not in "iuf":  # signed, unsigned, floating: the real numbers
             raise ValueError(f"{self.name}: action must be real numbers, got dtype {a.dtype}")
         a = a.astype(np.float32)
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ValueError(f"{self.name}: action contains NaN or infinity: {a}")
-        a = np.clip(a, -1.0, 1.0)
+        a = np.minimum(np.maximum(a, -1.0, dtype=np.float32), 1.0, dtype=np.float32)
         reward = 0.0
         n = min(self.action_repeat, self.episode_env_steps - self._env_steps)
         for _ in range(n):
@@ -159,7 +160,7 @@ class Env(ABC):
         return obs
 
     def close(self) -> None:
-        """Free the physics and its rendering context; the env is unusable after."""
+        """Free the physics and its rendering context (if any); the env is unusable after."""
         if not self._closed:
             self._closed = True
             free = getattr(self.physics, "free", None)

@@ -5,7 +5,8 @@ merged run of wall cells, a checkered ground plane (one square per cell),
 black slabs over void cells, a non-colliding green target sphere on a
 mocap body, and a top-down camera for the pictures. The env drives the
 compiled physics directly (no composer.Environment): set the ant's controls,
-step the physics 4 x 5 ms, then measure.
+step the physics 4 x 5 ms, then measure. Targets, touching, rewards and metrics
+are the shared navigation rules (navtask.py).
 """
 
 from __future__ import annotations
@@ -14,11 +15,9 @@ import math
 
 import numpy as np
 
-from . import base, grid, specs
+from . import base, grid, navtask, specs
 
 _TOP_CAMERA_HEIGHT = 40.0
-_SPAWN_WALL_MARGIN = specs.TARGET_RADIUS + 0.15  # target sphere clear of walls
-_SPAWN_MIN_DIST = 2.0  # a (re-)spawned target is at least this far from the torso
 _N_SUB_STEPS = int(round(specs.NAV_CONTROL_TIMESTEP / specs.NAV_PHYSICS_TIMESTEP))
 
 
@@ -90,24 +89,14 @@ def _build_arena(layout, scale=grid.CELL_SIZE):
     return GridArena()
 
 
-def _point_box_dist(px, py, box):
-    (cx, cy, hx, hy) = box
-    dx = max(abs(px - cx) - hx, 0.0)
-    dy = max(abs(py - cy) - hy, 0.0)
-    return math.hypot(dx, dy)
-
-
-class NavEnv(base.Env):
+class NavEnv(navtask.NavTask):
+    """The ant body of the navigation rules (navtask.py)."""
 
     def __init__(self, spec, mode, seed, action_repeat, params, render_size=base.IMAGE_SIZE):
         super().__init__(spec, mode, seed, action_repeat, params)
         from dm_control import mjcf
         from dm_control.locomotion.walkers import ant
 
-        self.layout = grid.load_layout(spec.layout)
-        self._scale = grid.CELL_SIZE
-        self._respawn = spec.respawn
-        self._eval_reward = not (mode == "train" and spec.respawn)
         self._arena = _build_arena(self.layout, self._scale)
         self._walker = ant.Ant()
         frame = self._arena.attach(self._walker)
@@ -136,18 +125,6 @@ class NavEnv(base.Env):
                 self._proprio_fns.append(fn)
         size = sum(np.size(fn()) for fn in self._proprio_fns)
         assert size == self.proprio_size, (size, self.proprio_size)
-        wall_boxes = []
-        for (_, r0, c0, r1, c1) in grid.wall_boxes(self.layout):
-            xa, ya = self.layout.cell_to_xy((r0, c0), self._scale)
-            xb, yb = self.layout.cell_to_xy((r1, c1), self._scale)
-            wall_boxes.append(((xa + xb) / 2, (ya + yb) / 2,
-                               (abs(xb - xa) + self._scale) / 2,
-                               (abs(yb - ya) + self._scale) / 2))
-        self._wall_boxes = wall_boxes
-        self._free_cells = sorted(self.layout.free)
-        self.start_xy = np.array(self.layout.cell_to_xy(self.layout.start, self._scale))
-        self.target_xy = np.zeros(2)
-        self._reset_counters()
 
     @property
     def physics(self):
@@ -160,87 +137,27 @@ class NavEnv(base.Env):
     def torso_xy(self) -> np.ndarray:
         return np.array(self._torso.xpos[:2])
 
-    def target_distance(self) -> float:
-        return float(np.linalg.norm(self.torso_xy() - self.target_xy))
-
     def _xy_pair(self):
         x, y = self._torso.xpos[:2]
         return (float(x), float(y))
 
-    def _top_down(self):
-        return {
-            "path": list(self._path),
-            "targets": list(self._targets),
-            "walls": [tuple(float(v) for v in box) for box in self._wall_boxes],
-        }
-
-    def _reset_counters(self):
-        self._return = 0.0
-        self._reached = 0
-        self._first_reach = -1
-        self._touching = False
-        self._n = 0
-
-    def _set_target(self, xy):
-        self.target_xy = np.array(xy, dtype=np.float64)
+    def _write_mocap(self, xy):
         self._physics.data.mocap_pos[self._mocap] = [xy[0], xy[1], specs.TARGET_RADIUS]
 
-    def _sample_target(self, avoid_xy):
-        """A uniform random point on open floor, clear of walls and of `avoid_xy`."""
-        half = self._scale / 2
-        for _ in range(10000):
-            cell = self._free_cells[self._rng.randint(len(self._free_cells))]
-            cx, cy = self.layout.cell_to_xy(cell, self._scale)
-            x = cx + self._rng.uniform(-half, half)
-            y = cy + self._rng.uniform(-half, half)
-            if math.hypot(x - avoid_xy[0], y - avoid_xy[1]) < _SPAWN_MIN_DIST:
-                continue
-            if min(_point_box_dist(x, y, b) for b in self._wall_boxes) < _SPAWN_WALL_MARGIN:
-                continue
-            return (x, y)
-        raise RuntimeError(f"{self.name}: could not place a target")
-
-    def _reset_episode(self):
-        yaw = self._rng.uniform(0.0, 2 * math.pi)
+    def _start_body(self, xy, yaw, target_xy):
         quat = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-        if self.layout.goal is not None:
-            target = self.layout.cell_to_xy(self.layout.goal, self._scale)
-        else:
-            target = self._sample_target(self.start_xy)
         p = self._physics
         with p.reset_context():  # mj_resetData on entry, mj_forward on exit
-            self._walker.set_pose(p, position=[self.start_xy[0], self.start_xy[1], 0.0],
-                                  quaternion=quat)
-            self._set_target(target)
-        self._reset_counters()
-        self._path = [self._xy_pair()]
-        self._targets = [(float(target[0]), float(target[1]))]
+            self._walker.set_pose(p, position=[xy[0], xy[1], 0.0], quaternion=quat)
+            self._write_mocap(target_xy)
 
-    def _env_step(self, action):
+    def _show_target(self, xy):
+        self._write_mocap(xy)
+        self._physics.forward()
+
+    def _move_body(self, action):
         self._actuators.ctrl = action
         self._physics.step(_N_SUB_STEPS)
-        self._n += 1
-        self._path.append(self._xy_pair())
-        dist = self.target_distance()
-        touching = dist < specs.TARGET_EPSILON
-        if self._eval_reward:
-            reward = specs.NAV_EVAL_NEAR_REWARD if touching else specs.NAV_EVAL_FAR_REWARD
-        else:
-            reward = -dist
-        self._return += reward
-        if touching:
-            if self._first_reach < 0:
-                self._first_reach = self._n
-            if self._respawn:
-                self._reached += 1
-                self._set_target(self._sample_target(self.torso_xy()))
-                self._targets.append((float(self.target_xy[0]), float(self.target_xy[1])))
-                self._physics.forward()
-                touching = False
-            elif not self._touching:
-                self._reached += 1  # mazes: arrivals (entries into the epsilon disc)
-        self._touching = touching
-        return reward
 
     def _render(self):
         return self._physics.render(base.IMAGE_SIZE, base.IMAGE_SIZE, camera_id=self._ego_cam)
@@ -253,14 +170,3 @@ class NavEnv(base.Env):
 
     def _proprio(self):
         return np.concatenate([np.ravel(fn()) for fn in self._proprio_fns]).astype(np.float32)
-
-    def _task_params(self):
-        return {"target_x": float(self.target_xy[0]), "target_y": float(self.target_xy[1])}
-
-    def _metrics(self):
-        return {
-            "return": self._return,
-            "targets_reached": float(self._reached),
-            "success": 1.0 if self._first_reach >= 0 else 0.0,
-            "steps_to_first_reach": float(self._first_reach),
-        }

@@ -1,12 +1,14 @@
 """Draw every task so a person can see it.
 
-    MUJOCO_GL=egl PYTHONPATH=envs python -m hrl_envs.pictures docs/tasks
+    MUJOCO_GL=egl PYTHONPATH=envs python -m hrl_envs.pictures docs/tasks [TASK ...]
 
 Writes, for every task, `<task>_view.png`: the 64x64 agent view right after
 reset (seed 0, first allowed mode), upscaled x4 (nearest); and for every
-navigation task `<task>_top.png`: a 512x512 top-down render of the arena from
-a camera above it (start pose and first target, seed 0), drawn by a separate
-instance with a 512-pixel offscreen buffer.
+navigation task `<task>_top.png`: a 512x512 top view of the arena (start pose
+and first target, seed 0). The ant tasks' is rendered by MuJoCo from an
+orthographic camera above the arena, by a separate instance with a 512-pixel
+offscreen buffer; the point tasks' is drawn with numpy (topview.py) in the
+same framing, with the agent's heading and field of view marked.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def draw(outdir, names=None, seed=0):
         Image.fromarray(view).save(path)
         written.append(path)
         env.close()
-        if hrl_envs.specs.get_spec(name).kind == "nav":
+        if hrl_envs.specs.get_spec(name).layout is not None:
             big = hrl_envs._make(name, mode, seed, 1, params, render_size=TOP_SIZE)  # pylint: disable=protected-access
             big.reset()
             path = os.path.join(outdir, f"{name}_top.png")
@@ -58,10 +60,11 @@ def draw(outdir, names=None, seed=0):
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 1:
-        print("usage: python -m hrl_envs.pictures OUTDIR", file=sys.stderr)
+    if not argv:
+        print("usage: python -m hrl_envs.pictures OUTDIR [TASK ...] (default: every task)",
+              file=sys.stderr)
         return 2
-    for path in draw(argv[0]):
+    for path in draw(argv[0], argv[1:] or None):
         print(path)
     return 0
 

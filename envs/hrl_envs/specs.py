@@ -1,7 +1,7 @@
 """Task table: names, modes, parameters, sizes, episode lengths, eval suites.
 
 Pure Python, no physics: `describe`, `eval_suite` and argument checks use only
-this module, so they are cheap.
+this module (and the layout loader, grid.py), so they are cheap.
 """
 
 from __future__ import annotations
@@ -10,6 +10,8 @@ import dataclasses
 import math
 import numbers
 from typing import Dict, Mapping, Optional, Tuple
+
+from . import grid
 
 MODES = ("train", "eval")
 IMAGE_SHAPE = (64, 64, 3)
@@ -46,11 +48,25 @@ class Param:
 
 
 @dataclasses.dataclass(frozen=True)
+class LayoutParam:
+    """The `layout` parameter of every navigation task: the text of a grid in the
+    `layouts/*.txt` format. The one non-float parameter: it is checked by the
+    layout loader (grid.parse_layout) and never appears in task['params']."""
+    file: str  # the committed layout used when it is not given
+    maze: bool  # the grid needs exactly one 'G' (maze) or none (box)
+    required: bool = False
+
+    @property
+    def default(self) -> str:
+        return f"layouts/{self.file}.txt"
+
+
+@dataclasses.dataclass(frozen=True)
 class TaskSpec:
     name: str
-    kind: str  # "speed" or "nav"
+    kind: str  # "speed", "nav" (the ant) or "point" (the point proxy)
     modes: Tuple[str, ...]
-    params: Mapping[str, Mapping[str, Param]]  # mode -> name -> Param
+    params: Mapping[str, Mapping[str, object]]  # mode -> name -> Param | LayoutParam
     action_size: int
     proprio_size: int
     episode_env_steps: Mapping[str, int]  # mode -> env steps per episode
@@ -88,40 +104,137 @@ def _speed_spec(name, body, camera_desc, v_expr, train, evalr, step, suite,
     )
 
 
-def _nav_spec(name, layout, modes, respawn, desc):
+@dataclasses.dataclass(frozen=True)
+class NavBody:
+    """What differs between the navigation families (ant, point): the body, its
+    sizes, its clock and its episode lengths; the rules (targets, touching,
+    rewards, metrics, layouts) are shared (navtask.py)."""
+    kind: str  # TaskSpec.kind
+    action_size: int
+    proprio_size: int
+    control_timestep: float
+    train_steps: int  # env steps of a box train episode
+    eval_steps: int  # env steps of an eval (and of a fine-tuning train) episode
+    xy_name: str  # what "xy" is in the reward text
+    observation: str
+    notes: str
+
+
+_ANT_BODY = NavBody(
+    kind="nav", action_size=8, proprio_size=ANT_PROPRIO_SIZE,
+    control_timestep=NAV_CONTROL_TIMESTEP, train_steps=1000, eval_steps=3000,
+    xy_name="torso xy",
+    observation=("64x64 RGB from the ant's egocentric camera + proprio "
+                 f"float32[{ANT_PROPRIO_SIZE}]: " +
+                 ", ".join(f"{k}[{n}]" for k, n in ANT_PROPRIO_LAYOUT)),
+    notes=("dm_control.locomotion Ant in a walled arena built from "
+           "layouts/{layout}.txt (cell 1.2 units); 50 Hz control "
+           f"(physics {NAV_PHYSICS_TIMESTEP} s x 4); never terminates."),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class PointDynamics:
+    """The point proxy's body: a disc with inertia (units: metres, seconds, radians).
+
+    Per env step of `dt`: v += dt * (thrust * a[0] - linear_damping * v),
+    w += dt * (torque * a[1] - angular_damping * w), heading += dt * w, then the disc
+    moves dt * v along the heading in sub-steps of at most `max_substep`, each
+    resolved per axis against the wall cells (it slides along them); v becomes the
+    achieved displacement along the heading / dt (a head-on bump stops it).
+    """
+    dt: float = 0.1  # s per env step (10 Hz)
+    agent_radius: float = 0.25  # the ant torso's radius
+    thrust: float = 6.0  # m/s^2 at a[0] = 1
+    linear_damping: float = 2.0  # 1/s: top speed thrust / damping = 3 m/s (0.3 m per step)
+    torque: float = 12.0  # rad/s^2 at a[1] = 1 (positive: turn left, counter-clockwise)
+    angular_damping: float = 4.0  # 1/s: top turn rate 3 rad/s (0.3 rad per step)
+    max_substep: float = 0.1  # m: collision sub-step length
+
+    @property
+    def top_speed(self) -> float:
+        return self.thrust / self.linear_damping
+
+    @property
+    def top_turn_rate(self) -> float:
+        return self.torque / self.angular_damping
+
+
+POINT_DYNAMICS = PointDynamics()
+# Point proprio: what the ant's velocimeter, gyro and touch sensors would say.
+POINT_PROPRIO_LAYOUT = (
+    ("velocimeter_forward", 1),  # achieved velocity over the last env step, body frame, m/s
+    ("velocimeter_left", 1),  # (non-zero while sliding along a wall)
+    ("gyro_yaw", 1),  # turn rate, rad/s, counter-clockwise positive
+    ("wall_touch", 1),  # 1.0 if a wall stopped the disc during the last env step
+)
+POINT_PROPRIO_SIZE = sum(n for _, n in POINT_PROPRIO_LAYOUT)
+
+_POINT_BODY = NavBody(
+    kind="point", action_size=2, proprio_size=POINT_PROPRIO_SIZE,
+    control_timestep=POINT_DYNAMICS.dt, train_steps=200, eval_steps=500,
+    xy_name="disc centre xy",
+    observation=("64x64 RGB first-person ray-cast view (64 rays, 90 degree field of "
+                 "view, eye 0.7 above the floor) + proprio "
+                 f"float32[{POINT_PROPRIO_SIZE}]: " +
+                 ", ".join(f"{k}[{n}]" for k, n in POINT_PROPRIO_LAYOUT)),
+    notes=("numpy point proxy of the ant task (no MuJoCo): a disc of radius "
+           f"{POINT_DYNAMICS.agent_radius} with inertia in the arena of "
+           "layouts/{layout}.txt (cell 1.2 units, the ant's world); "
+           f"action = (forward thrust, turn torque) in [-1, 1]; {POINT_DYNAMICS.dt} s "
+           f"per env step; top speed {POINT_DYNAMICS.top_speed:g} m/s, top turn rate "
+           f"{POINT_DYNAMICS.top_turn_rate:g} rad/s; never terminates."),
+)
+
+
+def _nav_spec(name, layout, modes, respawn, desc, body: NavBody):
     far, near, eps = NAV_EVAL_FAR_REWARD, NAV_EVAL_NEAR_REWARD, TARGET_EPSILON
     eval_reward = (f"{far} per env step unless touching the target "
-                   f"(torso xy within {eps} of the target xy), then {near}")
+                   f"({body.xy_name} within {eps} of the target xy), then {near}")
     rewards = {"eval": eval_reward}
-    steps = {"eval": 3000}
-    notes = ("dm_control.locomotion Ant in a walled arena built from "
-             f"layouts/{layout}.txt (cell {1.2} units); 50 Hz control "
-             f"(physics {NAV_PHYSICS_TIMESTEP} s x 4); never terminates. "
+    steps = {"eval": body.eval_steps}
+    notes = (body.notes.format(layout=layout) + " "
              "Start heading is random (uniform yaw) every episode. "
              "Metrics: return, targets_reached, success, steps_to_first_reach "
              "(env steps; -1 while not reached). task['params'] carries the "
-             "current target's target_x, target_y (not settable).")
+             "current target's target_x, target_y (not settable). Optional "
+             "parameter `layout`: the text of a grid in the layouts/*.txt format "
+             "(a string, the one non-float parameter) replacing the committed one.")
     if "train" in modes:
         if respawn:
-            rewards["train"] = "-||xy - xy_target|| per env step (torso xy)"
-            steps["train"] = 1000
+            rewards["train"] = f"-||xy - xy_target|| per env step ({body.xy_name})"
+            steps["train"] = body.train_steps
         else:
             rewards["train"] = eval_reward + " (train mode is for fine-tuning: it uses the eval reward)"
-            steps["train"] = 3000
+            steps["train"] = body.eval_steps
             notes += (" Train mode exists for fine-tuning and uses the eval reward "
-                      f"({far} / {near}) and 3000-step episodes.")
+                      f"({far} / {near}) and {body.eval_steps}-step episodes.")
     return TaskSpec(
-        name=name, kind="nav", modes=modes,
-        params={m: {} for m in modes},
-        action_size=8, proprio_size=ANT_PROPRIO_SIZE,
-        episode_env_steps=steps, control_timestep=NAV_CONTROL_TIMESTEP,
-        eval_suite=({},), reward=rewards,
-        observation=("64x64 RGB from the ant's egocentric camera + proprio "
-                     f"float32[{ANT_PROPRIO_SIZE}]: " +
-                     ", ".join(f"{k}[{n}]" for k, n in ANT_PROPRIO_LAYOUT)),
+        name=name, kind=body.kind, modes=modes,
+        params={m: {"layout": LayoutParam(layout, maze=not respawn)} for m in modes},
+        action_size=body.action_size, proprio_size=body.proprio_size,
+        episode_env_steps=steps, control_timestep=body.control_timestep,
+        eval_suite=({},), reward=rewards, observation=body.observation,
         notes=desc + " " + notes, layout=layout, respawn=respawn,
     )
 
+
+_NAV_TASKS = (  # (suffix, layout, modes, target re-spawns, description)
+    ("box5", "box5", ("train", "eval"), True,
+     "5x5 open box, four wall colours; start at the centre; a green "
+     "target at a random free position re-spawns elsewhere when touched."),
+    ("box9", "box9", ("eval",), True,
+     "9x9 open box, the same four wall colours; start at the centre; "
+     "the target re-spawns when touched."),
+    ("lmaze", "lmaze", ("eval",), False,
+     "L maze (one corner, six wall colours); fixed start at one end, "
+     "fixed target at the corridor-centre cell furthest by path; the "
+     "target does not re-spawn."),
+    ("smaze", "smaze", ("eval", "train"), False,
+     "S maze (two corners, eight wall colours); fixed start at one end, "
+     "fixed target at the corridor-centre cell furthest by path; the "
+     "target does not re-spawn."),
+)
 
 _SPECS = (
     _speed_spec("walker_speed", "walker (walker-walk physics)", "camera 0 ('side')",
@@ -131,21 +244,8 @@ _SPECS = (
                 "camera 2 ('y', the zoomed DMC pixel camera)",
                 "physics.torso_velocity()[0]", (0.5, 1.5), (0.0, 5.0), 0.5, 11,
                 action_size=12, control_timestep=0.02),
-    _nav_spec("ant_box5", "box5", ("train", "eval"), True,
-              "5x5 open box, four wall colours; start at the centre; a green "
-              "sphere target at a random free position re-spawns elsewhere "
-              "when touched."),
-    _nav_spec("ant_box9", "box9", ("eval",), True,
-              "9x9 open box, the same four wall colours; start at the centre; "
-              "the target re-spawns when touched."),
-    _nav_spec("ant_lmaze", "lmaze", ("eval",), False,
-              "L maze (one corner, six wall colours); fixed start at one end, "
-              "fixed target at the corridor-centre cell furthest by path; the "
-              "target does not re-spawn."),
-    _nav_spec("ant_smaze", "smaze", ("eval", "train"), False,
-              "S maze (two corners, eight wall colours); fixed start at one end, "
-              "fixed target at the corridor-centre cell furthest by path; the "
-              "target does not re-spawn."),
+    *(_nav_spec(f"ant_{suffix}", *rest, body=_ANT_BODY) for suffix, *rest in _NAV_TASKS),
+    *(_nav_spec(f"point_{suffix}", *rest, body=_POINT_BODY) for suffix, *rest in _NAV_TASKS),
 )
 
 SPECS: Dict[str, TaskSpec] = {s.name: s for s in _SPECS}
@@ -171,7 +271,8 @@ def _range(p: Param) -> str:
     return f"[{p.lo:g}, {p.hi:g}]"
 
 
-def check_params(spec: TaskSpec, mode: str, params: Mapping) -> Dict[str, float]:
+def check_params(spec: TaskSpec, mode: str, params: Mapping) -> Dict[str, object]:
+    """The checked parameters: floats, and the `layout` text as given (a str)."""
     allowed = spec.params[mode]
     names = ", ".join(allowed) if allowed else "none"
     out = {}
@@ -181,6 +282,9 @@ def check_params(spec: TaskSpec, mode: str, params: Mapping) -> Dict[str, float]
                 f"unknown parameter {key!r} for task {spec.name!r} in {mode} mode; "
                 f"allowed parameters: {names}")
         p = allowed[key]
+        if isinstance(p, LayoutParam):
+            out[key] = _check_layout(spec, p, value)
+            continue
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ValueError(
                 f"parameter {key!r} must be a number in {_range(p)}, got {value!r}")
@@ -196,6 +300,18 @@ def check_params(spec: TaskSpec, mode: str, params: Mapping) -> Dict[str, float]
                 f"task {spec.name!r} in {mode} mode requires parameter {key!r} "
                 f"(allowed range {_range(p)})")
     return out
+
+
+def _check_layout(spec: TaskSpec, p: LayoutParam, value) -> str:
+    if not isinstance(value, str):
+        raise ValueError(
+            f"parameter 'layout' of task {spec.name!r} must be the text of a grid in the "
+            f"layouts/*.txt format (a str), got {type(value).__name__} {value!r}")
+    try:
+        grid.task_layout(p.file, value, p.maze)
+    except ValueError as e:
+        raise ValueError(f"parameter 'layout' of task {spec.name!r}: {e}") from None
+    return value
 
 
 def check_action_repeat(action_repeat) -> int:
@@ -222,14 +338,19 @@ def eval_suite(name) -> list:
     return [dict(p) for p in spec.eval_suite]
 
 
+def _describe_param(p) -> dict:
+    if isinstance(p, LayoutParam):
+        return {"type": "layout", "required": p.required, "default": p.default,
+                "maze": p.maze}
+    return {"range": [p.lo, p.hi], "required": p.required,
+            **({"default": p.default} if p.default else {})}
+
+
 def describe(name) -> dict:
     spec = get_spec(name)
     params = {}
     for mode in spec.modes:
-        params[mode] = {
-            k: {"range": [p.lo, p.hi], "required": p.required,
-                **({"default": p.default} if p.default else {})}
-            for k, p in spec.params[mode].items()}
+        params[mode] = {k: _describe_param(p) for k, p in spec.params[mode].items()}
     out = {
         "name": spec.name,
         "modes": list(spec.modes),
@@ -245,9 +366,12 @@ def describe(name) -> dict:
         "eval_suite": eval_suite(name),
         "notes": spec.notes,
     }
-    if spec.kind == "nav":
+    if spec.layout is not None:
         out["target_epsilon"] = TARGET_EPSILON
         out["target_radius"] = TARGET_RADIUS
         out["layout"] = spec.layout
         out["target_respawns"] = spec.respawn
+    if spec.kind == "point":
+        out["dynamics"] = dataclasses.asdict(POINT_DYNAMICS)
+        out["proprio_layout"] = [list(item) for item in POINT_PROPRIO_LAYOUT]
     return out

@@ -113,3 +113,75 @@ def test_parser_errors():
         grid.parse_layout("11111\n1...1\n1.P.1\n1...1\n1...1\n1G..1\n11111\n")
     lay = grid.parse_layout("# comment\n11111\n1...1\n1.P.1\n1...1\n1...1\n1...1\n11111\n")
     assert lay.start == (2, 2) and lay.furthest_cell() == (4, 2)
+
+
+BOX = "11111\n1...1\n1.P.1\n1...1\n11111\n"
+# rows and columns in messages are 0-based; row 0 is the first line after comments
+PLACE_ERRORS = [
+    ("# comment\n111\n1P.\n111\n",
+     r"open cell at row 1, column 2 \(0-based\) is not enclosed: its neighbour at row 1, "
+     r"column 3 is outside the grid"),
+    ("1111\n1P.1\n11.1\n1  1\n1111\n",
+     r"open cell at row 2, column 2 \(0-based\) is not enclosed: its neighbour at row 3, "
+     r"column 2 is void"),
+    ("11111\n1P.P1\n11111\n", r"exactly one 'P' \(the start\), has 2: at row 1, column 1; row 1, column 3"),
+    ("11111\n1.G.1\n1G..1\n1.P.1\n11111\n", r"2 'G' cells, at most 1 allowed: at row 1, column 2; row 2, column 1"),
+    ("111\n1P\t1\n111\n", r"unknown character '\\t' at row 1, column 2 \(0-based\)"),
+    ("\n".join(["1" * 5] + ["1P..1"] + ["1...1"] * 31 + ["1" * 5]),
+     r"too big: 34 rows, at most 32 allowed \(rows 32 to 33, 0-based, are beyond the limit\)"),
+    ("11\n1P\n", r"too small: 2 rows, at least 3 needed"),
+    ("1111111\n1P.1..1\n1111111\n",
+     r"open cell at row 1, column 4 \(0-based\) cannot be reached from 'P' at row 1, column 1"),
+]
+
+
+@pytest.mark.parametrize("text,match", PLACE_ERRORS)
+def test_layout_errors_name_the_rule_and_place(text, match):
+    with pytest.raises(ValueError, match=match):
+        grid.parse_layout(text, name="custom")
+
+
+def test_maze_and_box_goal_rules():
+    corridor = "11111\n1...1\n1...1\n1...1\n1.P.1\n1...1\n11111\n"
+    with pytest.raises(ValueError, match=r"is for a maze task and needs exactly one 'G'.*has none; "
+                                         r"put it on the corridor-centre cell furthest from 'P': "
+                                         r"row 2, column 2"):
+        grid.parse_layout(corridor, maze=True)
+    assert grid.parse_layout(corridor.replace("1...1\n1...1\n1...1\n1.P", "1...1\n1.G.1\n1...1\n1.P", 1),
+                             maze=True).goal == (2, 2)
+    with pytest.raises(ValueError, match=r"no cell can hold it"):
+        grid.parse_layout(BOX, maze=True)
+    goal_box = BOX.replace("1...1\n1.P", "1..G1\n1.P", 1)
+    with pytest.raises(ValueError, match=r"is for a box task .* must have no 'G', has one at "
+                                         r"row 1, column 3"):
+        grid.parse_layout(goal_box, maze=False)
+    assert grid.parse_layout(BOX, maze=False).goal is None
+    assert grid.parse_layout(BOX).goal is None  # either, when not said
+    # the committed files obey their tasks' rules
+    for name in ("box5", "box9"):
+        assert grid.load_layout(name, maze=False).goal is None
+    for name in ("lmaze", "smaze"):
+        assert grid.load_layout(name, maze=True).goal is not None
+    with pytest.raises(ValueError, match="box task"):
+        grid.load_layout("lmaze", maze=False)
+
+
+def test_task_layout_prefers_the_parameter():
+    assert grid.task_layout("box5", None, False) is grid.load_layout("box5", False)
+    custom = grid.task_layout("box5", BOX, False)
+    assert custom.name == grid.CUSTOM_NAME and (custom.height, custom.width) == (5, 5)
+    assert grid.task_layout("box5", BOX, False) is custom  # parsed once per text
+
+
+def test_largest_allowed_layout_parses():
+    text = "\n".join(["1" * 32] + ["1P" + "." * 29 + "1"] + ["1" + "." * 30 + "1"] * 29 + ["1" * 32])
+    lay = grid.parse_layout(text)
+    assert (lay.height, lay.width) == (32, 32) and len(lay.free) == 30 * 30
+
+
+def test_world_wall_boxes_match_the_wall_cells():
+    lay = grid.load_layout("lmaze")
+    boxes = grid.world_wall_boxes(lay)
+    assert len(boxes) == len(grid.wall_boxes(lay))
+    area = sum(4 * hx * hy for _, _, hx, hy in boxes)
+    assert area == pytest.approx(len(lay.walls) * grid.CELL_SIZE ** 2)

@@ -263,3 +263,40 @@ def test_locomotion_has_no_top_down():
     while obs is None or not obs["is_last"]:
         obs = env.step(zero(env))
     assert "top_down" not in obs
+
+
+CUSTOM_MAZE = """\
+# a straight corridor: the ant starts at the bottom, the goal is at the top
+66666
+6...6
+6.G.6
+6...6
+6...6
+6...6
+6.P.6
+66666
+"""
+
+
+def test_custom_layout_builds_the_ant_arena():
+    env = hrl_envs.make("ant_lmaze", mode="eval", seed=0, layout=CUSTOM_MAZE)
+    assert env.params == {"layout": CUSTOM_MAZE}
+    lay = env.layout
+    assert (lay.height, lay.width, lay.start, lay.goal) == (8, 5, (6, 2), (2, 2))
+    obs = env.reset()
+    assert np.allclose(env.torso_xy(), lay.cell_to_xy(lay.start))
+    assert np.allclose(env.target_xy, lay.cell_to_xy(lay.goal))
+    assert obs["task"]["params"] == {"target_x": env.target_xy[0], "target_y": env.target_xy[1]}
+    # the arena has this layout's walls: 2 + 2 merged boxes around a 3 x 6 corridor
+    walls = [n for n in (env.physics.model.id2name(i, "geom")
+                         for i in range(env.physics.model.ngeom)) if n and n.startswith("wall")]
+    assert len(walls) == len(grid.wall_boxes(lay)) == 4
+    teleport(env, env.target_xy)
+    assert env.step(zero(env))["reward"] == -0.5
+
+
+def test_layout_errors_for_the_ant_tasks():
+    with pytest.raises(ValueError, match=r"parameter 'layout' of task 'ant_box5'.*must have no 'G'"):
+        hrl_envs.make("ant_box5", layout=CUSTOM_MAZE)
+    with pytest.raises(ValueError, match=r"parameter 'layout' of task 'ant_smaze'.*needs exactly one 'G'"):
+        hrl_envs.make("ant_smaze", mode="eval", layout=CUSTOM_MAZE.replace("G", "."))

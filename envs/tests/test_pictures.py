@@ -1,4 +1,5 @@
-"""The pictures tool: files, sizes, and that the top views show the layouts."""
+"""The pictures tool: files, sizes, and that the top views show the layouts (ant: MuJoCo's
+top camera; point: drawn with numpy in the same framing)."""
 
 import numpy as np
 from PIL import Image
@@ -31,7 +32,8 @@ def test_pictures(tmp_path):
         mode, params = pictures._first_mode_and_params(name)  # pylint: disable=protected-access
         obs = hrl_envs.make(name, mode=mode, seed=0, **params).reset()
         assert np.array_equal(obs["image"], small)
-    for name in ("ant_box5", "ant_box9", "ant_lmaze", "ant_smaze"):
+    for name in ("ant_box5", "ant_box9", "ant_lmaze", "ant_smaze",
+                 "point_box5", "point_box9", "point_lmaze", "point_smaze"):
         assert f"{name}_top.png" in names
         top = np.asarray(Image.open(tmp_path / f"{name}_top.png"))
         assert top.shape == (512, 512, 3)
@@ -55,3 +57,8 @@ def test_pictures(tmp_path):
             for c, ch in enumerate(row):
                 if ch == grid.VOID_CHAR:
                     assert pixel(lay.cell_to_xy((r, c))).max() < 30
+        if name.startswith("point_"):  # the agent: a white disc at the start (a dark heading line)
+            x0, y0 = lay.cell_to_xy(lay.start)
+            ring = [pixel((x0 + 0.15 * np.cos(a), y0 + 0.15 * np.sin(a)))
+                    for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)]
+            assert sum(p.min() > 200 for p in ring) >= 6

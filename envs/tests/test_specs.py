@@ -7,7 +7,8 @@ import pytest
 import hrl_envs
 from hrl_envs import specs
 
-ALL = ("walker_speed", "quadruped_speed", "ant_box5", "ant_box9", "ant_lmaze", "ant_smaze")
+ALL = ("walker_speed", "quadruped_speed", "ant_box5", "ant_box9", "ant_lmaze", "ant_smaze",
+       "point_box5", "point_box9", "point_lmaze", "point_smaze")
 
 
 def test_task_names():
@@ -23,7 +24,8 @@ def test_eval_suites_exact():
         {"v_target": 0.0}, {"v_target": 0.5}, {"v_target": 1.0}, {"v_target": 1.5},
         {"v_target": 2.0}, {"v_target": 2.5}, {"v_target": 3.0}, {"v_target": 3.5},
         {"v_target": 4.0}, {"v_target": 4.5}, {"v_target": 5.0}]
-    for name in ("ant_box5", "ant_box9", "ant_lmaze", "ant_smaze"):
+    for name in ("ant_box5", "ant_box9", "ant_lmaze", "ant_smaze",
+                 "point_box5", "point_box9", "point_lmaze", "point_smaze"):
         assert hrl_envs.eval_suite(name) == [{}]
     # callers get copies
     hrl_envs.eval_suite("walker_speed")[0]["v_target"] = 99.0
@@ -55,7 +57,9 @@ def test_describe():
         assert d["episode_env_steps"] == steps[name]
         assert d["action_size"] == 8
         assert d["proprio_size"] == specs.ANT_PROPRIO_SIZE == 153
-        assert all(p == {} for p in d["params"].values())
+        layout = {"type": "layout", "required": False, "maze": name in ("ant_lmaze", "ant_smaze"),
+                  "default": f"layouts/{name[4:]}.txt"}
+        assert all(p == {"layout": layout} for p in d["params"].values())
         assert d["target_epsilon"] == 0.9
     # smaze train mode is for fine-tuning with the eval reward; described so
     smaze = hrl_envs.describe("ant_smaze")
@@ -86,8 +90,10 @@ def test_bad_modes():
 def test_bad_params():
     with pytest.raises(ValueError, match=r"unknown parameter 'speed'.*allowed parameters: v_target"):
         hrl_envs.make("walker_speed", mode="eval", speed=1.0)
-    with pytest.raises(ValueError, match=r"unknown parameter 'v_target'.*allowed parameters: none"):
+    with pytest.raises(ValueError, match=r"unknown parameter 'v_target'.*allowed parameters: layout"):
         hrl_envs.make("ant_box5", v_target=1.0)
+    with pytest.raises(ValueError, match=r"unknown parameter 'layout'.*allowed parameters: v_target"):
+        hrl_envs.make("walker_speed", layout="111\n1P1\n111\n")
     with pytest.raises(ValueError, match=re.escape("v_target=9.0 is outside the allowed range [0, 8]")):
         hrl_envs.make("walker_speed", mode="eval", v_target=9.0)
     with pytest.raises(ValueError, match=re.escape("v_target=0.5 is outside the allowed range [1, 3]")):
