@@ -5,7 +5,7 @@
 //!
 //! `cargo run -p hrl-agent --example point_reach_curve -- --agent dreamerv3|director
 //! [--seed N] [--max-updates N] [--envs N] [--batch BxT] [--threads N]
-//! [--eval-mode greedy|sampled_goal_greedy_action] [--csv FILE] [--no-stop] [OVERRIDE ...]`
+//! [--eval-mode greedy|sampled_goal_greedy_action] [--also-eval-mode MODE] [--csv FILE] [--no-stop] [OVERRIDE ...]`
 //!
 //! Rows are written once the run ends (solved or out of updates), so an interrupted run
 //! leaves no partial curve in the file; `--no-stop` keeps training after the bar is reached
@@ -26,6 +26,16 @@ struct Args {
     setup: Setup,
     csv: Option<String>,
     overrides: Vec<String>,
+}
+
+fn eval_mode(flag: &str, name: String) -> Result<PolicyMode, String> {
+    match name.as_str() {
+        "greedy" => Ok(PolicyMode::Greedy),
+        "sampled_goal_greedy_action" => Ok(PolicyMode::SampledGoalGreedyAction),
+        other => Err(format!(
+            "unknown {flag} '{other}'; known: greedy, sampled_goal_greedy_action"
+        )),
+    }
 }
 
 fn parse() -> Result<Args, String> {
@@ -58,16 +68,9 @@ fn parse() -> Result<Args, String> {
                     t.parse().map_err(|e| format!("--batch T: {e}"))?,
                 );
             }
-            "--eval-mode" => {
-                args.setup.eval_mode = match value(&a, it.next())?.as_str() {
-                    "greedy" => PolicyMode::Greedy,
-                    "sampled_goal_greedy_action" => PolicyMode::SampledGoalGreedyAction,
-                    other => {
-                        return Err(format!(
-                        "unknown --eval-mode '{other}'; known: greedy, sampled_goal_greedy_action"
-                    ))
-                    }
-                }
+            "--eval-mode" => args.setup.eval_mode = eval_mode(&a, value(&a, it.next())?)?,
+            "--also-eval-mode" => {
+                args.setup.also_eval = Some(eval_mode(&a, value(&a, it.next())?)?)
             }
             other if other.starts_with("--") => return Err(format!("unknown flag {other}")),
             _ => args.overrides.push(a),

@@ -282,6 +282,12 @@ pub struct DirectorConfig {
     /// entropy, as the flat actor has.
     pub adapt_worker_entropy: bool,
     pub worker_entropy: AutoAdaptConfig,
+    /// Condition the goal autoencoder on a context state (the reference's
+    /// `goal_encoder.inputs: [goal, context]`, `goal_decoder.inputs: [skill, context]`; off
+    /// in its defaults): a skill then names the state `goal_horizon` steps on relative to
+    /// the state where the manager picks it. Training needs batch sequences longer than
+    /// `goal_horizon`.
+    pub goal_context: bool,
 }
 
 impl Default for DirectorConfig {
@@ -346,6 +352,7 @@ impl Default for DirectorConfig {
                 rate: 0.1,
                 tolerance: 0.1,
             },
+            goal_context: false,
         }
     }
 }

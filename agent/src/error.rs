@@ -64,6 +64,12 @@ pub enum BatchError {
     },
     #[error("batch dimension '{field}' is 0; a batch needs at least one sequence of one step")]
     Empty { field: &'static str },
+    #[error("batch sequences have {steps} steps; {why} needs more than {needed}")]
+    TooShort {
+        steps: usize,
+        needed: usize,
+        why: &'static str,
+    },
     #[error("policy state lacks tensor '{name}' or has the wrong shape: expected {expected:?}, found {found:?}; build it with Agent::initial_state")]
     PolicyState {
         name: String,

@@ -450,3 +450,45 @@ fn adapted_worker_entropy_weight_starts_at_the_actor_bonus_and_moves_toward_the_
     let plain = director(&[]).train(&batch(2, 8, 0)).unwrap();
     assert!(!plain.contains_key("worker_entropy_weight"), "{plain:?}");
 }
+
+#[test]
+fn goal_context_trains_and_acts_and_refuses_sequences_no_longer_than_the_goal_horizon() {
+    let extra = ["director.goal_context=true", "director.goal_horizon=4"];
+    let mut agent = director(&extra);
+    let dir = TempDir::new("goal-context");
+    let before = snapshot(agent.as_ref(), &dir, "before.ckpt");
+    // Sequences of 4 steps hold no pair 4 steps apart: a clear error, nothing changed.
+    let err = agent.train(&batch(2, 4, 0)).unwrap_err().to_string();
+    assert!(
+        err.contains("4 steps")
+            && err.contains("director.goal_context")
+            && err.contains("more than 4"),
+        "{err}"
+    );
+    assert_unchanged(agent.as_ref(), &dir, &before, 0);
+    let metrics = agent.train(&batch(2, 8, 0)).unwrap();
+    assert!(
+        metrics["vae_rec_loss"].is_finite() && metrics["vae_rec_loss"] > 0.0,
+        "{metrics:?}"
+    );
+    assert!(
+        metrics["imag_exploration_reward"].is_finite(),
+        "{metrics:?}"
+    );
+    // The goal decoder reads the context: its input layer is wider than the skill code.
+    let after = snapshot(agent.as_ref(), &dir, "after.ckpt");
+    let (changed_vae, total_vae) = changed(&before, &after, "vae/");
+    assert!(changed_vae * 2 > total_vae, "{changed_vae}/{total_vae}");
+    let plain = snapshot(director(&[]).as_ref(), &dir, "plain.ckpt");
+    // Tiny: 64 units, skill code 8 x 8, deter 64 (f32 bytes).
+    assert_eq!(plain["vae/dec/h0/weight"].len(), 64 * 64 * 4);
+    assert_eq!(after["vae/dec/h0/weight"].len(), 64 * (64 + 64) * 4);
+    assert_eq!(after["vae/enc/h0/weight"].len(), 64 * (64 + 64) * 4);
+    // Acting decodes the goal against the current state.
+    let mut state = agent.initial_state(3);
+    let action = agent
+        .policy(&obs(3, 1, 1), &mut state, PolicyMode::Sample)
+        .unwrap();
+    assert_eq!(action.len(), 6);
+    assert!(action.iter().all(|a| a.is_finite()));
+}

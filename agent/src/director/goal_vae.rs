@@ -7,6 +7,13 @@
 //! Its decoder turns the manager's skill codes into goals; its reconstruction error (mean
 //! squared error of a state) is the manager's exploration reward: states it cannot yet
 //! compress are novel.
+//!
+//! With `director.goal_context` both networks also take a context state (the reference's
+//! `goal_encoder.inputs: [goal, context]`, `goal_decoder.inputs: [skill, context]`,
+//! `vae_span: False`): the code describes the state `goal_horizon` steps after the context,
+//! relative to it. It trains on the pairs (state t, state t + K) of each replay sequence,
+//! decodes a skill against the state where the manager picks it, and the exploration reward
+//! of an imagined state is its reconstruction against the rollout's first state.
 
 use tch::{Kind, Tensor};
 
@@ -21,6 +28,8 @@ use crate::world_model::Head;
 pub struct GoalVae {
     latents: i64,
     classes: i64,
+    /// Whether encoder and decoder take the context state (`director.goal_context`).
+    context: bool,
     encoder: Head,
     decoder: Head,
     /// The KL weight (`vae_kl`), a scalar.
@@ -46,9 +55,10 @@ impl GoalVae {
         let (latents, classes) = (d.skill_latents as i64, d.skill_classes as i64);
         let mut params = ParamSet::default();
         let mut init = Init::new(&mut params, noise, device);
+        let context = if d.goal_context { deter } else { 0 };
         let encoder = Head::new(
             &mut init.sub("enc"),
-            deter,
+            deter + context,
             d.goal_encoder.layers,
             d.goal_encoder.units,
             latents * classes,
@@ -56,7 +66,7 @@ impl GoalVae {
         );
         let decoder = Head::new(
             &mut init.sub("dec"),
-            latents * classes,
+            latents * classes + context,
             d.goal_decoder.layers,
             d.goal_decoder.units,
             deter,
@@ -65,6 +75,7 @@ impl GoalVae {
         GoalVae {
             latents,
             classes,
+            context: d.goal_context,
             encoder,
             decoder,
             kl_weight: AutoAdapt::new(&d.vae_kl, &[], false, device),
@@ -82,27 +93,43 @@ impl GoalVae {
         [n, self.latents]
     }
 
-    /// Log-probabilities `[.., L, C]` of the code of states `[.., D]` (no uniform mixing, as
-    /// the reference's `goal_encoder.unimix: 0`).
-    pub fn encode(&self, state: &Tensor) -> Tensor {
+    /// Whether encoder and decoder take a context state.
+    pub fn uses_context(&self) -> bool {
+        self.context
+    }
+
+    /// `x` with the context appended on the last axis when the networks take one.
+    fn with_context(&self, x: &Tensor, context: &Tensor) -> Tensor {
+        if self.context {
+            Tensor::cat(&[x, &context.detach()], -1)
+        } else {
+            x.shallow_clone()
+        }
+    }
+
+    /// Log-probabilities `[.., L, C]` of the code of states `[.., D]` given contexts `[.., D]`
+    /// (ignored without `goal_context`; no uniform mixing, as the reference's
+    /// `goal_encoder.unimix: 0`).
+    pub fn encode(&self, state: &Tensor, context: &Tensor) -> Tensor {
         let mut shape = state.size();
         shape.pop();
         shape.extend([self.latents, self.classes]);
         self.encoder
-            .forward(state)
+            .forward(&self.with_context(state, context))
             .view(shape.as_slice())
             .log_softmax(-1, Kind::Float)
     }
 
-    /// The state `[.., D]` a flat code `[.., L*C]` stands for (the decoder's mean).
-    pub fn decode(&self, skill: &Tensor) -> Tensor {
-        self.decoder.forward(skill)
+    /// The state `[.., D]` a flat code `[.., L*C]` stands for (the decoder's mean), given
+    /// the context `[.., D]` it was picked in (ignored without `goal_context`).
+    pub fn decode(&self, skill: &Tensor, context: &Tensor) -> Tensor {
+        self.decoder.forward(&self.with_context(skill, context))
     }
 
     /// A straight-through sample of the code of `state`, flat `[.., L*C]`, and the
     /// log-probabilities it was drawn from.
-    fn sample_code(&self, state: &Tensor, uniform: &Tensor) -> (Tensor, Tensor) {
-        let log_probs = self.encode(state);
+    fn sample_code(&self, state: &Tensor, context: &Tensor, uniform: &Tensor) -> (Tensor, Tensor) {
+        let log_probs = self.encode(state, context);
         let code = sample_straight_through(&log_probs, uniform).flatten(-2, -1);
         (code, log_probs)
     }
@@ -113,12 +140,38 @@ impl GoalVae {
         kl(log_probs, &uniform)
     }
 
-    /// The loss on detached states `[N, D]`, with uniforms `noise_shape(N)`. Moves the KL
-    /// weight first (from this batch's KL), as the reference.
-    pub fn loss(&mut self, state: &Tensor, uniform: &Tensor, log: &mut ScalarLog) -> Tensor {
-        let state = state.detach();
-        let (code, log_probs) = self.sample_code(&state, uniform);
-        let recon = self.decode(&code);
+    /// The `(goal, context)` pairs `[N, D]` the autoencoder trains on, from the posterior
+    /// states `[B, T, D]` of a batch: every state as its own context without `goal_context`
+    /// (`N = B T`); with it, state t + K against state t of the same sequence
+    /// (`N = B (T - K)`). Panics unless `T > K` then (`Director::train` checks the batch).
+    pub fn training_pairs(&self, deter: &Tensor, goal_horizon: i64) -> (Tensor, Tensor) {
+        let deter = deter.detach();
+        if !self.context {
+            let flat = deter.flatten(0, 1);
+            return (flat.shallow_clone(), flat);
+        }
+        let t = deter.size()[1];
+        assert!(t > goal_horizon, "{t} steps, goal horizon {goal_horizon}");
+        let context = deter.narrow(1, 0, t - goal_horizon).flatten(0, 1);
+        let goal = deter
+            .narrow(1, goal_horizon, t - goal_horizon)
+            .flatten(0, 1);
+        (goal, context)
+    }
+
+    /// The loss on detached `(goal, context)` pairs `[N, D]` (`training_pairs`), with
+    /// uniforms `noise_shape(N)`. Moves the KL weight first (from this batch's KL), as the
+    /// reference.
+    pub fn loss(
+        &mut self,
+        goal: &Tensor,
+        context: &Tensor,
+        uniform: &Tensor,
+        log: &mut ScalarLog,
+    ) -> Tensor {
+        let state = goal.detach();
+        let (code, log_probs) = self.sample_code(&state, context, uniform);
+        let recon = self.decode(&code, context);
         let rec = (&recon - &state)
             .square()
             .sum_dim_intlist(-1, false, Kind::Float);
@@ -132,12 +185,12 @@ impl GoalVae {
         loss
     }
 
-    /// The exploration reward of states `[.., D]`: the reconstruction error through a sampled
-    /// code (uniforms `[.., L]`), without gradient.
-    pub fn exploration_reward(&self, state: &Tensor, uniform: &Tensor) -> Tensor {
+    /// The exploration reward of states `[.., D]` given contexts `[.., D]`: the
+    /// reconstruction error through a sampled code (uniforms `[.., L]`), without gradient.
+    pub fn exploration_reward(&self, state: &Tensor, context: &Tensor, uniform: &Tensor) -> Tensor {
         tch::no_grad(|| {
-            let (code, _) = self.sample_code(state, uniform);
-            reconstruction_error(state, &self.decode(&code))
+            let (code, _) = self.sample_code(state, context, uniform);
+            reconstruction_error(state, &self.decode(&code, context))
         })
     }
 }
@@ -148,8 +201,58 @@ mod tests {
     use tch::Device;
 
     fn vae() -> GoalVae {
-        let config = AgentConfig::preset("tiny", &["action_size=2", "agent=\"director\""]).unwrap();
+        vae_with(&[])
+    }
+
+    fn vae_with(extra: &[&str]) -> GoalVae {
+        let mut overrides = vec!["action_size=2", "agent=\"director\""];
+        overrides.extend_from_slice(extra);
+        let config = AgentConfig::preset("tiny", &overrides).unwrap();
         GoalVae::new(&config, 64, &mut Noise::for_init(0), Device::Cpu)
+    }
+
+    #[test]
+    fn with_goal_context_the_pairs_are_k_steps_apart_and_the_decoder_reads_the_context() {
+        // Posterior states [B=2, T=5, D=64] whose value is 10 b + t in every unit.
+        let deter = (Tensor::arange(10, (Kind::Float, Device::Cpu)).view([2, 5, 1])
+            + Tensor::from_slice(&[0.0f32, 5.0]).view([2, 1, 1]))
+        .expand([2, 5, 64], false)
+        .contiguous();
+        let skill = Tensor::zeros([1, 64], (Kind::Float, Device::Cpu));
+        let _ = skill.narrow(1, 0, 1).fill_(1.0);
+        let a = Tensor::zeros([1, 64], (Kind::Float, Device::Cpu));
+
+        let plain = vae_with(&[]);
+        assert!(!plain.uses_context());
+        let (goal, context) = plain.training_pairs(&deter, 3);
+        assert_eq!(goal.size(), [10, 64]);
+        assert!(goal.equal(&context));
+        // Without context the decoder ignores it.
+        assert!(plain
+            .decode(&skill, &a)
+            .equal(&plain.decode(&skill, &(&a + 3.0))));
+
+        let vae = vae_with(&["director.goal_context=true", "director.goal_horizon=3"]);
+        assert!(vae.uses_context());
+        let (goal, context) = vae.training_pairs(&deter, 3);
+        assert_eq!(goal.size(), [4, 64]);
+        // Sequence 0: contexts t = 0, 1 with goals t = 3, 4; sequence 1 (values + 5) likewise.
+        let firsts = |x: &Tensor| Vec::<f32>::try_from(x.select(1, 0)).unwrap();
+        assert_eq!(firsts(&context), [0.0, 1.0, 10.0, 11.0]);
+        assert_eq!(firsts(&goal), [3.0, 4.0, 13.0, 14.0]);
+        // The decoded goal depends on the context; the loss and the exploration reward run.
+        let moved = (vae.decode(&skill, &a) - vae.decode(&skill, &(&a + 3.0)))
+            .abs()
+            .max()
+            .double_value(&[]);
+        assert!(moved > 1e-4, "{moved}");
+        let mut vae = vae;
+        let uniform = Noise::for_update(0, 3).uniform(&vae.noise_shape(4), Device::Cpu);
+        let mut log = ScalarLog::default();
+        let loss = vae.loss(&goal, &context, &uniform, &mut log);
+        assert!(loss.double_value(&[]).is_finite());
+        let r = vae.exploration_reward(&goal, &context, &uniform);
+        assert_eq!(r.size(), [4]);
     }
 
     #[test]
@@ -184,13 +287,16 @@ mod tests {
                 t.shallow_clone().copy_(&((&skill * 2.0 - 1.0) * 50.0));
             }
         }
-        let goal = vae.decode(&skill.unsqueeze(0));
+        let none = Tensor::zeros([1, 64], (Kind::Float, Device::Cpu));
+        let goal = vae.decode(&skill.unsqueeze(0), &none);
         let uniform = Noise::for_update(0, 0).uniform(&vae.noise_shape(1), Device::Cpu);
-        let reward = vae.exploration_reward(&goal, &uniform).double_value(&[0]);
+        let reward = vae
+            .exploration_reward(&goal, &none, &uniform)
+            .double_value(&[0]);
         assert_eq!(reward, 0.0);
         // Another state is not reconstructed: positive reward.
         let other = vae
-            .exploration_reward(&(&goal + 1.0), &uniform)
+            .exploration_reward(&(&goal + 1.0), &none, &uniform)
             .double_value(&[0]);
         assert!(other > 0.5, "{other}");
     }
@@ -201,7 +307,7 @@ mod tests {
         let state = Noise::for_update(0, 1).normal(&[16, 64], Device::Cpu) * 0.01;
         let uniform = Noise::for_update(0, 2).uniform(&vae.noise_shape(16), Device::Cpu);
         let mut log = ScalarLog::default();
-        let _ = vae.loss(&state, &uniform, &mut log);
+        let _ = vae.loss(&state, &state, &uniform, &mut log);
         let mut m = Default::default();
         log.write_into(&mut m);
         assert!(m["vae_kl"] < 10.0 / 1.1, "{m:?}");

@@ -84,7 +84,7 @@ impl Imagine<'_> {
             if manager_decides(t, self.goal_horizon) {
                 let uniform = skill_uniform.get(skills.len() as i64);
                 let skill = self.manager.act(&feat, &uniform, false);
-                goal = tch::no_grad(|| self.vae.decode(&skill));
+                goal = tch::no_grad(|| self.vae.decode(&skill, &s.deter));
                 skills.push(skill);
             }
             goals.push(goal.shallow_clone());

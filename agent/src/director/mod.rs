@@ -31,7 +31,7 @@ use crate::agent::{Agent, PolicyMode, PolicyState};
 use crate::batch::{Batch, Obs};
 use crate::checkpoint::{self, optimizer_tensors, prefixed, Checkpointed, Decoded};
 use crate::config::AgentConfig;
-use crate::error::AgentError;
+use crate::error::{AgentError, BatchError};
 use crate::freeze::FreezeMask;
 use crate::metrics::{Metrics, ScalarLog};
 use crate::noise::Noise;
@@ -275,6 +275,15 @@ impl Checkpointed for Director {
 impl Agent for Director {
     fn train(&mut self, batch: &Batch) -> Result<Metrics, AgentError> {
         batch.validate_for(&self.config)?;
+        let goal_horizon = self.config.director.goal_horizon;
+        if self.vae.uses_context() && batch.t <= goal_horizon {
+            return Err(BatchError::TooShort {
+                steps: batch.t,
+                needed: goal_horizon,
+                why: "director.goal_context (states a goal horizon apart)",
+            }
+            .into());
+        }
         let data = batch.to_tensors(self.device);
         let mut noise = Noise::for_update(self.config.seed, self.step);
         let mut log = ScalarLog::default();
@@ -295,12 +304,17 @@ impl Agent for Director {
         };
         timings.push(("time_world_model_ms", started.elapsed()));
 
+        let (vae_goal, vae_context) = self
+            .vae
+            .training_pairs(&post.deter, self.config.director.goal_horizon as i64);
         let start = post.flatten_batch();
         let n = start.deter.size()[0];
-        let vae_uniform = noise.uniform(&self.vae.noise_shape(n), self.device);
+        let vae_uniform = noise.uniform(&self.vae.noise_shape(vae_goal.size()[0]), self.device);
         if !self.freeze.is_frozen("vae") {
             let started = std::time::Instant::now();
-            let loss = self.vae.loss(&start.deter, &vae_uniform, &mut log);
+            let loss = self
+                .vae
+                .loss(&vae_goal, &vae_context, &vae_uniform, &mut log);
             let step = self.vae_opt.minimize(&loss, false);
             grad_norms.push(("vae_grad_norm", step.grad_norm));
             timings.push(("time_goal_vae_ms", started.elapsed()));
@@ -319,11 +333,17 @@ impl Agent for Director {
             let h = d.imag_horizon as i64;
             let later = rollout.traj.feat.narrow(0, 1, h).detach();
             let expl_uniform = noise.uniform(&[h, n, self.vae.noise_shape(n)[1]], self.device);
-            let rewards = tch::no_grad(|| ManagerRewards {
-                extrinsic: self.wm.reward(&later),
-                exploration: self
-                    .vae
-                    .exploration_reward(&rollout.traj.deter().narrow(0, 1, h), &expl_uniform),
+            let rewards = tch::no_grad(|| {
+                let deter = rollout.traj.deter();
+                let first = deter.get(0).unsqueeze(0).expand([h, -1, -1], false);
+                ManagerRewards {
+                    extrinsic: self.wm.reward(&later),
+                    exploration: self.vae.exploration_reward(
+                        &deter.narrow(0, 1, h),
+                        &first,
+                        &expl_uniform,
+                    ),
+                }
             });
             log.mean("imag_extrinsic_reward", &rewards.extrinsic);
             log.mean("imag_exploration_reward", &rewards.exploration);
@@ -414,7 +434,7 @@ impl Agent for Director {
             .manager
             .policy
             .act(&feat, &skill_uniform, !mode.samples_goal());
-        let new_goal = self.vae.decode(&skill);
+        let new_goal = self.vae.decode(&skill, &latent.deter);
         let goal = &new_goal * &decides + prev_goal * (1.0 - &decides);
         let (mean, std) = self.worker.dist(&feat, &goal);
         let action = if mode.samples_action() {

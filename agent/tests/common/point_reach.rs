@@ -378,6 +378,9 @@ pub struct Setup {
     pub eval_mode: PolicyMode,
     /// End the loop at the first evaluation that reaches the bar (false: whole curves).
     pub stop_when_solved: bool,
+    /// A second policy mode evaluated (and printed, not judged) at every evaluation, to
+    /// compare two ways of acting on one run.
+    pub also_eval: Option<PolicyMode>,
 }
 
 impl Setup {
@@ -393,6 +396,7 @@ impl Setup {
             target: Some([0.5, 0.5]),
             eval_mode: PolicyMode::Greedy,
             stop_when_solved: true,
+            also_eval: None,
         }
     }
 
@@ -407,6 +411,7 @@ impl Setup {
             target: None,
             eval_mode: PolicyMode::Greedy,
             stop_when_solved: true,
+            also_eval: None,
         }
     }
 }
@@ -423,6 +428,7 @@ pub fn train_until_solved(agent: &mut dyn Agent, setup: Setup, report: &[&str]) 
         target,
         eval_mode,
         stop_when_solved,
+        also_eval,
     } = setup;
     tch::set_num_threads(threads);
     println!("{setup:?}");
@@ -470,8 +476,14 @@ pub fn train_until_solved(agent: &mut dyn Agent, setup: Setup, report: &[&str]) 
                 .iter()
                 .map(|k| format!("{k} {:.3}", metrics[*k]))
                 .collect();
+            let also = also_eval
+                .map(|mode| {
+                    let r = agent_return(agent, 99, target, mode);
+                    format!(" ({mode:?} {r:.2})")
+                })
+                .unwrap_or_default();
             println!(
-                "update {update:4} ({:5.1}s): greedy return {ret:7.2}, {}",
+                "update {update:4} ({:5.1}s): greedy return {ret:7.2}{also}, {}",
                 started.elapsed().as_secs_f64(),
                 values.join(", ")
             );
