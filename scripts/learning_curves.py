@@ -77,7 +77,9 @@ def plot(runs, thresholds, path):
         draw.text((left - 45, sy(r) - 7), f"{r:.1f}", fill="black", font=small)
     draw.text((width / 2 - 40, height - 35), "update", fill="black", font=font)
     draw.text((10, top - 25), "greedy return (mean of 32 episodes)", fill="black", font=font)
-    legend_y = top + 8
+    # Bottom right: the curves rise from the bottom left toward the bar at the top.
+    legend_x = width - right - 330
+    legend_y = height - bottom - 18 * len(by_agent) - 10
     for agent, curves in sorted(by_agent.items()):
         colour = COLOURS.get(agent, (80, 80, 80))
         points = band(curves)
@@ -87,8 +89,8 @@ def plot(runs, thresholds, path):
         if len(polygon) > 2:
             draw.polygon(polygon, fill=light)
         label = f"{agent}: mean of {len(curves)} seeds, min-max band"
-        draw.line([left + 12, legend_y + 8, left + 40, legend_y + 8], fill=colour, width=3)
-        draw.text((left + 46, legend_y), label, fill="black", font=small)
+        draw.line([legend_x, legend_y + 8, legend_x + 28, legend_y + 8], fill=colour, width=3)
+        draw.text((legend_x + 34, legend_y), label, fill="black", font=small)
         legend_y += 18
     threshold = statistics.mean(thresholds.values())
     x = left

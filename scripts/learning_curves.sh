@@ -20,9 +20,19 @@ SEEDS=${HRL_CURVE_SEEDS:-1 2 3}
 BIN=target/debug/examples/point_reach_curve
 cargo build -q -p hrl-agent --example point_reach_curve || exit 1
 
-# The update budget of each agent: the learning tests' (flat 1400; Director 3000, the
+# The update budget of each agent: the learning tests' (flat 1400; Director 2000, the
 # budget of its random-target test).
-budget() { [ "$1" = director ] && echo 3000 || echo 1400; }
+budget() { [ "$1" = director ] && echo 2000 || echo 1400; }
+
+# How each agent is configured and evaluated: the learning tests' settings. Director's are
+# those of its random-target test (tests/director_point_reach.rs): the reference's advantage
+# normaliser, the manager's learning rate 1e-3, evaluated with a sampled skill and the
+# worker's mode (the reference's evaluation policy; docs/learning/director/).
+settings() {
+  if [ "$1" = director ]; then
+    echo "--eval-mode sampled_goal_greedy_action director.normalise_advantage=true director.manager_opt.lr=1e-3"
+  fi
+}
 
 done_run() { [ -f "$CSV" ] && grep -q "^$1,$2," "$CSV"; }
 
@@ -52,9 +62,9 @@ for agent in $AGENTS; do
       continue
     fi
     echo "[learning-curves] $agent seed $seed: training (log: $OUT/$agent-seed$seed.log)"
-    # Evaluated greedily at both levels, as the learning tests evaluate.
+    # shellcheck disable=SC2046 # settings are words
     "$BIN" --agent "$agent" --seed "$seed" --max-updates "$(budget "$agent")" \
-      --csv "$CSV" > "$OUT/$agent-seed$seed.log" 2>&1 &
+      --csv "$CSV" $(settings "$agent") > "$OUT/$agent-seed$seed.log" 2>&1 &
     child=$!
     wait "$child" || { echo "[learning-curves] $agent seed $seed failed: see $OUT/$agent-seed$seed.log"; }
     tail -n 1 "$OUT/$agent-seed$seed.log"
