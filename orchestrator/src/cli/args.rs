@@ -3,9 +3,11 @@
 
 use std::path::PathBuf;
 
+use clap::builder::TypedValueParser as _;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use hrl_proto::logging::LogFormat;
 
+use crate::cli::experiment::Scale;
 use crate::config::TOKEN_ENV;
 
 /// The environment variable that holds the orchestrator's address when `--address` is not
@@ -63,12 +65,18 @@ pub enum Command {
     /// Without JOB: all jobs as a table. With JOB: follow it until it ends (exit 0 if it
     /// SUCCEEDED, 1 otherwise).
     Status { job: Option<String> },
-    /// Evaluation results of one or more Evaluate jobs, side by side.
+    /// Results of jobs: Evaluate jobs' tables side by side; for Train and FineTune jobs
+    /// their real episodes and the env steps until the moving mean of the training return
+    /// crossed the task's threshold.
     Results {
         #[arg(required = true)]
         jobs: Vec<String>,
         #[arg(long, value_enum, default_value_t = ResultsFormat::Table)]
         format: ResultsFormat,
+        /// Training episodes in the moving mean of the threshold crossing.
+        #[arg(long, default_value_t = crate::cli::metrics::DEFAULT_SOLVE_WINDOW,
+              value_parser = clap::value_parser!(u32).range(1..).map(|w| w as usize))]
+        window: usize,
     },
     /// PNG charts of jobs: learning curves (Train, FineTune: the actors' episode return
     /// against env steps, the jobs of one agent as a mean with a min-max band), return vs
@@ -85,6 +93,11 @@ pub enum Command {
         #[arg(long)]
         metric: Option<String>,
     },
+    /// An item of the study as a file of jobs (experiments/*.toml): list or run them.
+    Experiment {
+        #[command(subcommand)]
+        command: ExperimentCommand,
+    },
     /// Cancel a job (its processes get SIGTERM).
     Cancel { job: String },
     /// Set the number of actor processes of a running Train or FineTune job.
@@ -92,6 +105,32 @@ pub enum Command {
         job: String,
         #[arg(long)]
         actors: i32,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ExperimentCommand {
+    /// List the jobs FILE would submit (key, kind, agent, task, seed, steps, suite, freeze
+    /// mask, dependency); needs no orchestrator.
+    Plan {
+        file: PathBuf,
+        /// real: the file's budgets; smoke: its [smoke] steps, episodes and seeds.
+        #[arg(long, value_enum, default_value_t = Scale::Real)]
+        scale: Scale,
+    },
+    /// Submit FILE's jobs, follow them and write <results>/<name>/ (Markdown and CSV tables,
+    /// PNG charts). Resumable: a rerun reuses finished jobs and submits only what is missing
+    /// or failed.
+    Run {
+        file: PathBuf,
+        #[arg(long, value_enum, default_value_t = Scale::Real)]
+        scale: Scale,
+        /// Where the report directory goes (<results>/<name>/, <name>-smoke/ at smoke scale).
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+        /// Jobs running at once.
+        #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..).map(|n| n as usize))]
+        max_running: usize,
     },
 }
 

@@ -9,11 +9,15 @@ use std::process::ExitCode;
 use hrl_proto::v1 as pb;
 use pb::job_spec::Kind;
 
-use super::args::{Cli, Command, EvalArgs, FinetuneArgs, ResultsFormat, TrainArgs};
+use super::args::{
+    Cli, Command, EvalArgs, ExperimentCommand, FinetuneArgs, ResultsFormat, TrainArgs,
+};
 use super::client::{connect, CliError, Jobs};
+use super::experiment::{self, Scale};
+use super::metrics;
 use super::plot::{self, Series};
 use super::progress::{follow, is_final, spec_kind, state_name};
-use super::table::{self, JobResults};
+use super::table::{self, JobResults, TrainingResults};
 
 /// Runs `cli` to completion on a single-threaded runtime.
 pub fn run(cli: Cli) -> ExitCode {
@@ -40,10 +44,37 @@ async fn dispatch(cli: &Cli) -> Result<u8, CliError> {
     if let Command::Up(args) = &cli.command {
         return super::up::up(args, cli.resolved_token()).await;
     }
+    if let Command::Experiment {
+        command: ExperimentCommand::Plan { file, scale },
+    } = &cli.command
+    {
+        print!("{}", experiment_plan(file, *scale)?);
+        return Ok(0);
+    }
     let mut client = connect(&cli.resolved_address(), cli.resolved_token().as_deref()).await?;
     let terminal = std::io::stderr().is_terminal();
     match &cli.command {
-        Command::Up(_) => unreachable!("handled above"),
+        Command::Up(_)
+        | Command::Experiment {
+            command: ExperimentCommand::Plan { .. },
+        } => unreachable!("handled above"),
+        Command::Experiment {
+            command:
+                ExperimentCommand::Run {
+                    file,
+                    scale,
+                    results,
+                    max_running,
+                },
+        } => {
+            let options = experiment::run::RunOptions {
+                scale: *scale,
+                results: results.clone(),
+                max_running: *max_running,
+                terminal,
+            };
+            experiment_run(&mut client, file, &options).await
+        }
         Command::Train(args) => {
             submit(&mut client, train_spec(args), args.wait.wait, terminal).await
         }
@@ -60,8 +91,12 @@ async fn dispatch(cli: &Cli) -> Result<u8, CliError> {
             let job = follow(&mut client, job, terminal).await?;
             Ok(exit_code(&job))
         }
-        Command::Results { jobs, format } => {
-            print!("{}", results(&mut client, jobs, *format).await?);
+        Command::Results {
+            jobs,
+            format,
+            window,
+        } => {
+            print!("{}", results(&mut client, jobs, *format, *window).await?);
             Ok(0)
         }
         Command::Plot { jobs, out, metric } => {
@@ -100,6 +135,52 @@ async fn dispatch(cli: &Cli) -> Result<u8, CliError> {
             Ok(0)
         }
     }
+}
+
+/// `hrl experiment plan`: the jobs of `file` at `scale` as a table under the file's title,
+/// with a summary line (and a note when `run` would refuse the file).
+pub fn experiment_plan(file: &Path, scale: Scale) -> Result<String, CliError> {
+    let experiment = experiment::open(file).map_err(|e| CliError::Invalid(e.to_string()))?;
+    let jobs = experiment::plan::plan(&experiment, scale);
+    let mut out = format!(
+        "{}\n{}; scale {}\n",
+        experiment.title,
+        experiment.paper,
+        scale.name()
+    );
+    out.push_str(&experiment::plan::plan_table(&jobs));
+    out.push_str(&experiment::plan::plan_summary(&jobs));
+    out.push('\n');
+    if let Some(note) = experiment::run::unsupported_policies(&experiment) {
+        out.push_str(&format!(
+            "note: `hrl experiment run` refuses this file: {note}\n"
+        ));
+    }
+    Ok(out)
+}
+
+/// `hrl experiment run`: runs `file` to the end; exit code 0 when every job SUCCEEDED.
+pub async fn experiment_run(
+    client: &mut Jobs,
+    file: &Path,
+    options: &experiment::run::RunOptions,
+) -> Result<u8, CliError> {
+    let experiment = experiment::open(file).map_err(|e| CliError::Invalid(e.to_string()))?;
+    let report = experiment::run::run(client, &experiment, options).await?;
+    for note in &report.notes {
+        eprintln!("hrl experiment: note: {note}");
+    }
+    for path in &report.written {
+        println!("{}", path.display());
+    }
+    eprintln!(
+        "{}: {} of {} jobs succeeded; report in {}",
+        experiment.name,
+        report.succeeded,
+        report.planned,
+        report.dir.display()
+    );
+    Ok(u8::from(report.succeeded != report.planned))
 }
 
 /// 0 if `job` SUCCEEDED, 1 otherwise.
@@ -234,18 +315,31 @@ pub fn agent_of(job: &pb::Job, jobs: &[pb::Job]) -> Option<String> {
         .map(|config| config.agent.name().to_string())
 }
 
-/// The evaluation table of each Evaluate job in `ids`.
-pub async fn job_results(client: &mut Jobs, ids: &[String]) -> Result<Vec<JobResults>, CliError> {
+/// What `hrl results` shows: the evaluation table of each Evaluate job and the training
+/// summary of each Train or FineTune job, in the order asked for within each kind.
+#[derive(Debug, Default)]
+pub struct Results {
+    pub evaluations: Vec<JobResults>,
+    pub training: Vec<TrainingResults>,
+}
+
+/// The results of the jobs `ids`. A job with nothing to show is an error naming it: an
+/// Evaluate job whose rows have not arrived, a training job without a finished episode.
+pub async fn job_results(
+    client: &mut Jobs,
+    ids: &[String],
+    window: usize,
+) -> Result<Results, CliError> {
     let all = list_jobs(client).await?;
-    let mut results = Vec::new();
+    let mut results = Results::default();
     for id in ids {
         let job = get_job(client, id).await?;
         if spec_kind(&job) != "evaluate" {
-            return Err(CliError::Invalid(format!(
-                "{id} is a {} job; `hrl results` reads Evaluate jobs (`hrl plot {id}` draws its \
-                 learning curves)",
-                spec_kind(&job)
-            )));
+            let rows = metric_rows(client, &job).await?;
+            results
+                .training
+                .push(training_results(&job, &all, &rows, window)?);
+            continue;
         }
         let rows = client
             .get_evaluation(pb::GetEvaluationRequest { job_id: id.clone() })
@@ -266,28 +360,117 @@ pub async fn job_results(client: &mut Jobs, ids: &[String]) -> Result<Vec<JobRes
                 )
             }));
         }
-        results.push(table::summarize(id, agent_of(&job, &all), &rows));
+        results
+            .evaluations
+            .push(table::summarize(id, agent_of(&job, &all), &rows));
     }
     Ok(results)
 }
 
-/// `hrl results`: the jobs' tables side by side, as text, CSV or JSON.
+/// The threshold a training job's moving mean is measured against: a FineTune's own
+/// `solve_return`, else its task's.
+pub fn threshold_of(job: &pb::Job) -> Option<f64> {
+    let task = crate::catalog::task(task_of(job));
+    match job.spec.as_ref().and_then(|s| s.kind.as_ref()) {
+        Some(Kind::Finetune(f)) => f.solve_return.or(task?.solve_return),
+        _ => task?.solve_return,
+    }
+}
+
+/// The training summary of a Train or FineTune `job` from its metric `rows`; `all` finds a
+/// FineTune's agent (and with it the action repeat).
+pub fn training_results(
+    job: &pb::Job,
+    all: &[pb::Job],
+    rows: &[pb::MetricRow],
+    window: usize,
+) -> Result<TrainingResults, CliError> {
+    let id = &job.id;
+    let agent = agent_of(job, all);
+    let kind = agent
+        .as_deref()
+        .and_then(crate::catalog::agent_kind)
+        .ok_or_else(|| {
+            CliError::Invalid(format!(
+                "{id}: cannot tell its agent (nor so its action repeat): its checkpoint's owner \
+             is not in the job list and the checkpoint is not readable here"
+            ))
+        })?;
+    let threshold = threshold_of(job);
+    let summary =
+        metrics::solve_summary(rows, crate::catalog::action_repeat(kind), window, threshold);
+    if summary.episodes == 0 {
+        let when = if is_final(job.state) {
+            format!(
+                "ended {} without a finished training episode in its metrics",
+                state_name(job.state)
+            )
+        } else {
+            format!(
+                "is {} and has no finished training episode in its metrics yet",
+                state_name(job.state)
+            )
+        };
+        return Err(CliError::Invalid(format!(
+            "{id} is a {} job that {when}: nothing to show (`hrl status {id}` follows it, \
+             `hrl plot {id}` draws its losses)",
+            spec_kind(job)
+        )));
+    }
+    let freeze = match job.spec.as_ref().and_then(|s| s.kind.as_ref()) {
+        Some(Kind::Finetune(f)) => f.freeze.clone(),
+        _ => Vec::new(),
+    };
+    Ok(TrainingResults {
+        job: id.clone(),
+        agent,
+        kind: spec_kind(job),
+        task: task_of(job).to_string(),
+        freeze,
+        threshold,
+        window,
+        summary,
+    })
+}
+
+/// `hrl results`: the Evaluate jobs' tables side by side, then the training jobs' table;
+/// as text, CSV (the two as blocks separated by a blank line) or JSON (one array of job
+/// objects).
 pub async fn results(
     client: &mut Jobs,
     ids: &[String],
     format: ResultsFormat,
+    window: usize,
 ) -> Result<String, CliError> {
-    let results = job_results(client, ids).await?;
-    Ok(match format {
-        ResultsFormat::Table => table::results_table(&results),
-        ResultsFormat::Csv => table::results_csv(&results),
-        ResultsFormat::Json => table::results_json(&results),
-    })
+    let results = job_results(client, ids, window).await?;
+    let (evaluations, training) = (&results.evaluations, &results.training);
+    let blocks: Vec<String> = match format {
+        ResultsFormat::Json => {
+            let mut objects = table::results_json(evaluations);
+            objects.extend(table::training_json(training));
+            return Ok(table::json_text(objects));
+        }
+        ResultsFormat::Table => [
+            (!evaluations.is_empty()).then(|| table::results_table(evaluations)),
+            (!training.is_empty()).then(|| table::training_table(training)),
+        ]
+        .into_iter()
+        .flatten()
+        .collect(),
+        ResultsFormat::Csv => [
+            (!evaluations.is_empty()).then(|| table::results_csv(evaluations)),
+            (!training.is_empty()).then(|| table::training_csv(training)),
+        ]
+        .into_iter()
+        .flatten()
+        .collect(),
+    };
+    Ok(blocks.join("\n"))
 }
 
 /// The metric rows a job has recorded so far: WatchJob's rows up to the job's count (a
 /// running job's stream goes on; it is dropped once the snapshot is complete).
-async fn metric_rows(client: &mut Jobs, job: &pb::Job) -> Result<Vec<pb::MetricRow>, CliError> {
+pub async fn metric_rows(client: &mut Jobs, job: &pb::Job) -> Result<Vec<pb::MetricRow>, CliError> {
     let mut stream = client
         .watch_job(pb::WatchJobRequest {
             job_id: job.id.clone(),
@@ -319,7 +502,7 @@ pub const NO_TRAJECTORIES: &str = "no top-down views recorded (the evaluation ra
     hrl-eval recorded paths); trajectories.png left out";
 
 /// The task a job trains on (Train, FineTune) or the suite it evaluates (Evaluate).
-fn task_of(job: &pb::Job) -> &str {
+pub fn task_of(job: &pb::Job) -> &str {
     match job.spec.as_ref().and_then(|s| s.kind.as_ref()) {
         Some(Kind::Train(t)) => &t.task,
         Some(Kind::Finetune(f)) => &f.task,
@@ -483,7 +666,11 @@ pub async fn plot(
     if !speeds.is_empty() {
         let path = out.join("return-vs-speed.png");
         let x_label = x_names.into_iter().collect::<Vec<_>>().join(" / ");
-        plot::return_vs_speed(&path, &x_label, &speeds)?;
+        let shade = evaluated_tasks
+            .first()
+            .and_then(|(_, task)| crate::catalog::task(task)?.train_range)
+            .map(|range| plot::Shade::training_range(&range));
+        plot::return_vs_speed(&path, &x_label, &speeds, shade)?;
         report.written.push(path);
     }
     if !mazes.is_empty() {
@@ -559,6 +746,7 @@ mod tests {
     use crate::validate::JobPlan;
 
     const TOKEN: &str = "cli-test-token";
+    const WINDOW: usize = metrics::DEFAULT_SOLVE_WINDOW;
 
     struct Fixture {
         service: InProcessService,
@@ -692,7 +880,7 @@ mod tests {
         f.store.add_evaluations(&id, &rows, &[]).unwrap();
 
         let ids = vec![id.clone()];
-        let text = results(&mut f.client, &ids, ResultsFormat::Table)
+        let text = results(&mut f.client, &ids, ResultsFormat::Table, WINDOW)
             .await
             .unwrap();
         let lines: Vec<Vec<&str>> = text
@@ -706,7 +894,7 @@ mod tests {
         );
         assert_eq!(lines[2], ["walker_speed", "0", "2", "200.00", "500.00"]);
         assert_eq!(lines[3], ["walker_speed", "1", "2", "60.00", "500.00"]);
-        let csv = results(&mut f.client, &ids, ResultsFormat::Csv)
+        let csv = results(&mut f.client, &ids, ResultsFormat::Csv, WINDOW)
             .await
             .unwrap();
         assert_eq!(
@@ -714,14 +902,100 @@ mod tests {
             Some("job-2,director,walker_speed,0,2,200,500")
         );
 
-        let e = results(&mut f.client, &["job-1".to_string()], ResultsFormat::Table)
-            .await
-            .unwrap_err();
+        let e = results(
+            &mut f.client,
+            &["job-1".to_string()],
+            ResultsFormat::Table,
+            WINDOW,
+        )
+        .await
+        .unwrap_err();
         assert!(e.to_string().contains("job-1 is a train job"), "{e}");
-        let e = results(&mut f.client, &["job-9".to_string()], ResultsFormat::Table)
-            .await
-            .unwrap_err();
+        let e = results(
+            &mut f.client,
+            &["job-9".to_string()],
+            ResultsFormat::Table,
+            WINDOW,
+        )
+        .await
+        .unwrap_err();
         assert_eq!(e.to_string(), "NOT_FOUND: job_id: no job 'job-9'");
+    }
+
+    #[tokio::test]
+    async fn results_of_a_finetune_job_give_env_steps_to_the_threshold_and_a_bare_train_job_is_refused(
+    ) {
+        let mut f = fixture().await;
+        let train = spec(Kind::Train(pb::TrainJob {
+            agent: "director".into(),
+            task: "ant_box5".into(),
+            steps: 100,
+            ..Default::default()
+        }));
+        let trained = f
+            .store
+            .insert_job(&train, |id| format!("/data/jobs/{id}"))
+            .unwrap();
+        let finetune = spec(Kind::Finetune(pb::FineTuneJob {
+            checkpoint: "/data/jobs/job-1/learner/checkpoints/step-100.ckpt".into(),
+            task: "ant_smaze".into(),
+            freeze: vec!["wm".into()],
+            steps: 50,
+            ..Default::default()
+        }));
+        let tuned = f
+            .store
+            .insert_job(&finetune, |id| format!("/data/jobs/{id}"))
+            .unwrap();
+        // One episode per record, returns -20000 + 1200 k at 100 k agent steps: the mean
+        // of the last 10 is -20000 + 1200 (k - 4.5), -11000 at k = 12 and -9800 at k = 13,
+        // so the threshold falls at 1300 env steps (Director's action repeat is 1).
+        for k in 1..=16 {
+            let row = metrics::tests::record(k, 100.0 * k as f64, 1, -20000.0 + 1200.0 * k as f64);
+            let values: std::collections::BTreeMap<String, f64> = row.values.into_iter().collect();
+            f.store
+                .put_metric(&tuned, "learner", k, k, &values)
+                .unwrap();
+        }
+        let text = results(
+            &mut f.client,
+            std::slice::from_ref(&tuned),
+            ResultsFormat::Table,
+            WINDOW,
+        )
+        .await
+        .unwrap();
+        let words: Vec<&str> = text.lines().nth(1).unwrap().split_whitespace().collect();
+        assert_eq!(
+            words,
+            [
+                "job-2",
+                "director",
+                "finetune",
+                "ant_smaze",
+                "wm",
+                "16",
+                "1600",
+                "-6200.00",
+                "-10000.00",
+                "1300"
+            ]
+        );
+        let json = results(&mut f.client, &[tuned], ResultsFormat::Json, WINDOW)
+            .await
+            .unwrap();
+        let value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        assert_eq!(value[0]["env_steps_to_threshold"], 1300.0);
+        let e = results(&mut f.client, &[trained], ResultsFormat::Table, WINDOW)
+            .await
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with(
+                "job-1 is a train job that is PENDING and has no finished training episode"
+            ),
+            "{e}"
+        );
     }
 
     #[tokio::test]

@@ -4,6 +4,8 @@
 //! - [`args`]: the command line (clap), and how flags fall back to `HRL_ADDRESS`/`HRL_TOKEN`;
 //! - [`client`]: connecting with the bearer token, and the errors every command shares;
 //! - [`commands`]: one function per subcommand;
+//! - [`experiment`]: `hrl experiment plan|run`, the study's items as files of jobs;
+//! - [`metrics`]: the study's metrics (success counts, steps to first reach, solve points);
 //! - [`up`]: `hrl up`, a local `hrl-orchestrator` with embedded defaults;
 //! - [`progress`]: the progress bar / progress lines of a followed job;
 //! - [`table`]: evaluation rows as tables (text, CSV, JSON) and the job list;
@@ -15,6 +17,8 @@
 pub mod args;
 pub mod client;
 pub mod commands;
+pub mod experiment;
+pub mod metrics;
 pub mod plot;
 pub mod progress;
 pub mod table;

@@ -143,13 +143,37 @@ pub fn seed_band(curves: &[Vec<(f64, f64)>]) -> Option<(Vec<(f64, f64)>, Vec<(f6
     Some((mean, band))
 }
 
-/// One panel of a chart: a y quantity and its lines.
-#[derive(Clone, Debug, PartialEq)]
+/// One panel of a chart: a y quantity and its lines, and optionally a shaded x range.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Panel {
     pub title: String,
     pub x_label: String,
     pub y_label: String,
     pub series: Vec<Series>,
+    pub shade: Option<Shade>,
+}
+
+/// An x range drawn as a grey band behind the lines, with its legend label (the training
+/// range of a zero-shot plot's task parameter).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Shade {
+    pub low: f64,
+    pub high: f64,
+    pub label: String,
+}
+
+impl Shade {
+    /// The shade of a task's training range, `training range v_target in [1, 3]`.
+    pub fn training_range(range: &crate::catalog::TrainRange) -> Shade {
+        Shade {
+            low: range.low,
+            high: range.high,
+            label: format!(
+                "training range {} in [{}, {}]",
+                range.param, range.low, range.high
+            ),
+        }
+    }
 }
 
 /// The bytes of the font at `path`; a missing file names the Debian package.
@@ -268,14 +292,15 @@ fn draw_panel<DB: DrawingBackend>(
             })
             .filter(|(x, y)| x.is_finite() && y.is_finite())
     };
-    let x_range = range(points().map(|p| p.0)).expect("the panel has a finite point");
+    let shaded = panel.shade.iter().flat_map(|s| [s.low, s.high]);
+    let x_range = range(points().map(|p| p.0).chain(shaded)).expect("the panel has a finite point");
     let y_range = range(points().map(|p| p.1)).expect("the panel has a finite point");
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(45)
         .y_label_area_size(70)
-        .build_cartesian_2d(x_range, y_range)
+        .build_cartesian_2d(x_range, y_range.clone())
         .map_err(|e| e.to_string())?;
     chart
         .configure_mesh()
@@ -285,6 +310,17 @@ fn draw_panel<DB: DrawingBackend>(
         .axis_desc_style(("sans-serif", 16))
         .draw()
         .map_err(|e| e.to_string())?;
+    if let Some(shade) = &panel.shade {
+        let grey = RGBColor(150, 150, 150).mix(0.25);
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(shade.low, y_range.start), (shade.high, y_range.end)],
+                grey.filled(),
+            )))
+            .map_err(|e| e.to_string())?
+            .label(&shade.label)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], grey.filled()));
+    }
     for (index, series) in panel.series.iter().enumerate() {
         let color = Palette99::pick(index).to_rgba();
         if !series.band.is_empty() {
@@ -402,6 +438,7 @@ pub fn learning_curves(path: &Path, jobs: &[CurveJob], metric: &str) -> Result<(
         x_label: "env steps (all actors)".into(),
         y_label: metric.into(),
         series: episodes,
+        ..Default::default()
     };
     let loss = Panel {
         title: "world-model loss".into(),
@@ -415,6 +452,7 @@ pub fn learning_curves(path: &Path, jobs: &[CurveJob], metric: &str) -> Result<(
                 ..Default::default()
             })
             .collect(),
+        ..Default::default()
     };
     let imagined = Panel {
         title: "return (imagined, from the learner)".into(),
@@ -433,12 +471,19 @@ pub fn learning_curves(path: &Path, jobs: &[CurveJob], metric: &str) -> Result<(
                 })
             })
             .collect(),
+        ..Default::default()
     };
     draw_panels(path, "learning curves", &[real, loss, imagined])
 }
 
-/// Return vs target speed: per job `(label, [(speed, mean return)])`.
-pub fn return_vs_speed(path: &Path, x_label: &str, jobs: &[Series]) -> Result<(), PlotError> {
+/// Return vs target speed: per job `(label, [(speed, mean return)])`, the task's training
+/// range (`shade`) behind the lines.
+pub fn return_vs_speed(
+    path: &Path,
+    x_label: &str,
+    jobs: &[Series],
+    shade: Option<Shade>,
+) -> Result<(), PlotError> {
     draw_panels(
         path,
         "zero-shot return vs target speed",
@@ -447,6 +492,7 @@ pub fn return_vs_speed(path: &Path, x_label: &str, jobs: &[Series]) -> Result<()
             x_label: x_label.into(),
             y_label: "return".into(),
             series: jobs.to_vec(),
+            shade,
         }],
     )
 }
@@ -527,7 +573,7 @@ fn draw_maze<DB: DrawingBackend>(
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(40)
-        .build_cartesian_2d(x_range, y_range)
+        .build_cartesian_2d(x_range, y_range.clone())
         .map_err(|e| e.to_string())?;
     chart
         .configure_mesh()
@@ -733,6 +779,7 @@ mod tests {
                 series("job-3 director", 5.0),
                 series("job-4 dreamerv3", 9.0),
             ],
+            None,
         )
         .unwrap();
         let bytes = std::fs::read(&path).unwrap();
@@ -748,9 +795,38 @@ mod tests {
                 points: vec![(1.0, f64::NAN)],
                 ..Default::default()
             }],
+            None,
         )
         .unwrap_err();
         assert!(matches!(e, PlotError::NoData(_)), "{e}");
+    }
+
+    #[test]
+    fn the_training_range_is_shaded_behind_a_zero_shot_speed_curve() {
+        let dir = tempfile::tempdir().unwrap();
+        let line = [Series {
+            label: "director".into(),
+            points: (0..9)
+                .map(|v| (v as f64, 900.0 - 90.0 * v as f64))
+                .collect(),
+            ..Default::default()
+        }];
+        let walker = crate::catalog::task("walker_speed").unwrap();
+        let shade = Shade::training_range(walker.train_range.as_ref().unwrap());
+        assert_eq!(shade.label, "training range v_target in [1, 3]");
+        let (plain, shaded) = (dir.path().join("plain.png"), dir.path().join("shaded.png"));
+        return_vs_speed(&plain, "v_target", &line, None).unwrap();
+        return_vs_speed(&shaded, "v_target", &line, Some(shade)).unwrap();
+        // Grey 150 at 25% on white is 229: a band 2 of the 8 x units wide fills many pixels.
+        let grey = |path: &Path| {
+            decode(path)
+                .3
+                .chunks(3)
+                .filter(|p| p.iter().all(|c| (i32::from(*c) - 229).abs() <= 2))
+                .count()
+        };
+        let (without, with) = (grey(&plain), grey(&shaded));
+        assert!(with > without + 50_000, "{without} -> {with} grey pixels");
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! Following a job (`hrl status JOB`, `--wait`): WatchJob's job states, events and metric
 //! rows become a live progress bar on a terminal (step / total steps from the job's spec,
 //! updates/s, the latest `model_loss`, the state) or plain progress lines every few seconds
-//! otherwise. Events print as lines in both modes.
+//! otherwise. Events print as lines in both modes. Several jobs at once (`hrl experiment
+//! run`) are a [`Board`]: one such line per job under a summary line.
 
 use std::collections::VecDeque;
 use std::io::Write;
@@ -239,6 +240,70 @@ pub async fn follow(client: &mut Jobs, job: &str, terminal: bool) -> Result<pb::
     Ok(progress.job)
 }
 
+/// Several followed jobs at once: a summary line and one [`Progress::line`] per job, redrawn
+/// in place on a terminal (at most every [`BAR_EVERY`]), printed as a block at most every
+/// [`PLAIN_EVERY`] otherwise. Lines said through [`Board::say`] stay above the block.
+#[derive(Default)]
+pub struct Board {
+    terminal: bool,
+    /// Lines of the block on screen now (terminal only).
+    drawn: usize,
+    last: Option<Instant>,
+}
+
+impl Board {
+    pub fn new(terminal: bool) -> Board {
+        Board {
+            terminal,
+            ..Board::default()
+        }
+    }
+
+    /// The escape codes that remove the block from a terminal, so that what follows prints
+    /// in its place.
+    fn erase(&mut self) -> String {
+        let codes = if self.terminal && self.drawn > 0 {
+            format!("\x1b[{}A\r\x1b[J", self.drawn)
+        } else {
+            String::new()
+        };
+        self.drawn = 0;
+        codes
+    }
+
+    /// Prints `line` (an event, a note) above the block.
+    pub fn say(&mut self, line: &str) {
+        eprintln!("{}{line}", self.erase());
+        self.last = None;
+    }
+
+    /// Draws `summary` and a line per job of `jobs`; `force` draws now (a state changed).
+    pub fn draw(&mut self, summary: &str, jobs: &[&Progress], force: bool) {
+        let every = if self.terminal {
+            BAR_EVERY
+        } else {
+            PLAIN_EVERY
+        };
+        if !force && self.last.is_some_and(|t| t.elapsed() < every) {
+            return;
+        }
+        let lines = Board::lines(summary, jobs, self.terminal);
+        eprint!("{}{}", self.erase(), lines.join("\n") + "\n");
+        let _ = std::io::stderr().flush();
+        if self.terminal {
+            self.drawn = lines.len();
+        }
+        self.last = Some(Instant::now());
+    }
+
+    /// The block: the summary, then each job's line (a bar on a terminal), indented.
+    pub fn lines(summary: &str, jobs: &[&Progress], bar: bool) -> Vec<String> {
+        std::iter::once(summary.to_string())
+            .chain(jobs.iter().map(|p| format!("  {}", p.line(bar))))
+            .collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -322,5 +387,28 @@ mod tests {
         assert_eq!(progress.line(false), "job-5  RUNNING  step 210/250 (84%)");
         assert_eq!(checkpoint_step("x/step-17.ckpt"), Some(17));
         assert_eq!(checkpoint_step("x/latest.ckpt"), None);
+    }
+
+    #[test]
+    fn a_board_is_a_summary_line_over_one_line_per_job() {
+        let running = Progress::new(train_job(100, pb::JobState::Running));
+        let mut evaluating = Progress::new(pb::Job {
+            id: "job-9".into(),
+            spec: Some(pb::JobSpec {
+                kind: Some(pb::job_spec::Kind::Evaluate(pb::EvaluateJob::default())),
+            }),
+            state: pb::JobState::Running as i32,
+            ..Default::default()
+        });
+        evaluating.apply(metric(0, 0, 1.0));
+        let lines = Board::lines("demo: 1/3 succeeded", &[&running, &evaluating], false);
+        assert_eq!(
+            lines,
+            [
+                "demo: 1/3 succeeded",
+                "  job-3  RUNNING  step 100/500 (20%)",
+                "  job-9 evaluate RUNNING  (rows arrive when the whole suite has run)",
+            ]
+        );
     }
 }

@@ -1,11 +1,15 @@
 //! Tables of `hrl results` and `hrl status`: evaluation rows `(job, task, task params,
 //! episode, metric, value)` become one row per suite entry with the mean of each metric over
-//! the entry's episodes; several jobs print side by side, one column group per job.
+//! the entry's episodes (`steps_to_first_reach` over the episodes that reached the target
+//! only, [`metrics::counts`]); several jobs print side by side, one column group per job.
+//! Training runs (Train, FineTune) get their own table: real episodes, the moving mean of
+//! their return and the env steps until it crossed the task's threshold.
 
 use std::collections::{BTreeMap, BTreeSet};
 
 use hrl_proto::v1 as pb;
 
+use super::metrics::{self, SolveSummary};
 use super::progress::{spec_kind, step_text};
 
 /// One entry of an evaluation suite: a task and its parameters (sorted by name).
@@ -46,7 +50,25 @@ pub struct EntrySummary {
     pub entry: Entry,
     /// Distinct episodes with at least one row.
     pub episodes: usize,
+    /// Per metric, the mean over the values that count ([`metrics::counts`]); a metric no
+    /// episode counted for (no episode reached the target) is absent.
     pub means: BTreeMap<String, f64>,
+    /// Per metric, how many episodes' values the mean is over.
+    pub counted: BTreeMap<String, usize>,
+}
+
+impl EntrySummary {
+    /// A metric's cell: the mean, and for `success` the count of successful episodes out of
+    /// those counted (`0.67 (2/3)`).
+    fn cell(&self, metric: &str) -> String {
+        match (self.means.get(metric), self.counted.get(metric)) {
+            (Some(rate), Some(n)) if metric == metrics::SUCCESS => {
+                format!("{} ({}/{n})", number(*rate), (rate * *n as f64).round())
+            }
+            (Some(mean), _) => number(*mean),
+            (None, _) => "-".into(),
+        }
+    }
 }
 
 /// One Evaluate job's table.
@@ -69,7 +91,7 @@ impl JobResults {
 
     /// Metric names of this job, `return` first, then by name.
     pub fn metrics(&self) -> Vec<String> {
-        ordered_metrics(self.entries.iter().flat_map(|e| e.means.keys()))
+        ordered_metrics(self.entries.iter().flat_map(|e| e.counted.keys()))
     }
 
     pub fn entry(&self, entry: &Entry) -> Option<&EntrySummary> {
@@ -102,8 +124,10 @@ pub fn summarize(job: &str, agent: Option<String>, rows: &[pb::EvaluationRow]) -
         let (_, episodes, sums) = &mut groups[index];
         episodes.insert(row.episode);
         let (sum, count) = sums.entry(row.metric.clone()).or_insert((0.0, 0));
-        *sum += row.value;
-        *count += 1;
+        if metrics::counts(&row.metric, row.value) {
+            *sum += row.value;
+            *count += 1;
+        }
     }
     let mut entries: Vec<EntrySummary> = groups
         .into_iter()
@@ -111,8 +135,13 @@ pub fn summarize(job: &str, agent: Option<String>, rows: &[pb::EvaluationRow]) -
             entry,
             episodes: episodes.len(),
             means: sums
+                .iter()
+                .filter(|(_, (_, count))| *count > 0)
+                .map(|(metric, (sum, count))| (metric.clone(), sum / *count as f64))
+                .collect(),
+            counted: sums
                 .into_iter()
-                .map(|(metric, (sum, count))| (metric, sum / count as f64))
+                .map(|(metric, (_, count))| (metric, count))
                 .collect(),
         })
         .collect();
@@ -171,12 +200,7 @@ pub fn results_table(jobs: &[JobResults]) -> String {
                 match job.entry(entry) {
                     Some(summary) => {
                         row.push(summary.episodes.to_string());
-                        row.extend(metrics.iter().map(|m| {
-                            summary
-                                .means
-                                .get(m)
-                                .map_or_else(|| "-".into(), |v| number(*v))
-                        }));
+                        row.extend(metrics.iter().map(|m| summary.cell(m)));
                     }
                     None => row.extend(std::iter::repeat_n("-".to_string(), metrics.len() + 1)),
                 }
@@ -184,8 +208,20 @@ pub fn results_table(jobs: &[JobResults]) -> String {
             row
         })
         .collect();
-    render(&groups, &header, &rows, 1)
+    let mut out = render(&groups, &header, &rows, 1);
+    if metrics
+        .iter()
+        .flatten()
+        .any(|m| m == metrics::STEPS_TO_FIRST_REACH)
+    {
+        out.push_str(STEPS_NOTE);
+    }
+    out
 }
+
+/// The note under a table with `steps_to_first_reach`.
+const STEPS_NOTE: &str = "steps_to_first_reach: mean over the episodes that reached the \
+    target (success counts them); `-` where none did\n";
 
 /// One line per (job, entry): `job,agent,task,<params>,episodes,<metrics>`; an absent value
 /// is an empty field.
@@ -194,7 +230,7 @@ pub fn results_csv(jobs: &[JobResults]) -> String {
     let metrics = ordered_metrics(
         jobs.iter()
             .flat_map(|j| &j.entries)
-            .flat_map(|e| e.means.keys()),
+            .flat_map(|e| e.counted.keys()),
     );
     let mut header = vec!["job".to_string(), "agent".into(), "task".into()];
     header.extend(params.iter().cloned());
@@ -230,10 +266,10 @@ pub fn results_csv(jobs: &[JobResults]) -> String {
     out
 }
 
-/// `[{"job", "agent", "entries": [{"task", "params", "episodes", "means"}]}]`.
-pub fn results_json(jobs: &[JobResults]) -> String {
-    let value: Vec<serde_json::Value> = jobs
-        .iter()
+/// `[{"job", "agent", "entries": [{"task", "params", "episodes", "means", "counted"}]}]`
+/// (`counted`: per metric, the episodes its mean is over).
+pub fn results_json(jobs: &[JobResults]) -> Vec<serde_json::Value> {
+    jobs.iter()
         .map(|job| {
             let entries: Vec<serde_json::Value> = job
                 .entries
@@ -250,13 +286,152 @@ pub fn results_json(jobs: &[JobResults]) -> String {
                         "params": params,
                         "episodes": s.episodes,
                         "means": s.means,
+                        "counted": s.counted,
                     })
                 })
                 .collect();
             serde_json::json!({"job": job.job, "agent": job.agent, "entries": entries})
         })
+        .collect()
+}
+
+/// A JSON array of job objects, pretty-printed.
+pub fn json_text(objects: Vec<serde_json::Value>) -> String {
+    serde_json::to_string_pretty(&serde_json::Value::Array(objects))
+        .expect("plain values serialize")
+        + "\n"
+}
+
+/// One training run (Train or FineTune job) of `hrl results`: its real episodes and its
+/// solve point ([`metrics::solve_summary`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainingResults {
+    pub job: String,
+    pub agent: Option<String>,
+    /// `train` or `finetune`.
+    pub kind: &'static str,
+    pub task: String,
+    pub freeze: Vec<String>,
+    /// The episode return the moving mean must exceed (the task's, or the FineTune's own).
+    pub threshold: Option<f64>,
+    /// Episodes in the moving mean.
+    pub window: usize,
+    pub summary: SolveSummary,
+}
+
+impl TrainingResults {
+    /// `wm+vae`, or `-` for none.
+    pub fn freeze_text(&self) -> String {
+        if self.freeze.is_empty() {
+            "-".into()
+        } else {
+            self.freeze.join("+")
+        }
+    }
+}
+
+fn optional(value: Option<f64>, format: impl Fn(f64) -> String) -> String {
+    value.map_or_else(|| "-".into(), format)
+}
+
+fn steps_text(value: f64) -> String {
+    format!("{value:.0}")
+}
+
+/// The training table: per job its episodes, env steps, the moving mean of the last
+/// `window` returns, the threshold and the env steps at which that mean first exceeded it.
+pub fn training_table(jobs: &[TrainingResults]) -> String {
+    let window = jobs
+        .first()
+        .map_or(metrics::DEFAULT_SOLVE_WINDOW, |j| j.window);
+    let header: Vec<String> = [
+        "job".to_string(),
+        "agent".into(),
+        "kind".into(),
+        "task".into(),
+        "freeze".into(),
+        "episodes".into(),
+        "env_steps".into(),
+        format!("return_mean_last_{window}"),
+        "threshold".into(),
+        "env_steps_to_threshold".into(),
+    ]
+    .to_vec();
+    let rows: Vec<Vec<String>> = jobs
+        .iter()
+        .map(|j| {
+            vec![
+                j.job.clone(),
+                j.agent.clone().unwrap_or_else(|| "-".into()),
+                j.kind.to_string(),
+                j.task.clone(),
+                j.freeze_text(),
+                j.summary.episodes.to_string(),
+                optional(j.summary.env_steps, steps_text),
+                optional(j.summary.moving_mean, number),
+                optional(j.threshold, number),
+                match (j.threshold, j.summary.solved_env_steps) {
+                    (None, _) => "-".into(),
+                    (Some(_), Some(steps)) => steps_text(steps),
+                    (Some(_), None) => "not reached".into(),
+                },
+            ]
+        })
         .collect();
-    serde_json::to_string_pretty(&value).expect("plain values serialize") + "\n"
+    let mut out = render(&[], &header, &rows, 5);
+    out.push_str(&format!(
+        "env steps = agent steps of all actors x the agent's action repeat; the threshold is \
+         crossed when the mean return of the last {window} training episodes first exceeds it\n"
+    ));
+    out
+}
+
+/// One line per training job, full precision, an empty field where a value is absent.
+pub fn training_csv(jobs: &[TrainingResults]) -> String {
+    let mut out = "job,agent,kind,task,freeze,episodes,env_steps,window,return_moving_mean,\
+                   threshold,env_steps_to_threshold\n"
+        .to_string();
+    let field = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+    for j in jobs {
+        let fields = [
+            j.job.clone(),
+            j.agent.clone().unwrap_or_default(),
+            j.kind.to_string(),
+            j.task.clone(),
+            j.freeze.join("+"),
+            j.summary.episodes.to_string(),
+            field(j.summary.env_steps),
+            j.window.to_string(),
+            field(j.summary.moving_mean),
+            field(j.threshold),
+            field(j.summary.solved_env_steps),
+        ];
+        out.push_str(&fields.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+/// The JSON objects of training jobs (`hrl results --format json` puts them after the
+/// Evaluate jobs' objects in one array).
+pub fn training_json(jobs: &[TrainingResults]) -> Vec<serde_json::Value> {
+    jobs.iter()
+        .map(|j| {
+            serde_json::json!({
+                "job": j.job,
+                "agent": j.agent,
+                "kind": j.kind,
+                "task": j.task,
+                "freeze": j.freeze,
+                "threshold": j.threshold,
+                "window": j.window,
+                "episodes": j.summary.episodes,
+                "env_steps": j.summary.env_steps,
+                "return_moving_mean": j.summary.moving_mean,
+                "env_steps_to_threshold": j.summary.solved_env_steps,
+            })
+        })
+        .collect()
 }
 
 /// `hrl status`: id, kind, state, step/steps, age, reason.
@@ -296,7 +471,7 @@ fn age(ms: i64) -> String {
 
 /// Columns two spaces apart; the first `left` columns left-aligned, the rest right-aligned;
 /// `groups` (label, columns spanned) is an optional line above the header.
-fn render(
+pub(crate) fn render(
     groups: &[(String, usize)],
     header: &[String],
     rows: &[Vec<String>],
@@ -489,12 +664,148 @@ pub(crate) mod tests {
             Some("director".into()),
             &walker_rows("job-3", &[&[1.0, 3.0]]),
         );
-        let value: serde_json::Value = serde_json::from_str(&results_json(&[a])).unwrap();
+        let value: serde_json::Value =
+            serde_json::from_str(&json_text(results_json(&[a]))).unwrap();
         assert_eq!(value[0]["job"], "job-3");
         assert_eq!(value[0]["agent"], "director");
         assert_eq!(value[0]["entries"][0]["params"]["v_target"], 0.0);
         assert_eq!(value[0]["entries"][0]["episodes"], 2);
         assert_eq!(value[0]["entries"][0]["means"]["return"], 2.0);
+    }
+
+    /// Rows of one ant_smaze evaluation: per episode `(success, steps_to_first_reach)`.
+    pub(crate) fn maze_rows(job: &str, episodes: &[(f64, f64)]) -> Vec<pb::EvaluationRow> {
+        let task = pb::TaskSpec {
+            name: "ant_smaze".into(),
+            mode: "eval".into(),
+            params: Default::default(),
+        };
+        episodes
+            .iter()
+            .enumerate()
+            .flat_map(|(episode, (success, steps))| {
+                [("success", *success), ("steps_to_first_reach", *steps)].map(|(metric, value)| {
+                    pb::EvaluationRow {
+                        job_id: job.into(),
+                        task: Some(task.clone()),
+                        episode: episode as i32,
+                        metric: metric.into(),
+                        value,
+                    }
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn steps_to_first_reach_is_over_the_episodes_that_reached_and_success_has_its_count() {
+        let rows = maze_rows("job-9", &[(1.0, 1000.0), (0.0, -1.0), (1.0, 1420.0)]);
+        let results = summarize("job-9", Some("director".into()), &rows);
+        let entry = &results.entries[0];
+        assert_eq!(entry.means["steps_to_first_reach"], 1210.0, "-1 left out");
+        assert_eq!(entry.counted["steps_to_first_reach"], 2);
+        assert_eq!(entry.counted["success"], 3);
+        let table = results_table(std::slice::from_ref(&results));
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(
+            lines[2].split_whitespace().collect::<Vec<_>>(),
+            ["ant_smaze", "3", "1210.00", "0.67", "(2/3)"]
+        );
+        assert!(lines[3].starts_with("steps_to_first_reach: mean over the episodes that reached"));
+        let value: serde_json::Value =
+            serde_json::from_str(&json_text(results_json(std::slice::from_ref(&results)))).unwrap();
+        assert_eq!(value[0]["entries"][0]["counted"]["steps_to_first_reach"], 2);
+        // No episode reached: the column stays, its cell is a dash.
+        let never = summarize(
+            "job-9",
+            None,
+            &maze_rows("job-9", &[(0.0, -1.0), (0.0, -1.0)]),
+        );
+        assert!(!never.entries[0].means.contains_key("steps_to_first_reach"));
+        let table = results_table(&[never]);
+        assert_eq!(
+            table
+                .lines()
+                .nth(2)
+                .unwrap()
+                .split_whitespace()
+                .collect::<Vec<_>>(),
+            ["ant_smaze", "2", "-", "0.00", "(0/2)"]
+        );
+    }
+
+    #[test]
+    fn the_training_table_shows_the_env_steps_to_the_threshold() {
+        let finetune = TrainingResults {
+            job: "job-3".into(),
+            agent: Some("director".into()),
+            kind: "finetune",
+            task: "ant_smaze".into(),
+            freeze: vec!["wm".into(), "vae".into()],
+            threshold: Some(-10000.0),
+            window: 10,
+            summary: SolveSummary {
+                episodes: 96,
+                env_steps: Some(288000.0),
+                moving_mean: Some(-9120.554),
+                solved_env_steps: Some(252000.0),
+            },
+        };
+        let train = TrainingResults {
+            job: "job-1".into(),
+            kind: "train",
+            task: "ant_box5".into(),
+            freeze: Vec::new(),
+            threshold: None,
+            summary: SolveSummary {
+                solved_env_steps: None,
+                ..finetune.summary.clone()
+            },
+            ..finetune.clone()
+        };
+        let unsolved = TrainingResults {
+            job: "job-4".into(),
+            summary: SolveSummary {
+                solved_env_steps: None,
+                ..finetune.summary.clone()
+            },
+            ..finetune.clone()
+        };
+        let table = training_table(&[train, finetune.clone(), unsolved]);
+        let words = |n: usize| -> Vec<String> {
+            table
+                .lines()
+                .nth(n)
+                .unwrap()
+                .split_whitespace()
+                .map(String::from)
+                .collect()
+        };
+        assert_eq!(words(0)[7], "return_mean_last_10");
+        assert_eq!(
+            words(1),
+            ["job-1", "director", "train", "ant_box5", "-", "96", "288000", "-9120.55", "-", "-"]
+        );
+        assert_eq!(
+            words(2),
+            [
+                "job-3",
+                "director",
+                "finetune",
+                "ant_smaze",
+                "wm+vae",
+                "96",
+                "288000",
+                "-9120.55",
+                "-10000.00",
+                "252000"
+            ]
+        );
+        assert_eq!(words(3)[9..], ["not", "reached"]);
+        assert_eq!(
+            training_csv(&[finetune]).lines().nth(1),
+            Some("job-3,director,finetune,ant_smaze,wm+vae,96,288000,10,-9120.554,-10000,252000")
+        );
     }
 
     #[test]

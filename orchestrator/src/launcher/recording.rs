@@ -42,12 +42,17 @@ pub struct InProcessService {
 impl InProcessService {
     /// Starts the service on the current tokio runtime; every call needs `token`.
     pub async fn start(token: &'static str) -> InProcessService {
+        InProcessService::start_in(token, "/data/jobs".into()).await
+    }
+
+    /// Starts the service with the jobs' work dirs under `jobs_dir`.
+    pub async fn start_in(token: &'static str, jobs_dir: std::path::PathBuf) -> InProcessService {
         let store = Arc::new(Store::in_memory().unwrap());
         let launcher = Arc::new(RecordingLauncher::default());
         let service = JobService::new(
             store.clone(),
             launcher.clone(),
-            "/data/jobs".into(),
+            jobs_dir,
             Duration::from_secs(1),
         );
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();

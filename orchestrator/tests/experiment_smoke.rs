@@ -1,0 +1,184 @@
+//! `hrl experiment run experiments/proxy_table1.toml --scale smoke` end to end: the real
+//! `hrl` binary against a real `hrl-orchestrator` (the way `tests/tests/orchestrator.rs`
+//! starts one: a small data-plane shape so that tiny jobs train at once), which launches
+//! real `hrl-replay`, `hrl-learner`, `hrl-actor` and `hrl-eval` processes on the point
+//! tasks. The other crates' binaries come from `cargo build --workspace --bins` (`make test`
+//! builds them first).
+//!
+//! Waits are bounds on the run finishing, never timing assertions.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const TOKEN: &str = "experiment-smoke-token";
+/// The whole smoke run (2 trains, 6 evaluations of 3000-step episodes) must end by then.
+const LIMIT: Duration = Duration::from_secs(1800);
+
+/// The directory of this crate's binaries, which must also hold the data plane's.
+fn bin_dir() -> PathBuf {
+    let dir = Path::new(env!("CARGO_BIN_EXE_hrl-orchestrator"))
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    for name in ["hrl-replay", "hrl-learner", "hrl-actor", "hrl-eval"] {
+        assert!(
+            dir.join(name).exists(),
+            "{} is missing: build the workspace's binaries first (cargo build --workspace --bins)",
+            dir.join(name).display()
+        );
+    }
+    dir
+}
+
+/// A running orchestrator, stopped with SIGTERM when dropped (its jobs' processes die with it).
+struct Orchestrator {
+    child: Child,
+    address: String,
+}
+
+impl Drop for Orchestrator {
+    fn drop(&mut self) {
+        // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
+        unsafe {
+            libc::kill(self.child.id() as i32, libc::SIGTERM);
+        }
+        let _ = self.child.wait();
+    }
+}
+
+fn start_orchestrator(dir: &Path) -> Orchestrator {
+    let config = dir.join("orchestrator.toml");
+    std::fs::write(
+        &config,
+        format!(
+            r#"listen = "127.0.0.1:0"
+data_dir = "{data}"
+token = "{TOKEN}"
+
+[local]
+bin_dir = "{bins}"
+restart_limit = 2
+restart_backoff_secs = 0.5
+stop_timeout_secs = 60.0
+
+[run]
+batch_size = 4
+seq_len = 16
+chunk_steps = 16
+samples_per_insert = 4.0
+tolerance = 512.0
+min_size = 128
+publish_every = 5
+"#,
+            data = dir.join("data").display(),
+            bins = bin_dir().display(),
+        ),
+    )
+    .unwrap();
+    let log = std::fs::File::create(dir.join("orchestrator.log")).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hrl-orchestrator"))
+        .arg("--config")
+        .arg(&config)
+        .stdout(Stdio::piped())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let mut lines = BufReader::new(stdout).lines();
+    let prefix = "hrl-orchestrator listening on ";
+    let address = loop {
+        match lines.next() {
+            Some(Ok(line)) if line.starts_with(prefix) => {
+                break line[prefix.len()..].trim().to_string()
+            }
+            Some(_) => continue,
+            None => panic!(
+                "the orchestrator exited before listening; log:\n{}",
+                std::fs::read_to_string(dir.join("orchestrator.log")).unwrap_or_default()
+            ),
+        }
+    };
+    std::thread::spawn(move || lines.for_each(drop));
+    Orchestrator { child, address }
+}
+
+#[test]
+fn the_proxy_table1_smoke_run_trains_evaluates_and_reports_through_a_real_orchestrator() {
+    let tmp = tempfile::tempdir().unwrap();
+    let orchestrator = start_orchestrator(tmp.path());
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/proxy_table1.toml");
+    let results = tmp.path().join("results");
+    let run = |log: &str| {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_hrl"))
+            .args(["experiment", "run"])
+            .arg(&file)
+            .args(["--scale", "smoke", "--max-running", "2", "--results"])
+            .arg(&results)
+            .env("HRL_ADDRESS", &orchestrator.address)
+            .env("HRL_TOKEN", TOKEN)
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(tmp.path().join(log)).unwrap())
+            .spawn()
+            .unwrap();
+        let started = Instant::now();
+        let status = loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                break status;
+            }
+            if started.elapsed() > LIMIT {
+                let _ = child.kill();
+                panic!("the smoke run did not end within {LIMIT:?}");
+            }
+            std::thread::sleep(Duration::from_millis(500));
+        };
+        let mut stdout = String::new();
+        std::io::Read::read_to_string(&mut child.stdout.take().unwrap(), &mut stdout).unwrap();
+        let stderr = std::fs::read_to_string(tmp.path().join(log)).unwrap();
+        (status, stdout, stderr)
+    };
+
+    let (status, stdout, stderr) = run("run-1.log");
+    assert!(status.success(), "{status}\n{stderr}");
+    let dir = results.join("proxy_table1-smoke");
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("state.json")).unwrap()).unwrap();
+    let jobs = state["jobs"].as_object().unwrap();
+    assert_eq!(jobs.len(), 8, "2 trains and 6 evaluations: {jobs:?}");
+    let csv = std::fs::read_to_string(dir.join("jobs.csv")).unwrap();
+    assert_eq!(
+        csv.lines()
+            .skip(1)
+            .filter(|l| l.contains(",SUCCEEDED,"))
+            .count(),
+        8,
+        "{csv}"
+    );
+    for name in ["zero-shot.md", "zero-shot.csv", "training.md", "README.md"] {
+        assert!(
+            stdout.lines().any(|l| Path::new(l) == dir.join(name)),
+            "{name} not reported: {stdout}"
+        );
+    }
+    let zero_shot = std::fs::read_to_string(dir.join("zero-shot.md")).unwrap();
+    for suite in ["point_box9", "point_lmaze", "point_smaze"] {
+        assert!(zero_shot.contains(&format!("## {suite}")), "{zero_shot}");
+        for agent in ["director", "dreamerv3"] {
+            assert!(
+                zero_shot.contains(&format!("| box5 | {agent} | sample | 1 | 1 |")),
+                "{agent} on {suite}: {zero_shot}"
+            );
+        }
+    }
+
+    // A rerun submits nothing and writes the same tables.
+    let (status, _, stderr) = run("run-2.log");
+    assert!(status.success(), "{stderr}");
+    assert!(stderr.contains("8 of 8 jobs already succeeded"), "{stderr}");
+    assert!(!stderr.contains("submitted"), "{stderr}");
+    assert_eq!(
+        std::fs::read_to_string(dir.join("zero-shot.md")).unwrap(),
+        zero_shot
+    );
+}
