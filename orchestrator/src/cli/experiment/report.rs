@@ -42,6 +42,18 @@ pub struct Outcome {
     pub metrics: Vec<pb::MetricRow>,
 }
 
+/// How many of `outcomes` ended SUCCEEDED.
+pub fn succeeded(outcomes: &[Outcome]) -> usize {
+    outcomes
+        .iter()
+        .filter(|o| {
+            o.job
+                .as_ref()
+                .is_some_and(|j| j.state == pb::JobState::Succeeded as i32)
+        })
+        .count()
+}
+
 /// A suite entry's parameters, sorted by name.
 type Params = Vec<(String, f64)>;
 
@@ -805,14 +817,7 @@ fn readme(
     written: &[PathBuf],
     notes: &[String],
 ) -> String {
-    let succeeded = outcomes
-        .iter()
-        .filter(|o| {
-            o.job
-                .as_ref()
-                .is_some_and(|j| j.state == pb::JobState::Succeeded as i32)
-        })
-        .count();
+    let succeeded = succeeded(outcomes);
     let mut out = format!(
         "# {}\n\n{} — `{}`, scale {}: {} of {} jobs succeeded.\n\n",
         experiment.title,

@@ -215,14 +215,7 @@ pub async fn run(
         });
     }
     let (written, notes) = report::write(&dir, experiment, options.scale, &plan, &outcomes)?;
-    let succeeded = outcomes
-        .iter()
-        .filter(|o| {
-            o.job
-                .as_ref()
-                .is_some_and(|j| j.state == pb::JobState::Succeeded as i32)
-        })
-        .count();
+    let succeeded = report::succeeded(&outcomes);
     Ok(RunReport {
         dir,
         written,
