@@ -6,7 +6,8 @@
 #    once per lock and reused by every clone on this machine; `.venv` links to it.
 # 3. A shared cargo target dir under ~/.cache/hrl/target; `target` links to it.
 # 4. `.cargo/config.toml` (generated, not committed): the one place that sets what builds and
-#    tests need (LIBTORCH, PYO3_PYTHON, MUJOCO_GL, HRL_ENVS_PATH) with absolute,
+#    tests need (LIBTORCH, PYO3_PYTHON, MUJOCO_GL, HRL_ENVS_PATH, HRL_TENSORBOARD_PYTHON)
+#    with absolute,
 #    clone-independent paths, so a fresh clone reuses compiled dependencies.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,23 +31,36 @@ if ((${#missing[@]})); then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 
-# --- 2. venv keyed by the lock's hash -----------------------------------------------------
+# --- 2. venvs keyed by their lock's hash ---------------------------------------------------
 PY="${HRL_PYTHON:-python3}"
-HASH="$( (cat "$LOCK"; "$PY" -c 'import sys; print(sys.version)') | sha256sum | cut -c1-12)"
-VENV="$CACHE/venv-$HASH"
-(
-  flock 9
-  if [ ! -f "$VENV/.complete" ]; then
-    log "building venv $VENV from $LOCK (first time on this machine: a few minutes)"
-    rm -rf "$VENV"
-    "$PY" -m venv "$VENV"
-    "$VENV/bin/pip" install -q --upgrade pip
-    "$VENV/bin/pip" install -q --no-deps -r "$LOCK"
-    "$VENV/bin/python" -c "import torch, dm_control, mujoco, numpy, pytest, PIL"
-    touch "$VENV/.complete"
-  fi
-) 9>"$CACHE/venv.lock"
+# venv_for NAME LOCK CHECK: prints $CACHE/NAME-<hash of LOCK and the Python version>, built
+# from LOCK (no dependency resolution: the lock pins everything) once per machine; CHECK is
+# Python that must run in it.
+venv_for() {
+  local name=$1 lock=$2 check=$3 hash dir
+  hash="$( (cat "$lock"; "$PY" -c 'import sys; print(sys.version)') | sha256sum | cut -c1-12)"
+  dir="$CACHE/$name-$hash"
+  (
+    flock 9
+    if [ ! -f "$dir/.complete" ]; then
+      log "building venv $dir from $lock (first time on this machine: a few minutes)" >&2
+      rm -rf "$dir"
+      "$PY" -m venv "$dir"
+      "$dir/bin/pip" install -q --upgrade pip >&2
+      "$dir/bin/pip" install -q --no-deps -r "$lock" >&2
+      "$dir/bin/python" -c "$check" >&2
+      touch "$dir/.complete"
+    fi
+  ) 9>"$CACHE/$name.lock"
+  echo "$dir"
+}
+VENV="$(venv_for venv "$LOCK" "import torch, dm_control, mujoco, numpy, pytest, PIL")"
 ln -sfn "$VENV" .venv
+# The tensorboard venv (no torch): `tensorboard --logdir hrl-data`, and the tests that read
+# the learner's and actors' event files back with its event reader.
+TB_VENV="$(venv_for tensorboard envs/tensorboard.lock \
+  "from tensorboard.backend.event_processing import event_accumulator")"
+ln -sfn "$TB_VENV" .tensorboard-venv
 
 # --- 3. shared target dir -----------------------------------------------------------------
 mkdir -p "$CACHE/target"
@@ -71,6 +85,7 @@ PYO3_PYTHON = "$VENV/bin/python"
 PYTHON_SYS_EXECUTABLE = "$VENV/bin/python"
 MUJOCO_GL = "egl"
 HRL_ENVS_PATH = "$ROOT/envs"
+HRL_TENSORBOARD_PYTHON = "$TB_VENV/bin/python"
 CFG
 mv .cargo/config.toml.new .cargo/config.toml
 

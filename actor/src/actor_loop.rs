@@ -105,6 +105,7 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
         seed: config.envs.seed + 1000 * config.actor_id,
         action_repeat: config.envs.action_repeat,
         params: config.envs.params.clone(),
+        layout: config.envs.layout.clone(),
     };
     tch::set_num_threads(config.torch_threads as i32);
     let mut envs = EnvVec::new(&spec, config.envs.count)?;

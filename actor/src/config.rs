@@ -14,6 +14,7 @@
 //! mode = "train"
 //! seed = 1                           # env i gets seed + i (+ 1000 x actor_id)
 //! action_repeat = 2
+//! layout = """..."""                   # optional: a navigation task's text grid
 //!
 //! [agent]                            # the learner's [agent] section
 //! preset = "tiny"
@@ -45,6 +46,9 @@ pub struct EnvsSection {
     /// Fixed task parameters (e.g. `v_target` for an evaluation env); empty: the task's
     /// training distribution.
     pub params: BTreeMap<String, f64>,
+    /// A navigation task's layout (a text grid, `hrl_envs` `layout` parameter); unset: the
+    /// task's own.
+    pub layout: Option<String>,
 }
 
 impl Default for EnvsSection {
@@ -56,6 +60,7 @@ impl Default for EnvsSection {
             seed: 0,
             action_repeat: 2,
             params: BTreeMap::new(),
+            layout: None,
         }
     }
 }

@@ -29,6 +29,8 @@ pub struct EnvSpec {
     pub seed: u64,
     pub action_repeat: u32,
     pub params: BTreeMap<String, f64>,
+    /// A navigation task's `layout` parameter (a text grid); None: the task's own.
+    pub layout: Option<String>,
 }
 
 impl EnvSpec {
@@ -40,6 +42,7 @@ impl EnvSpec {
             seed,
             action_repeat: 1,
             params: BTreeMap::new(),
+            layout: None,
         }
     }
 }
@@ -127,6 +130,9 @@ impl EnvVec {
                 kwargs.set_item("action_repeat", spec.action_repeat)?;
                 for (k, v) in &spec.params {
                     kwargs.set_item(k, v)?;
+                }
+                if let Some(layout) = &spec.layout {
+                    kwargs.set_item("layout", layout)?;
                 }
                 Ok(module
                     .getattr("make")?

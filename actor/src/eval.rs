@@ -19,6 +19,7 @@
 //!                        # manager, worker's mode, as the reference evaluates)
 //! max_envs = 16         # envs stepped together (one policy batch)
 //! torch_threads = 2
+//! layout = """..."""     # optional: a navigation suite's text grid (hrl_envs `layout`)
 //! ```
 
 use std::collections::BTreeMap;
@@ -65,6 +66,8 @@ pub struct EvalConfig {
     pub policy: PolicyChoice,
     pub max_envs: usize,
     pub torch_threads: usize,
+    /// A navigation suite's layout (a text grid); unset: the task's own.
+    pub layout: Option<String>,
 }
 
 impl Default for EvalConfig {
@@ -79,6 +82,7 @@ impl Default for EvalConfig {
             policy: PolicyChoice::Sample,
             max_envs: 16,
             torch_threads: 2,
+            layout: None,
         }
     }
 }
@@ -215,6 +219,7 @@ pub fn run(
                 seed: config.seed + u64::from(first),
                 action_repeat: config.action_repeat,
                 params: suite[entry].clone(),
+                layout: config.layout.clone(),
             };
             let vec = EnvVec::new(&spec, count)?;
             for (field, configured, actual) in [

@@ -255,3 +255,27 @@ fn navigation_episodes_end_with_their_top_down_path_and_locomotion_has_none() {
     assert_eq!(walker.buffers().is_last[0], 1);
     assert_eq!(walker.buffers().top_down, vec![None]);
 }
+
+#[test]
+fn a_custom_layout_reaches_the_env_and_a_bad_one_is_the_task_suites_error() {
+    // A corridor with the goal two cells from the start: the fixed goal is where the maze
+    // says, so the first frame differs from the committed S-maze's.
+    let corridor = "1111111\n1.....1\n1P..G.1\n1.....1\n1111111\n";
+    let mut spec = EnvSpec::train("point_smaze", 5);
+    let mut default = EnvVec::new(&spec, 1).unwrap();
+    let before = default.reset().unwrap().image.clone();
+    spec.layout = Some(corridor.into());
+    let mut custom = EnvVec::new(&spec, 1).unwrap();
+    let after = custom.reset().unwrap().image.clone();
+    assert_ne!(before, after, "the layout changed nothing the agent sees");
+    // An open outer wall: Python's ValueError, with the place.
+    spec.layout = Some(corridor.replacen("1.....1\n1P", "1......\n1P", 1));
+    let err = EnvVec::new(&spec, 1).err().expect("must fail");
+    match err {
+        EnvError::Python { kind, message, .. } => {
+            assert_eq!(kind, "ValueError");
+            assert!(message.contains("row 1, column 6"), "{message}");
+        }
+        other => panic!("expected a Python error, got {other:?}"),
+    }
+}

@@ -11,6 +11,7 @@ pub mod learner;
 pub mod metrics_log;
 pub mod params_bus;
 pub mod prefetch;
+pub mod tensorboard;
 
 pub use checkpoints::CheckpointDir;
 pub use config::{

@@ -3,6 +3,10 @@
 //! Why JSONL: later tools (the orchestrator, `hrl plot`) read it while the run goes on, a
 //! crash loses at most the line being written, and every record is self-describing:
 //! `{"time": <unix seconds>, "kind": "train", "step": <update>, "<metric>": <value>, ...}`.
+//!
+//! Every record also goes to a TensorBoard event file in the same directory
+//! ([`crate::tensorboard`]), its scalars tagged `<kind>/<metric>`, so that
+//! `tensorboard --logdir hrl-data` shows every process of every job.
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
@@ -11,18 +15,24 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde_json::{Map, Number, Value};
 
+use crate::tensorboard::EventWriter;
+
 pub struct MetricsLog {
     path: PathBuf,
     file: BufWriter<File>,
+    events: EventWriter,
 }
 
 impl MetricsLog {
     /// Opens `path` for appending (a resumed run continues the same file).
     pub fn open(path: &Path) -> std::io::Result<MetricsLog> {
         let file = OpenOptions::new().create(true).append(true).open(path)?;
+        let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+        let events = EventWriter::create(dir.unwrap_or(Path::new(".")))?;
         Ok(MetricsLog {
             path: path.to_path_buf(),
             file: BufWriter::new(file),
+            events,
         })
     }
 
@@ -30,7 +40,13 @@ impl MetricsLog {
         &self.path
     }
 
-    /// Appends one record and flushes it. Non-finite values are written as null.
+    /// The TensorBoard event file this log also writes.
+    pub fn events_path(&self) -> &Path {
+        self.events.path()
+    }
+
+    /// Appends one record and flushes it (and its TensorBoard event). Non-finite values are
+    /// written as null (and left out of the event).
     pub fn write<'a>(
         &mut self,
         kind: &str,
@@ -44,12 +60,14 @@ impl MetricsLog {
         record.insert("time".into(), number(time));
         record.insert("kind".into(), Value::String(kind.into()));
         record.insert("step".into(), Value::Number(step.into()));
-        for (name, value) in values {
+        let values: Vec<(&str, f64)> = values.into_iter().collect();
+        for &(name, value) in &values {
             record.insert(name.into(), number(value));
         }
         serde_json::to_writer(&mut self.file, &Value::Object(record))?;
         self.file.write_all(b"\n")?;
-        self.file.flush()
+        self.file.flush()?;
+        self.events.scalars(kind, step, values)
     }
 }
 
@@ -84,5 +102,22 @@ mod tests {
         assert_eq!(lines[0]["bad"], Value::Null);
         assert_eq!(lines[1]["kind"], "train");
         assert_eq!(lines[1]["loss"], 0.5);
+        // Each opening started its own TensorBoard file beside it, with its record.
+        let events: Vec<_> = std::fs::read_dir(tmp.path())
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| {
+                p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with("events.out.tfevents.")
+            })
+            .collect();
+        assert_eq!(events.len(), 2, "{events:?}");
+        for path in events {
+            let records = crate::tensorboard::tests::records(&path);
+            assert_eq!(records.len(), 2, "{}", path.display());
+            assert!(records[1].windows(10).any(|w| w == b"train/loss"));
+        }
     }
 }

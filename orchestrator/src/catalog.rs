@@ -167,6 +167,16 @@ pub fn trainable_task_names() -> String {
         .join(", ")
 }
 
+/// The tasks that take a `layout` (box and maze navigation).
+pub fn navigation_task_names() -> String {
+    TASKS
+        .iter()
+        .filter(|t| t.kind != TaskKind::Speed)
+        .map(|t| t.name)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 /// `hrl_agent::AgentKind` by its config name.
 pub fn agent_kind(name: &str) -> Option<hrl_agent::AgentKind> {
     [

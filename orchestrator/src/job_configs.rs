@@ -225,7 +225,7 @@ count = {count}
 mode = "train"
 seed = {seed}
 action_repeat = {repeat}
-
+{layout}
 {agent}
 [replay]
 {replay}table = "train"
@@ -242,6 +242,7 @@ action_repeat = {repeat}
         count = shape.envs_per_actor,
         seed = plan.seed,
         repeat = crate::catalog::action_repeat(plan.agent),
+        layout = layout_line(plan.layout.as_deref()),
         agent = agent_section(plan),
         replay = replay_link(layout),
         params = match &layout.cluster {
@@ -267,7 +268,8 @@ suite = {suite}
 episodes = {episodes}
 seed = {seed}
 action_repeat = {repeat}
-"#,
+policy = {policy}
+{layout}"#,
         checkpoint = path(&plan.checkpoint),
         threads = shape.torch_threads.eval,
         output = path(
@@ -280,7 +282,14 @@ action_repeat = {repeat}
         episodes = plan.episodes,
         seed = plan.seed,
         repeat = crate::catalog::action_repeat(plan.agent),
+        policy = quoted(plan.policy),
+        layout = layout_line(plan.layout.as_deref()),
     )
+}
+
+/// `layout = "..."` for a job's custom navigation layout, else nothing.
+fn layout_line(layout: Option<&str>) -> String {
+    layout.map_or(String::new(), |text| format!("layout = {}\n", quoted(text)))
 }
 
 #[cfg(test)]
@@ -356,5 +365,46 @@ mod tests {
             replay["tables"]["train"]["action_size"].as_integer(),
             Some(6)
         );
+    }
+
+    #[test]
+    fn a_custom_layout_and_an_evaluation_policy_reach_the_processes_configs() {
+        let grid = "# a box\n11111\n1...1\n1.P.1\n1...1\n11111\n";
+        let spec = pb::JobSpec {
+            kind: Some(pb::job_spec::Kind::Train(pb::TrainJob {
+                agent: "director".into(),
+                task: "point_box5".into(),
+                preset: "tiny".into(),
+                steps: 10,
+                actors: 1,
+                layout: Some(grid.into()),
+                ..Default::default()
+            })),
+        };
+        let crate::validate::JobPlan::Train(custom) =
+            crate::validate::validate(Some(&spec)).unwrap()
+        else {
+            panic!("a train plan")
+        };
+        let layout = JobLayout::new(Path::new("/data/jobs/job-4"), "job-4");
+        let shape = RunShape::default();
+        let actor: toml::Table = actor_toml(&layout, &shape, &custom, 1).parse().unwrap();
+        assert_eq!(actor["envs"]["layout"].as_str(), Some(grid));
+        // Without one, the key is absent (the task's own layout).
+        let actor: toml::Table = actor_toml(&layout, &shape, &plan(), 1).parse().unwrap();
+        assert!(!actor["envs"].as_table().unwrap().contains_key("layout"));
+        let eval = crate::validate::EvalPlan {
+            agent: hrl_agent::AgentKind::Director,
+            checkpoint: "/data/jobs/job-4/learner/checkpoints/step-0000000010.ckpt".into(),
+            task: crate::catalog::task("point_smaze").unwrap(),
+            episodes: 2,
+            seed: 1,
+            policy: "sampled_goal_greedy_action",
+            layout: Some(grid.into()),
+        };
+        let eval: toml::Table = eval_toml(&layout, &shape, &eval).parse().unwrap();
+        assert_eq!(eval["policy"].as_str(), Some("sampled_goal_greedy_action"));
+        assert_eq!(eval["layout"].as_str(), Some(grid));
+        assert_eq!(eval["action_repeat"].as_integer(), Some(1));
     }
 }

@@ -20,6 +20,7 @@ pub mod config;
 pub mod evaluation;
 pub mod job_configs;
 pub mod launcher;
+pub mod layout;
 pub mod service;
 pub mod store;
 pub mod validate;

@@ -69,6 +69,10 @@ pub struct EvalPlan {
     pub task: &'static TaskInfo,
     pub episodes: u32,
     pub seed: u64,
+    /// `hrl-eval`'s `policy`: sample, greedy or sampled_goal_greedy_action.
+    pub policy: &'static str,
+    /// A custom layout of the (navigation) suite.
+    pub layout: Option<String>,
 }
 
 /// A training run to start: Train from scratch, or FineTune from `init_checkpoint`.
@@ -88,6 +92,8 @@ pub struct TrainPlan {
     /// FineTune: record the learner step at which an actor episode's return first exceeds
     /// this.
     pub solve_return: Option<f64>,
+    /// A custom layout of the (navigation) task, for the actors' envs.
+    pub layout: Option<String>,
 }
 
 /// Checks `spec`; a valid one becomes the plan of its processes.
@@ -167,6 +173,7 @@ fn validate_train(train: &pb::TrainJob) -> Result<TrainPlan, ValidationError> {
         init_checkpoint: None,
         freeze: Vec::new(),
         solve_return: None,
+        layout: checked_layout("train.layout", task, train.layout.as_deref())?,
     })
 }
 
@@ -209,6 +216,7 @@ fn validate_finetune(finetune: &pb::FineTuneJob) -> Result<TrainPlan, Validation
         init_checkpoint: Some(checkpoint.path),
         freeze: finetune.freeze.clone(),
         solve_return: finetune.solve_return.or(task.solve_return),
+        layout: checked_layout("finetune.layout", task, finetune.layout.as_deref())?,
     })
 }
 
@@ -237,13 +245,69 @@ fn validate_evaluate(evaluate: &pb::EvaluateJob) -> Result<EvalPlan, ValidationE
             ),
         ));
     }
+    let policy = match evaluate.policy.as_str() {
+        "" | "sample" => "sample",
+        "greedy" => "greedy",
+        "sampled_goal_greedy_action" => "sampled_goal_greedy_action",
+        other => {
+            return Err(ValidationError::invalid(
+                "evaluate.policy",
+                format!(
+                    "unknown policy '{other}'; known: sample (the default), greedy, \
+                     sampled_goal_greedy_action"
+                ),
+            ))
+        }
+    };
+    let layout = checked_layout("evaluate.layout", task, evaluate.layout.as_deref())?;
     Ok(EvalPlan {
         agent: checkpoint.config.agent,
         checkpoint: checkpoint.path,
         task,
         episodes: evaluate.episodes as u32,
         seed: evaluate.seed,
+        policy,
+        layout,
     })
+}
+
+/// A job's custom layout: only navigation tasks take one, and it must pass the task
+/// suite's grid rules (`crate::layout`) for the task's kind (a maze needs its 'G', a box
+/// has none).
+fn checked_layout(
+    field: &str,
+    task: &TaskInfo,
+    layout: Option<&str>,
+) -> Result<Option<String>, ValidationError> {
+    let Some(text) = layout else {
+        return Ok(None);
+    };
+    let maze = match task.kind {
+        catalog::TaskKind::Maze => true,
+        catalog::TaskKind::Box => false,
+        catalog::TaskKind::Speed => {
+            return Err(ValidationError::invalid(
+                field,
+                format!(
+                    "'{}' is not a navigation task and takes no layout; tasks that do: {}",
+                    task.name,
+                    catalog::navigation_task_names()
+                ),
+            ))
+        }
+    };
+    crate::layout::check(text, maze)
+        .map(|()| Some(text.to_string()))
+        .map_err(|e| {
+            ValidationError::invalid(
+                field,
+                format!(
+                    "layout for '{}' ({}): {e}",
+                    task.name,
+                    if maze { "a maze" } else { "a box" }
+                ),
+            )
+        })
 }
 
 /// The task's observation and action sizes must be those of the checkpoint's agent.
@@ -388,6 +452,7 @@ mod tests {
             steps: 10,
             actors: 1,
             seed: 5,
+            ..Default::default()
         }
     }
 
@@ -551,6 +616,7 @@ mod tests {
             actors: 0,
             seed: 2,
             solve_return: None,
+            ..Default::default()
         };
         let plan = train_plan(
             validate(Some(&spec(pb::job_spec::Kind::Finetune(finetune(
@@ -601,6 +667,7 @@ mod tests {
             suite: suite.into(),
             episodes,
             seed: 3,
+            ..Default::default()
         };
         let plan = validate(Some(&spec(pb::job_spec::Kind::Evaluate(evaluate(
             "walker_speed",

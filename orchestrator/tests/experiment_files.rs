@@ -87,11 +87,6 @@ fn every_experiment_file_parses_and_plans_valid_jobs_at_both_scales() {
             }
             assert!(u64::from(experiment.smoke.seeds) > job.seed, "{}", job.key);
         }
-        assert!(
-            experiment::run::unsupported_policies(&experiment).is_none(),
-            "{}",
-            file.display()
-        );
     }
 }
 
@@ -119,7 +114,12 @@ fn the_table_files_plan_the_jobs_of_the_study() {
     let horizons: Vec<&str> = ablation
         .train
         .iter()
-        .map(|t| t.overrides[0].as_str())
+        .map(|t| {
+            t.overrides_of(hrl_agent::AgentKind::Director)
+                .last()
+                .unwrap()
+                .as_str()
+        })
         .collect();
     assert_eq!(
         horizons,

@@ -166,11 +166,68 @@ fn the_proxy_table1_smoke_run_trains_evaluates_and_reports_through_a_real_orches
         assert!(zero_shot.contains(&format!("## {suite}")), "{zero_shot}");
         for agent in ["director", "dreamerv3"] {
             assert!(
-                zero_shot.contains(&format!("| box5 | {agent} | sample | 1 | 1 |")),
+                zero_shot.contains(&format!(
+                    "| box5 | {agent} | sampled_goal_greedy_action | 1 | 1 |"
+                )),
                 "{agent} on {suite}: {zero_shot}"
             );
         }
     }
+
+    // Every evaluator ran with the file's policy (the EvaluateJob carried it).
+    let mut evaluators = 0;
+    for entry in std::fs::read_dir(tmp.path().join("data/jobs")).unwrap() {
+        let config = entry.unwrap().path().join("configs/eval.toml");
+        if let Ok(text) = std::fs::read_to_string(&config) {
+            evaluators += 1;
+            assert!(
+                text.contains("policy = \"sampled_goal_greedy_action\""),
+                "{}: {text}",
+                config.display()
+            );
+        }
+    }
+    assert_eq!(evaluators, 6);
+
+    // `tensorboard --logdir <data dir>` sees every train job's learner and actor, with the
+    // learner's losses and the actors' episode scores (the tensorboard package's reader).
+    let python =
+        std::env::var("HRL_TENSORBOARD_PYTHON").expect("HRL_TENSORBOARD_PYTHON (make setup)");
+    let script = "import json, sys\n\
+                  from tensorboard.backend.event_processing import event_multiplexer\n\
+                  m = event_multiplexer.EventMultiplexer()\n\
+                  m.AddRunsFromDirectory(sys.argv[1])\n\
+                  m.Reload()\n\
+                  print(json.dumps({run: sorted(tags['scalars']) for run, tags in m.Runs().items()}))\n";
+    let output = Command::new(python)
+        .args(["-c", script])
+        .arg(tmp.path().join("data"))
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let runs: std::collections::BTreeMap<String, Vec<String>> =
+        serde_json::from_slice(&output.stdout).unwrap();
+    let learners: Vec<_> = runs.keys().filter(|r| r.ends_with("/learner")).collect();
+    let actors: Vec<_> = runs.keys().filter(|r| r.ends_with("/actor-1")).collect();
+    assert_eq!((learners.len(), actors.len()), (2, 2), "{runs:?}");
+    for run in learners {
+        assert!(
+            runs[run].contains(&"train/image_loss".to_string()),
+            "{run}: {:?}",
+            runs[run]
+        );
+    }
+    // An actor has scalars once one of its episodes ended (at this scale, not always both).
+    assert!(
+        actors
+            .iter()
+            .any(|run| runs[*run].contains(&"episode/score".to_string())),
+        "{runs:?}"
+    );
 
     // A rerun submits nothing and writes the same tables.
     let (status, _, stderr) = run("run-2.log");

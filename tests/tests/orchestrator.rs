@@ -47,6 +47,7 @@ fn train(task: &str, steps: i64) -> pb::SubmitJobRequest {
                 steps,
                 actors: 1,
                 seed: 3,
+                layout: None,
             })),
         }),
     }
@@ -205,9 +206,31 @@ fn train_scale_cancel_and_evaluate_through_the_grpc_api() {
             .await
             .unwrap_err();
         assert_eq!(status.code(), Code::Unauthenticated, "{status:?}");
+        let with_layout = |task: &str, layout: &str| {
+            let mut request = train(task, 12);
+            if let Some(pb::job_spec::Kind::Train(t)) =
+                request.spec.as_mut().and_then(|s| s.kind.as_mut())
+            {
+                t.layout = Some(layout.into());
+            }
+            request
+        };
         for (request, field) in [
             (train("walker_sped", 12), "train.task"),
             (train("walker_speed", -4), "train.steps"),
+            // A layout with an open wall, with two starts, and one for a task that takes none.
+            (
+                with_layout("point_box5", "11111\n1...1\n1.P..\n1...1\n11111\n"),
+                "train.layout: layout for 'point_box5' (a box): open cell at row 2, column 4",
+            ),
+            (
+                with_layout("point_box5", "11111\n1.P.1\n1.P.1\n1...1\n11111\n"),
+                "train.layout: layout for 'point_box5' (a box): needs exactly one 'P'",
+            ),
+            (
+                with_layout("walker_speed", "111\n1P1\n111\n"),
+                "train.layout: 'walker_speed' is not a navigation task",
+            ),
         ] {
             let status = jobs.submit_job(request).await.unwrap_err();
             assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
@@ -424,6 +447,7 @@ fn train_scale_cancel_and_evaluate_through_the_grpc_api() {
                 suite: "walker_speed".into(),
                 episodes,
                 seed: 1,
+                ..Default::default()
             })
         };
         let status = submit(&mut jobs, evaluate(0)).await.unwrap_err();
@@ -558,6 +582,7 @@ fn finetune_with_frozen_worker_and_vae_leaves_them_bit_identical() {
                 actors: 1,
                 seed: 5,
                 solve_return: None,
+                layout: None,
             })
         };
         let status = submit(&mut jobs, finetune(&["worker", "actor"]))

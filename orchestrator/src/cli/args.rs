@@ -174,6 +174,10 @@ pub struct TrainArgs {
     /// Agent-config override `key=value` (dotted key, e.g. rssm.deter=128); repeatable.
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = parse_override)]
     pub overrides: Vec<String>,
+    /// A navigation task's layout: a text grid file in the format of
+    /// `envs/hrl_envs/layouts/*.txt`, sent with the job and checked by the orchestrator.
+    #[arg(long, value_name = "FILE", value_parser = read_layout)]
+    pub layout: Option<String>,
     #[command(flatten)]
     pub wait: WaitArg,
 }
@@ -191,6 +195,14 @@ pub struct EvalArgs {
     pub episodes: i32,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// How the policy picks: sample, greedy, or sampled_goal_greedy_action (Director:
+    /// sampled goals, the worker's mode, the reference's evaluation).
+    #[arg(long, default_value = "sample")]
+    pub policy: String,
+    /// A navigation task's layout: a text grid file in the format of
+    /// `envs/hrl_envs/layouts/*.txt`, sent with the job and checked by the orchestrator.
+    #[arg(long, value_name = "FILE", value_parser = read_layout)]
+    pub layout: Option<String>,
     #[command(flatten)]
     pub wait: WaitArg,
 }
@@ -217,6 +229,10 @@ pub struct FinetuneArgs {
     /// exceeds this (default: the task's own, e.g. ant_smaze -10000).
     #[arg(long)]
     pub solve_return: Option<f64>,
+    /// A navigation task's layout: a text grid file in the format of
+    /// `envs/hrl_envs/layouts/*.txt`, sent with the job and checked by the orchestrator.
+    #[arg(long, value_name = "FILE", value_parser = read_layout)]
+    pub layout: Option<String>,
     #[command(flatten)]
     pub wait: WaitArg,
 }
@@ -226,6 +242,11 @@ pub enum ResultsFormat {
     Table,
     Csv,
     Json,
+}
+
+/// `--layout FILE`: the file's text (checked by the orchestrator).
+pub fn read_layout(path: &str) -> Result<String, String> {
+    std::fs::read_to_string(path).map_err(|e| format!("cannot read the layout file {path}: {e}"))
 }
 
 /// `--set key=value`: a dotted key, `=`, a value (checked by the orchestrator).

@@ -151,11 +151,6 @@ pub fn experiment_plan(file: &Path, scale: Scale) -> Result<String, CliError> {
     out.push_str(&experiment::plan::plan_table(&jobs));
     out.push_str(&experiment::plan::plan_summary(&jobs));
     out.push('\n');
-    if let Some(note) = experiment::run::unsupported_policies(&experiment) {
-        out.push_str(&format!(
-            "note: `hrl experiment run` refuses this file: {note}\n"
-        ));
-    }
     Ok(out)
 }
 
@@ -205,6 +200,7 @@ pub fn train_spec(args: &TrainArgs) -> pb::JobSpec {
             steps: args.steps,
             actors: args.actors,
             seed: args.seed,
+            layout: args.layout.clone(),
         })),
     }
 }
@@ -216,6 +212,8 @@ pub fn eval_spec(args: &EvalArgs) -> pb::JobSpec {
             suite: args.suite.clone(),
             episodes: args.episodes,
             seed: args.seed,
+            policy: args.policy.clone(),
+            layout: args.layout.clone(),
         })),
     }
 }
@@ -230,6 +228,7 @@ pub fn finetune_spec(args: &FinetuneArgs) -> pb::JobSpec {
             actors: args.actors,
             seed: args.seed,
             solve_return: args.solve_return,
+            layout: args.layout.clone(),
         })),
     }
 }
@@ -814,6 +813,7 @@ mod tests {
             steps: 40,
             actors: 2,
             seed: 7,
+            ..Default::default()
         };
         let stored = f.store.get_job("job-1").unwrap().unwrap();
         assert_eq!(stored.spec, Some(spec(Kind::Train(expected))));
@@ -871,6 +871,7 @@ mod tests {
             suite: "walker_speed".into(),
             episodes: 2,
             seed: 0,
+            ..Default::default()
         }));
         let id = f
             .store
@@ -1025,6 +1026,7 @@ mod tests {
             suite: "walker_speed".into(),
             episodes: 1,
             seed: 0,
+            ..Default::default()
         }));
         let evaluated = f
             .store
@@ -1174,6 +1176,7 @@ mod tests {
             suite: "ant_umaze".into(),
             episodes: 2,
             seed: 0,
+            ..Default::default()
         }));
         let id = f
             .store

@@ -22,7 +22,8 @@
 //! steps = 20000                       # learner updates; or { director = .., dreamerv3 = .. }
 //! preset = "tiny"
 //! actors = 1                          # optional, 1
-//! overrides = []                      # optional: agent-config overrides, every agent
+//! overrides = []                      # optional: agent-config overrides, every agent;
+//!                                     # or by agent: { all = [..], director = [..] }
 //!
 //! [[evaluate]]
 //! train = ["box5"]                    # the final checkpoint of each of their jobs
@@ -123,8 +124,12 @@ struct RawTrain {
     preset: String,
     #[serde(default = "one_actor")]
     actors: i32,
-    #[serde(default)]
-    overrides: Vec<String>,
+    #[serde(default = "no_overrides")]
+    overrides: toml::Value,
+}
+
+fn no_overrides() -> toml::Value {
+    toml::Value::Array(Vec::new())
 }
 
 #[derive(Debug, Deserialize)]
@@ -216,7 +221,18 @@ pub struct Train {
     pub task: &'static TaskInfo,
     pub preset: String,
     pub actors: i32,
-    pub overrides: Vec<String>,
+    /// Each agent's agent-config overrides (the file's list for every agent, then its own).
+    pub overrides: Vec<(AgentKind, Vec<String>)>,
+}
+
+impl Train {
+    /// The agent-config overrides of `agent`'s jobs.
+    pub fn overrides_of(&self, agent: AgentKind) -> &[String] {
+        self.overrides
+            .iter()
+            .find(|(a, _)| *a == agent)
+            .map_or(&[], |(_, o)| o.as_slice())
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -522,6 +538,75 @@ impl Checker {
         }
     }
 
+    /// `overrides`: a list for every agent, or a table with an optional `all` list and a
+    /// list per agent name (applied after `all`, so an agent's own value wins).
+    fn overrides(
+        &mut self,
+        place: &str,
+        value: &toml::Value,
+        agents: &[AgentKind],
+        all_known: bool,
+    ) -> Vec<(AgentKind, Vec<String>)> {
+        let place = format!("{place}.overrides");
+        let mut strings = |place: String, value: &toml::Value| -> Vec<String> {
+            let list = value.as_array().map(|items| {
+                items
+                    .iter()
+                    .map(|v| v.as_str().map(str::to_string))
+                    .collect::<Option<Vec<_>>>()
+            });
+            match list {
+                Some(Some(list)) => list,
+                _ => {
+                    self.problem(
+                        place,
+                        format!("{value}: expected a list of \"key=value\" strings"),
+                    );
+                    Vec::new()
+                }
+            }
+        };
+        match value {
+            toml::Value::Table(table) => {
+                let all = table
+                    .get("all")
+                    .map(|v| strings(format!("{place}.all"), v))
+                    .unwrap_or_default();
+                let mut unknown = Vec::new();
+                for key in table.keys().filter(|_| all_known) {
+                    if key != "all" && !agents.iter().any(|a| a.name() == key) {
+                        unknown.push(key.clone());
+                    }
+                }
+                let out = agents
+                    .iter()
+                    .map(|agent| {
+                        let mut list = all.clone();
+                        if let Some(own) = table.get(agent.name()) {
+                            list.extend(strings(format!("{place}.{}", agent.name()), own));
+                        }
+                        (*agent, list)
+                    })
+                    .collect();
+                for key in unknown {
+                    self.problem(
+                        format!("{place}.{key}"),
+                        format!(
+                            "overrides for '{key}', which this entry does not run (agents: {}; \
+                             'all' is every agent)",
+                            agent_list(agents)
+                        ),
+                    );
+                }
+                out
+            }
+            value => {
+                let list = strings(place, value);
+                agents.iter().map(|a| (*a, list.clone())).collect()
+            }
+        }
+    }
+
     fn trainable_task(&mut self, place: &str, name: &str) -> Option<&'static TaskInfo> {
         match catalog::task(name) {
             Some(task) if task.trainable => Some(task),
@@ -574,19 +659,26 @@ impl Checker {
         let task = self.trainable_task(&format!("{place}.task"), &raw.task);
         let steps = self.budget(&place, &raw.steps, &kinds, kinds.len() == raw.agents.len());
         self.actors(&place, raw.actors);
+        let overrides = self.overrides(
+            &place,
+            &raw.overrides,
+            &kinds,
+            kinds.len() == raw.agents.len(),
+        );
         if let Some(task) = task {
             // The orchestrator's own checks of preset and overrides, for every agent.
-            for kind in &kinds {
+            for (kind, overrides) in &overrides {
                 let spec = hrl_proto::v1::JobSpec {
                     kind: Some(hrl_proto::v1::job_spec::Kind::Train(
                         hrl_proto::v1::TrainJob {
                             agent: kind.name().into(),
                             task: task.name.into(),
                             preset: raw.preset.clone(),
-                            overrides: raw.overrides.clone(),
+                            overrides: overrides.clone(),
                             steps: 1,
                             actors: 1,
                             seed: 0,
+                            layout: None,
                         },
                     )),
                 };
@@ -616,7 +708,7 @@ impl Checker {
             task: task?,
             preset: raw.preset,
             actors: raw.actors,
-            overrides: raw.overrides,
+            overrides,
         })
     }
 
@@ -1038,5 +1130,54 @@ freeze = ["wm+manager", "none"]
         assert!(p.message.starts_with("director: "), "{p:?}");
         let p = problem(&GOOD.replace(r#"preset = "tiny""#, r#"preset = "huge""#));
         assert_eq!(p.place, "train[0] 'box5'.preset");
+    }
+
+    #[test]
+    fn overrides_can_be_given_per_agent_after_those_of_every_agent() {
+        let text = GOOD.replace(
+            r#"preset = "tiny""#,
+            "preset = \"tiny\"\noverrides = { all = [\"model_opt.lr=1e-3\"], director = \
+             [\"director.manager_opt.lr=1e-3\"] }",
+        );
+        let e = parse(Path::new("experiments/x.toml"), &text).unwrap();
+        let train = &e.train[0];
+        assert_eq!(
+            train.overrides_of(AgentKind::Director),
+            ["model_opt.lr=1e-3", "director.manager_opt.lr=1e-3"]
+        );
+        assert_eq!(
+            train.overrides_of(AgentKind::Dreamerv3),
+            ["model_opt.lr=1e-3"]
+        );
+        let jobs = super::super::plan::plan(&e, super::super::plan::Scale::Real);
+        let director = jobs
+            .iter()
+            .find(|j| j.agent == AgentKind::Director)
+            .unwrap();
+        assert_eq!(director.overrides.len(), 2);
+        // A flat agent's jobs do not get Director's overrides.
+        let flat = jobs
+            .iter()
+            .find(|j| j.agent == AgentKind::Dreamerv3)
+            .unwrap();
+        assert_eq!(flat.overrides, ["model_opt.lr=1e-3"]);
+        // Overrides for an agent the entry does not run, a bad one of one agent, and a
+        // non-list are each refused at their place.
+        let p = problem(&GOOD.replace(
+            r#"preset = "tiny""#,
+            "preset = \"tiny\"\noverrides = { dreamer = [\"seed=1\"] }",
+        ));
+        assert_eq!(p.place, "train[0] 'box5'.overrides.dreamer");
+        let p = problem(&GOOD.replace(
+            r#"preset = "tiny""#,
+            "preset = \"tiny\"\noverrides = { director = [\"director.goal_horizn=4\"] }",
+        ));
+        assert_eq!(p.place, "train[0] 'box5'.overrides");
+        assert!(p.message.starts_with("director: "), "{p:?}");
+        let p = problem(&GOOD.replace(
+            r#"preset = "tiny""#,
+            "preset = \"tiny\"\noverrides = { all = \"seed=1\" }",
+        ));
+        assert_eq!(p.place, "train[0] 'box5'.overrides.all");
     }
 }

@@ -89,12 +89,15 @@ impl PlannedJob {
                 steps: self.steps.unwrap_or_default(),
                 actors: self.actors,
                 seed: self.seed,
+                layout: None,
             }),
             JobKind::Evaluate => Kind::Evaluate(pb::EvaluateJob {
                 checkpoint,
                 suite: self.suite.map_or("", |s| s.name).into(),
                 episodes: self.episodes.unwrap_or(1),
                 seed: self.eval_seed,
+                policy: self.policy.map_or("sample", |p| p.name()).into(),
+                layout: None,
             }),
             JobKind::Finetune => Kind::Finetune(pb::FineTuneJob {
                 checkpoint,
@@ -104,6 +107,7 @@ impl PlannedJob {
                 actors: self.actors,
                 seed: self.seed,
                 solve_return: None,
+                layout: None,
             }),
         };
         pb::JobSpec { kind: Some(kind) }
@@ -148,7 +152,7 @@ pub fn plan(experiment: &Experiment, scale: Scale) -> Vec<PlannedJob> {
                     freeze: None,
                     after: None,
                     preset: train.preset.clone(),
-                    overrides: train.overrides.clone(),
+                    overrides: train.overrides_of(agent).to_vec(),
                     actors: train.actors,
                     eval_seed: 0,
                 });

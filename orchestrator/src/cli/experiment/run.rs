@@ -12,19 +12,13 @@ use hrl_proto::v1 as pb;
 use pb::job_update::Update;
 use tokio_stream::{StreamExt, StreamMap};
 
-use super::file::{Experiment, Policy};
+use super::file::Experiment;
 use super::plan::{final_checkpoint, plan, JobKind, PlannedJob, Scale};
 use super::report::{self, Outcome};
 use super::resume::{triage, Decision, State};
 use crate::cli::client::{CliError, Jobs};
 use crate::cli::commands::metric_rows;
 use crate::cli::progress::{is_final, state_name, Board, Progress};
-
-/// The evaluation policies a submitted job can carry. `EvaluateJob` has no policy field
-/// yet, so every Evaluate job runs `hrl-eval` with its default, `sample`; a file asking for
-/// another is refused before anything is submitted rather than reported under a policy
-/// that did not run.
-const SUPPORTED_POLICIES: &[Policy] = &[Policy::Sample];
 
 /// How `hrl experiment run` runs a file.
 #[derive(Clone, Debug)]
@@ -45,26 +39,6 @@ pub fn run_dir(experiment: &Experiment, options: &RunOptions) -> PathBuf {
         Scale::Real => options.results.join(&experiment.name),
         Scale::Smoke => options.results.join(format!("{}-smoke", experiment.name)),
     }
-}
-
-/// The evaluations of `experiment` whose policy cannot be sent (see [`SUPPORTED_POLICIES`]),
-/// as one message naming each.
-pub fn unsupported_policies(experiment: &Experiment) -> Option<String> {
-    let refused: Vec<String> = experiment
-        .evaluate
-        .iter()
-        .filter(|e| !SUPPORTED_POLICIES.contains(&e.policy))
-        .map(|e| format!("{}.policy = \"{}\"", e.place, e.policy.name()))
-        .collect();
-    (!refused.is_empty()).then(|| {
-        format!(
-            "{}: {}: the JobService cannot carry an evaluation policy yet (EvaluateJob has no \
-             policy field, so the orchestrator's hrl-eval runs its default, sample); use \
-             policy = \"sample\" until it can",
-            experiment.file.display(),
-            refused.join(", ")
-        )
-    })
 }
 
 /// One planned job while the experiment runs.
@@ -94,9 +68,6 @@ pub async fn run(
     experiment: &Experiment,
     options: &RunOptions,
 ) -> Result<RunReport, CliError> {
-    if let Some(message) = unsupported_policies(experiment) {
-        return Err(CliError::Invalid(message));
-    }
     let plan = plan(experiment, options.scale);
     let dir = run_dir(experiment, options);
     std::fs::create_dir_all(&dir).map_err(|source| CliError::Io {
@@ -547,8 +518,7 @@ mod tests {
     }
 
     #[tokio::test]
-    async fn an_evaluation_policy_the_service_cannot_carry_is_refused_before_anything_is_submitted()
-    {
+    async fn every_evaluation_runs_with_the_policy_its_file_names() {
         let tmp = tempfile::tempdir().unwrap();
         let service = InProcessService::start_in(TOKEN, tmp.path().join("jobs")).await;
         let mut client = connect(&service.address.to_string(), Some(TOKEN))
@@ -565,15 +535,20 @@ mod tests {
             max_running: 2,
             terminal: false,
         };
-        let e = run(&mut client, &experiment, &options)
-            .await
-            .unwrap_err()
-            .to_string();
+        play_jobs(&service, Arc::new(AtomicBool::new(false)));
+        run(&mut client, &experiment, &options).await.unwrap();
+        let launched = service.launcher.launched.lock().unwrap().clone();
+        let policies: Vec<&str> = launched
+            .iter()
+            .filter_map(|(_, plan)| match plan {
+                JobPlan::Evaluate(e) => Some(e.policy),
+                _ => None,
+            })
+            .collect();
+        assert!(!policies.is_empty());
         assert!(
-            e.starts_with("experiments/good.toml: evaluate[0].policy = \"sampled_goal_greedy_action\": the JobService cannot carry"),
-            "{e}"
+            policies.iter().all(|p| *p == "sampled_goal_greedy_action"),
+            "{policies:?}"
         );
-        assert_eq!(service.store.count("jobs").unwrap(), 0);
-        assert!(!tmp.path().join("results").exists());
     }
 }

@@ -324,6 +324,8 @@ fn eval_plan(data_dir: &Path) -> JobPlan {
         task: crate::catalog::task("walker_speed").unwrap(),
         episodes: 1,
         seed: 3,
+        policy: "sample",
+        layout: None,
     })
 }
 
