@@ -154,27 +154,27 @@ pub fn task(name: &str) -> Option<&'static TaskInfo> {
     TASKS.iter().find(|t| t.name == name)
 }
 
-pub fn task_names() -> String {
-    TASKS.iter().map(|t| t.name).collect::<Vec<_>>().join(", ")
-}
-
-pub fn trainable_task_names() -> String {
+/// The names of the tasks that `keep` keeps, comma-separated (for messages).
+fn names_where(keep: impl Fn(&TaskInfo) -> bool) -> String {
     TASKS
         .iter()
-        .filter(|t| t.trainable)
+        .filter(|t| keep(t))
         .map(|t| t.name)
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+pub fn task_names() -> String {
+    names_where(|_| true)
+}
+
+pub fn trainable_task_names() -> String {
+    names_where(|t| t.trainable)
 }
 
 /// The tasks that take a `layout` (box and maze navigation).
 pub fn navigation_task_names() -> String {
-    TASKS
-        .iter()
-        .filter(|t| t.kind != TaskKind::Speed)
-        .map(|t| t.name)
-        .collect::<Vec<_>>()
-        .join(", ")
+    names_where(|t| t.kind != TaskKind::Speed)
 }
 
 /// `hrl_agent::AgentKind` by its config name.
