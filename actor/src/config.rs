@@ -152,11 +152,11 @@ impl ActorConfig {
         if self.envs.count == 0 {
             return bad("envs.count", "0".into(), "must be at least 1");
         }
-        if !(self.flush_timeout_secs >= 0.0) {
+        if let Err(reason) = hrl_proto::duration::checked_secs(self.flush_timeout_secs, false) {
             return bad(
                 "flush_timeout_secs",
                 self.flush_timeout_secs.to_string(),
-                "must be a non-negative number of seconds",
+                &reason,
             );
         }
         Ok(())
@@ -179,6 +179,19 @@ mod tests {
         assert!(e.to_string().contains("envs.count"), "{e}");
         let e = ActorConfig::from_toml_str("[envs]\ntaks = \"x\"").unwrap_err();
         assert!(e.to_string().contains("taks"), "{e}");
+    }
+
+    #[test]
+    fn a_flush_timeout_that_is_no_duration_is_refused() {
+        for value in ["inf", "nan", "-1.0", "1e308"] {
+            let e = ActorConfig::from_toml_str(&format!("flush_timeout_secs = {value}"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("flush_timeout_secs") && e.contains("30 days"),
+                "{value}: {e}"
+            );
+        }
     }
 
     #[test]

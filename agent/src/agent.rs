@@ -158,6 +158,34 @@ pub fn build(config: AgentConfig) -> Result<Box<dyn Agent>, AgentError> {
     }
 }
 
+/// What a checkpoint's header says: the agent config and the learner step it was saved at.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckpointHeader {
+    pub config: AgentConfig,
+    pub step: u64,
+}
+
+/// The config and step of a checkpoint file, read from its header alone: the tensors are
+/// not read (a checkpoint of a large model is gigabytes), only the header's offsets are
+/// checked against the file's length. Loading the file checks the rest (shapes, checksum).
+pub fn read_checkpoint_header(path: &Path) -> Result<CheckpointHeader, AgentError> {
+    let metadata = crate::checkpoint::read_header_metadata(path)?;
+    let what = path.display().to_string();
+    let missing = |key| crate::error::CheckpointError::Metadata {
+        what: what.clone(),
+        key,
+    };
+    let config = metadata.get("config").ok_or_else(|| missing("config"))?;
+    let step = metadata
+        .get("step")
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| missing("step"))?;
+    Ok(CheckpointHeader {
+        config: AgentConfig::from_toml_str(config)?,
+        step,
+    })
+}
+
 /// The config stored in a checkpoint, to rebuild the agent that wrote it.
 pub fn read_checkpoint_config(path: &Path) -> Result<AgentConfig, AgentError> {
     let bytes = crate::checkpoint::read_file(path)?;

@@ -134,6 +134,53 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>, CheckpointError> {
     })
 }
 
+/// Largest header `read_header_metadata` reads (safetensors' own limit).
+const MAX_HEADER_BYTES: u64 = 100_000_000;
+
+/// The string metadata of a safetensors file, from its header alone: the 8-byte length, the
+/// JSON header (at most [`MAX_HEADER_BYTES`]), and a check that the tensors' data offsets end
+/// exactly at the file's end. The tensor data is never read.
+pub fn read_header_metadata(path: &Path) -> Result<HashMap<String, String>, CheckpointError> {
+    use std::io::Read;
+    let io = |source| CheckpointError::Io {
+        action: "read",
+        path: path.to_path_buf(),
+        source,
+    };
+    let corrupt = |reason: String| CheckpointError::Corrupt {
+        what: path.display().to_string(),
+        reason,
+    };
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let file_len = file.metadata().map_err(io)?.len();
+    let mut len = [0u8; 8];
+    file.read_exact(&mut len)
+        .map_err(|_| corrupt(format!("{file_len} bytes, shorter than a header")))?;
+    let n = u64::from_le_bytes(len);
+    if n > MAX_HEADER_BYTES || n + 8 > file_len {
+        return Err(corrupt(format!(
+            "header length {n} does not fit a {file_len}-byte file"
+        )));
+    }
+    let mut header = vec![0u8; n as usize];
+    file.read_exact(&mut header).map_err(io)?;
+    let meta: safetensors::tensor::Metadata = serde_json::from_slice(&header)
+        .map_err(|e| corrupt(format!("header is not safetensors JSON: {e}")))?;
+    let data_end = meta
+        .tensors()
+        .values()
+        .map(|info| info.data_offsets.1 as u64)
+        .max()
+        .unwrap_or(0);
+    if 8 + n + data_end != file_len {
+        return Err(corrupt(format!(
+            "the header's tensors end at byte {}, the file at {file_len}",
+            8 + n + data_end
+        )));
+    }
+    Ok(meta.metadata().clone().unwrap_or_default())
+}
+
 /// What an agent hands the one checkpoint path of both agents (`save`, `load`, `params`,
 /// `load_params` below): its tensors, its counters as metadata, and how to take them back.
 pub trait Checkpointed {
@@ -358,6 +405,54 @@ mod tests {
         decoded.copy_into(&targets);
         assert!(targets[0].1.equal(&tensors()[0].1));
         assert_eq!(decoded.number::<u64>("step").unwrap(), 12);
+    }
+
+    #[test]
+    fn the_header_alone_gives_the_metadata_and_its_offsets_must_end_at_the_files_end() {
+        let dir = std::env::temp_dir().join(format!("hrl-header-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let meta = BTreeMap::from([("step".to_string(), "7".to_string())]);
+        let bytes = encode(PARAMS_FORMAT, "dreamerv3", &tensors(), meta);
+        let path = dir.join("ok.ckpt");
+        std::fs::write(&path, &bytes).unwrap();
+        assert_eq!(read_header_metadata(&path).unwrap()["step"], "7");
+
+        // Truncated data, extra bytes, a header length past the end, and no header at all.
+        for (name, data) in [
+            ("short", &bytes[..bytes.len() - 1]),
+            ("long", &[bytes.as_slice(), b"x"].concat()[..]),
+            (
+                "huge-header",
+                &[u64::MAX.to_le_bytes().as_slice(), b"{}"].concat()[..],
+            ),
+            ("tiny", &b"abc"[..]),
+        ] {
+            let path = dir.join(name);
+            std::fs::write(&path, data).unwrap();
+            let err = read_header_metadata(&path).unwrap_err();
+            assert!(
+                matches!(err, CheckpointError::Corrupt { .. }),
+                "{name}: {err}"
+            );
+        }
+
+        // A 64 GiB file (sparse: no disk used) whose header says so: read from the header
+        // alone. Reading the whole file would need 64 GiB of memory.
+        let n_floats: usize = 16 << 30;
+        let header = format!(
+            "{{\"__metadata__\":{{\"step\":\"9\"}},\"w\":{{\"dtype\":\"F32\",\"shape\":[{n_floats}],\"data_offsets\":[0,{}]}}}}",
+            n_floats * 4
+        );
+        let path = dir.join("big.ckpt");
+        let mut file = std::fs::File::create(&path).unwrap();
+        file.write_all(&(header.len() as u64).to_le_bytes())
+            .unwrap();
+        file.write_all(header.as_bytes()).unwrap();
+        file.set_len(8 + header.len() as u64 + n_floats as u64 * 4)
+            .unwrap();
+        drop(file);
+        assert_eq!(read_header_metadata(&path).unwrap()["step"], "9");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -530,8 +530,90 @@ impl AgentConfig {
         }
     }
 
-    /// Checks the values that the types alone do not (sizes set, ranges, device present).
+    /// Trainable weights of the agent this config builds, counted from its layer shapes:
+    /// dense and convolution weights (biases and norm scales are left out; they are under
+    /// 1% at every preset). A float, so that absurd sizes count without overflow; the
+    /// orchestrator refuses jobs above a cap with it, before anything is allocated.
+    pub fn parameter_estimate(&self) -> f64 {
+        let mlp = |inputs: usize, layers: usize, units: usize, outputs: usize| -> f64 {
+            let (mut total, mut width) = (0.0, inputs as f64);
+            for _ in 0..layers {
+                total += width * units as f64;
+                width = units as f64;
+            }
+            total + width * outputs as f64
+        };
+        let (d, u) = (self.rssm.deter as f64, self.rssm.units as f64);
+        let sc = (self.rssm.stoch * self.rssm.classes) as f64;
+        let (a, p) = (self.action_size as f64, self.proprio_size);
+        let feat = d + sc;
+        let stages = crate::nets::conv_stages(crate::batch::IMAGE_SIZE);
+        let channels = crate::batch::IMAGE_CHANNELS as f64;
+        let mut total = 0.0;
+        // Encoder: 4x4 convolutions depth * 2^i.
+        let (mut cin, depth) = (channels, self.encoder.cnn_depth as f64);
+        for i in 0..stages {
+            let out = depth * 2f64.powi(i as i32);
+            total += 16.0 * cin * out;
+            cin = out;
+        }
+        let mut embed = cin * 16.0;
+        if p > 0 {
+            let e = &self.encoder;
+            total += mlp(p, e.mlp_layers - 1, e.mlp_units, e.mlp_units);
+            embed += e.mlp_units as f64;
+        }
+        embed += self.encoder.reward_repeats as f64;
+        // Decoder: feat -> 4x4 x base, then transposed convolutions halving to the image.
+        let base = self.decoder.cnn_depth as f64 * 2f64.powi(stages as i32 - 1);
+        total += feat * 16.0 * base;
+        let mut cin = base;
+        for i in 0..stages {
+            let out = if i + 1 == stages { channels } else { cin / 2.0 };
+            total += 16.0 * cin * out;
+            cin = out;
+        }
+        if p > 0 {
+            let dd = &self.decoder;
+            total += mlp(feat as usize, dd.mlp_layers, dd.mlp_units, p);
+        }
+        // RSSM: GRU input and gates, prior (img_out, img_stats), posterior (obs_*).
+        total += (sc + a) * u + (d + u) * 3.0 * d + d * u + 2.0 * u * sc + (d + embed) * u;
+        let f = feat as usize;
+        let (rh, ch) = (&self.reward_head, &self.cont_head);
+        total += mlp(f, rh.layers, rh.units, rh.bins) + mlp(f, ch.layers, ch.units, 1);
+        let (actor, critic) = (&self.actor, &self.critic);
+        let actor_of = |inputs: usize| mlp(inputs, actor.layers, actor.units, 2 * self.action_size);
+        let critic_of = |inputs: usize| mlp(inputs, critic.layers, critic.units, critic.bins);
+        match self.agent {
+            AgentKind::Dreamerv3 => total + actor_of(f) + critic_of(f),
+            AgentKind::Director => {
+                let dir = &self.director;
+                let skill = dir.skill_latents * dir.skill_classes;
+                let deter = self.rssm.deter;
+                let context = if dir.goal_context { deter } else { 0 };
+                let (ge, gd, m) = (&dir.goal_encoder, &dir.goal_decoder, &dir.manager);
+                total
+                    + mlp(deter + context, ge.layers, ge.units, skill)
+                    + mlp(skill + context, gd.layers, gd.units, deter)
+                    + mlp(f, m.layers, m.units, skill)
+                    + 2.0 * critic_of(f)
+                    + actor_of(f + deter)
+                    + critic_of(f + deter)
+            }
+        }
+    }
+
+    /// Checks the values that the types alone do not (sizes set, ranges, device present on
+    /// this machine).
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.validate_for(Some(tch::Cuda::device_count()))
+    }
+
+    /// [`validate`](Self::validate) for a machine with `cuda_devices` CUDA devices (`None`:
+    /// the device's index is not checked, only its form), e.g. where the process that runs
+    /// the agent is not this one.
+    pub fn validate_for(&self, cuda_devices: Option<i64>) -> Result<(), ConfigError> {
         fn check(
             ok: bool,
             field: &'static str,
@@ -549,8 +631,7 @@ impl AgentConfig {
             }
         }
         let device = self.tch_device()?;
-        if let tch::Device::Cuda(index) = device {
-            let count = tch::Cuda::device_count();
+        if let (tch::Device::Cuda(index), Some(count)) = (device, cuda_devices) {
             check(
                 (index as i64) < count,
                 "device",
@@ -1004,6 +1085,23 @@ mod tests {
         let text = toml::to_string(&table).unwrap();
         let parsed: AgentConfig = toml::from_str(&text).unwrap();
         assert_eq!(parsed.director, DirectorConfig::default());
+    }
+
+    #[test]
+    fn a_device_index_is_checked_against_the_devices_given() {
+        let c = AgentConfig::preset("tiny", &["action_size=2", "device=cuda:7"]).unwrap();
+        let msg = c.validate_for(Some(1)).unwrap_err().to_string();
+        assert!(
+            msg.contains("device") && msg.contains("1 CUDA device"),
+            "{msg}"
+        );
+        c.validate_for(Some(8)).unwrap();
+        c.validate_for(None).unwrap();
+        let c = AgentConfig::preset("tiny", &["action_size=2", "device=cuda:x"]).unwrap();
+        assert!(
+            c.validate_for(None).is_err(),
+            "the form is checked without a count"
+        );
     }
 
     #[test]

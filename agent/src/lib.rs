@@ -32,7 +32,10 @@ pub mod rssm;
 pub mod twohot;
 pub mod world_model;
 
-pub use agent::{build, read_checkpoint_config, Agent, PolicyMode, PolicyState};
+pub use agent::{
+    build, read_checkpoint_config, read_checkpoint_header, Agent, CheckpointHeader, PolicyMode,
+    PolicyState,
+};
 pub use batch::{Batch, BatchTensors, Obs, IMAGE_CHANNELS, IMAGE_SIZE};
 pub use config::{AgentConfig, AgentKind, DirectorConfig, TaskConditioning};
 pub use director::Director;

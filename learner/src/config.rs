@@ -258,11 +258,12 @@ impl LearnerConfig {
                 "must be a finite width >= 0 (0 turns per-parameter returns off)",
             );
         }
-        if !(self.checkpoint.every_minutes > 0.0) {
+        let minutes = self.checkpoint.every_minutes;
+        if let Err(reason) = hrl_proto::duration::checked_secs(minutes * 60.0, true) {
             return bad(
                 "checkpoint.every_minutes",
-                self.checkpoint.every_minutes.to_string(),
-                "must be a positive number of minutes",
+                minutes.to_string(),
+                &format!("{minutes} minutes: {reason}"),
             );
         }
         if self.checkpoint.keep == 0 {
@@ -294,6 +295,18 @@ mod tests {
         assert!(e.to_string().contains("udp"), "{e}");
         let e = LearnerConfig::from_toml_str("[agent]\npreset = \"huge\"").unwrap_err();
         assert!(e.to_string().contains("huge"), "{e}");
+    }
+
+    #[test]
+    fn a_checkpoint_interval_that_is_no_duration_is_refused() {
+        for value in ["inf", "nan", "0.0", "-2.0", "1e308"] {
+            let text = format!("[checkpoint]\nevery_minutes = {value}");
+            let e = LearnerConfig::from_toml_str(&text).unwrap_err().to_string();
+            assert!(
+                e.contains("checkpoint.every_minutes") && e.contains("30 days"),
+                "{value}: {e}"
+            );
+        }
     }
 
     #[test]

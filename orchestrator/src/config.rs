@@ -302,12 +302,32 @@ impl OrchestratorConfig {
         if self.launcher == LauncherKind::Kubernetes {
             self.validate_kubernetes()?;
         }
-        if !(self.local.restart_backoff_secs >= 0.0) {
-            return bad(
+        // Durations become `Duration`s (a restart backoff doubles, up to 2^restart_limit).
+        let local = &self.local;
+        let doublings = 2f64.powi(local.restart_limit.min(64) as i32);
+        for (field, secs, positive) in [
+            (
                 "local.restart_backoff_secs",
-                self.local.restart_backoff_secs.to_string(),
-                "must be zero or positive",
-            );
+                local.restart_backoff_secs,
+                false,
+            ),
+            (
+                "local.restart_backoff_secs x 2^restart_limit",
+                local.restart_backoff_secs * doublings,
+                false,
+            ),
+            ("local.start_timeout_secs", local.start_timeout_secs, true),
+            ("local.stop_timeout_secs", local.stop_timeout_secs, true),
+            ("kubernetes.poll_secs", self.kubernetes.poll_secs, true),
+            (
+                "run.checkpoint_every_minutes (x 60)",
+                run.checkpoint_every_minutes * 60.0,
+                true,
+            ),
+        ] {
+            if let Err(reason) = hrl_proto::duration::checked_secs(secs, positive) {
+                return bad(field, secs.to_string(), &reason);
+            }
         }
         Ok(())
     }
@@ -417,6 +437,51 @@ mod tests {
         assert!(e.to_string().contains("lerner"), "{e}");
         let e = OrchestratorConfig::from_toml_str("[run]\nseq_len = 0").unwrap_err();
         assert!(e.to_string().contains("run.seq_len"), "{e}");
+    }
+
+    #[test]
+    fn durations_must_be_finite_and_at_most_30_days() {
+        for (text, field) in [
+            (
+                "[local]\nrestart_backoff_secs = inf",
+                "local.restart_backoff_secs",
+            ),
+            (
+                "[local]\nrestart_backoff_secs = nan",
+                "local.restart_backoff_secs",
+            ),
+            (
+                "[local]\nrestart_backoff_secs = 1000000.0",
+                "local.restart_backoff_secs x 2^restart_limit",
+            ),
+            (
+                "[local]\nstart_timeout_secs = -1.0",
+                "local.start_timeout_secs",
+            ),
+            (
+                "[local]\nstop_timeout_secs = 0.0",
+                "local.stop_timeout_secs",
+            ),
+            ("[kubernetes]\npoll_secs = 1e308", "kubernetes.poll_secs"),
+            (
+                "[run]\ncheckpoint_every_minutes = 1e308",
+                "run.checkpoint_every_minutes",
+            ),
+        ] {
+            let e = OrchestratorConfig::from_toml_str(text).unwrap_err();
+            assert!(
+                e.to_string().starts_with(field) && e.to_string().contains("30 days"),
+                "{text}: {e}"
+            );
+        }
+        let ok = "[local]\nrestart_backoff_secs = 2.0\n[run]\ncheckpoint_every_minutes = 0.5";
+        assert_eq!(
+            OrchestratorConfig::from_toml_str(ok)
+                .unwrap()
+                .local
+                .restart_backoff_secs,
+            2.0
+        );
     }
 
     #[test]

@@ -17,6 +17,7 @@ pub mod auth;
 pub mod catalog;
 pub mod cli;
 pub mod config;
+pub mod data_dir;
 pub mod evaluation;
 pub mod job_configs;
 pub mod launcher;

@@ -14,7 +14,11 @@ use tracing::warn;
 use crate::auth::BearerAuth;
 use crate::launcher::{LaunchError, Launcher};
 use crate::store::{Store, StoreError};
-use crate::validate::{validate, validate_scale};
+use crate::validate::{validate_scale, validate_with, Admission};
+
+/// ListJobs' page size when the request names none, and the most it gives at once.
+pub const DEFAULT_PAGE_SIZE: usize = 100;
+pub const MAX_PAGE_SIZE: usize = 1000;
 
 /// How often WatchJob looks for new rows.
 const WATCH_POLL: Duration = Duration::from_millis(250);
@@ -42,6 +46,8 @@ pub struct JobService {
     jobs_dir: std::path::PathBuf,
     /// How long CancelJob waits for the job's processes to stop.
     cancel_wait: Duration,
+    /// What SubmitJob's checks need: the data directory, the learners' CUDA devices.
+    admission: Admission,
 }
 
 impl JobService {
@@ -50,12 +56,14 @@ impl JobService {
         launcher: Arc<dyn Launcher>,
         jobs_dir: std::path::PathBuf,
         cancel_wait: Duration,
+        admission: Admission,
     ) -> JobService {
         JobService {
             store,
             launcher,
             jobs_dir,
             cancel_wait,
+            admission,
         }
     }
 
@@ -77,7 +85,7 @@ impl pb::job_service_server::JobService for JobService {
         request: Request<pb::SubmitJobRequest>,
     ) -> Result<Response<pb::Job>, Status> {
         let spec = request.into_inner().spec;
-        let plan = validate(spec.as_ref())?;
+        let plan = validate_with(spec.as_ref(), &self.admission)?;
         let spec = spec.expect("validated");
         let jobs_dir = self.jobs_dir.clone();
         let id = self
@@ -104,10 +112,36 @@ impl pb::job_service_server::JobService for JobService {
         &self,
         request: Request<pb::ListJobsRequest>,
     ) -> Result<Response<pb::ListJobsResponse>, Status> {
-        let state = pb::JobState::try_from(request.into_inner().state)
+        let request = request.into_inner();
+        let state = pb::JobState::try_from(request.state)
             .map_err(|_| Status::invalid_argument("state: not a JobState value"))?;
+        let limit = match request.page_size {
+            0 => DEFAULT_PAGE_SIZE,
+            n if n < 0 => {
+                return Err(Status::invalid_argument(format!(
+                    "page_size: {n}; must be 0 (the default, {DEFAULT_PAGE_SIZE}) or more"
+                )))
+            }
+            n => (n as usize).min(MAX_PAGE_SIZE),
+        };
+        let after = match request.page_token.as_str() {
+            "" => None,
+            token if crate::store::parse_job_name(token).is_some() => Some(token),
+            token => {
+                return Err(Status::invalid_argument(format!(
+                    "page_token: '{}' is not a next_page_token of ListJobs",
+                    token.chars().take(64).collect::<String>()
+                )))
+            }
+        };
+        let (jobs, more) = self.store.list_jobs_page(state, after, limit)?;
+        let next_page_token = match (more, jobs.last()) {
+            (true, Some(last)) => last.id.clone(),
+            _ => String::new(),
+        };
         Ok(Response::new(pb::ListJobsResponse {
-            jobs: self.store.list_jobs(state)?,
+            jobs,
+            next_page_token,
         }))
     }
 
@@ -379,6 +413,47 @@ mod tests {
 
     fn counts(store: &Store) -> [i64; 4] {
         ["jobs", "events", "metrics", "processes"].map(|t| store.count(t).unwrap())
+    }
+
+    #[tokio::test]
+    async fn list_jobs_pages_through_every_job_once_and_refuses_bad_pages() {
+        let f = fixture().await;
+        let mut c = client(&f.channel, TOKEN);
+        for steps in 1..=5 {
+            c.submit_job(train(steps)).await.unwrap();
+        }
+        let page = |size: i32, token: &str| {
+            let mut c = client(&f.channel, TOKEN);
+            let request = pb::ListJobsRequest {
+                page_size: size,
+                page_token: token.to_string(),
+                ..Default::default()
+            };
+            async move { c.list_jobs(request).await }
+        };
+        let ids =
+            |r: &pb::ListJobsResponse| r.jobs.iter().map(|j| j.id.clone()).collect::<Vec<_>>();
+        let first = page(2, "").await.unwrap().into_inner();
+        assert_eq!(ids(&first), ["job-1", "job-2"]);
+        assert_eq!(first.next_page_token, "job-2");
+        let second = page(2, &first.next_page_token).await.unwrap().into_inner();
+        assert_eq!(ids(&second), ["job-3", "job-4"]);
+        let last = page(2, &second.next_page_token).await.unwrap().into_inner();
+        assert_eq!(ids(&last), ["job-5"]);
+        assert_eq!(last.next_page_token, "", "the last page has no token");
+        // The default page holds all five; exactly five in pages of 5: no empty next page.
+        let all = page(0, "").await.unwrap().into_inner();
+        assert_eq!((all.jobs.len(), all.next_page_token.as_str()), (5, ""));
+        assert_eq!(page(5, "").await.unwrap().into_inner().next_page_token, "");
+        for (size, token, field) in [
+            (-1, "", "page_size"),
+            (2, "abc", "page_token"),
+            (2, "job-x", "page_token"),
+        ] {
+            let status = page(size, token).await.unwrap_err();
+            assert_eq!(status.code(), tonic::Code::InvalidArgument, "{status:?}");
+            assert!(status.message().starts_with(field), "{status:?}");
+        }
     }
 
     #[tokio::test]

@@ -469,27 +469,46 @@ impl Store {
 
     /// Jobs in `state` (Unspecified: all), oldest first, each with its processes.
     pub fn list_jobs(&self, state: pb::JobState) -> Result<Vec<pb::Job>> {
+        Ok(self.list_jobs_page(state, None, usize::MAX)?.0)
+    }
+
+    /// At most `limit` jobs in `state` (Unspecified: any) newer than the job `after`, oldest
+    /// first, and whether more follow. `after` is a job id; one that was never issued (not
+    /// `job-N`) lists from the oldest.
+    pub fn list_jobs_page(
+        &self,
+        state: pb::JobState,
+        after: Option<&str>,
+        limit: usize,
+    ) -> Result<(Vec<pb::Job>, bool)> {
+        let after = after.and_then(parse_job_name).unwrap_or(0);
         let ids: Vec<i64> = {
             let connection = self.lock();
             let mut statement = connection
-                .prepare("SELECT id FROM jobs WHERE ?1 = '' OR state = ?1 ORDER BY id")
+                .prepare(
+                    "SELECT id FROM jobs WHERE (?1 = '' OR state = ?1) AND id > ?2 \
+                     ORDER BY id LIMIT ?3",
+                )
                 .map_err(sql("listing jobs"))?;
             let filter = match state {
                 pb::JobState::Unspecified => "",
                 other => state_name(other),
             };
+            // One more than asked for tells whether another page follows.
+            let fetch = i64::try_from(limit.saturating_add(1)).unwrap_or(i64::MAX);
             statement
-                .query_map([filter], |row| row.get(0))
+                .query_map(params![filter, after, fetch], |row| row.get(0))
                 .and_then(Iterator::collect)
                 .map_err(sql("listing jobs"))?
         };
-        let mut jobs = Vec::with_capacity(ids.len());
-        for id in ids {
+        let more = ids.len() > limit;
+        let mut jobs = Vec::with_capacity(ids.len().min(limit));
+        for id in ids.into_iter().take(limit) {
             if let Some(job) = self.get_job(&job_name(id))? {
                 jobs.push(job);
             }
         }
-        Ok(jobs)
+        Ok((jobs, more))
     }
 
     /// Events of `job` with an id above `after`, oldest first.

@@ -1,6 +1,15 @@
 //! Validation of a submitted job: every field is checked before anything is stored or
 //! started, and a refusal names the field and what it accepts. A valid request becomes a
 //! [`TrainPlan`], everything a launcher needs to start the job's processes.
+//!
+//! The agent config a job would build is checked in full here (`AgentConfig::validate_for`,
+//! with the CUDA devices the job's learner can use), with a cap on its size
+//! ([`MAX_PARAMETERS`]) and on the overrides that make it, so that nothing a learner would
+//! refuse, or run out of memory on, is accepted. Seeds and step counts must fit the i64
+//! integers of the processes' TOML configs. On the server ([`Admission::server`]) a
+//! checkpoint path must resolve, symlinks followed, to a file inside the data directory;
+//! every path that does not (missing, outside, not a file) gets the same NOT_FOUND answer,
+//! so that a caller learns nothing about files elsewhere. Only a checkpoint's header is read.
 
 use std::path::{Path, PathBuf};
 
@@ -16,7 +25,40 @@ pub const MAX_ACTORS: i32 = 64;
 /// Agent-config fields a job sets itself (from the task and the job's seed).
 const JOB_SET_FIELDS: &[&str] = &["agent", "action_size", "proprio_size", "seed"];
 
-#[derive(Debug, Error, PartialEq)]
+/// Largest model a job may build, in trainable parameters (`AgentConfig::parameter_estimate`;
+/// the study's largest DreamerV3 has 400M). A learner holds about 4x this in floats
+/// (weights, two Adam moments, gradients).
+pub const MAX_PARAMETERS: f64 = 1e9;
+
+/// Most agent-config overrides one job may carry, and the longest one, in bytes.
+pub const MAX_OVERRIDES: usize = 256;
+pub const MAX_OVERRIDE_BYTES: usize = 1024;
+
+/// Largest seed or step count: the processes read them as TOML integers (i64).
+const MAX_TOML_INT: u64 = i64::MAX as u64;
+
+/// What the checks need to know beyond the request.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Admission {
+    /// Checkpoints must resolve to files under this canonical directory; `None`: anywhere
+    /// (client-side checks, e.g. of experiment files, whose entries name no checkpoint).
+    pub data_dir: Option<PathBuf>,
+    /// CUDA devices a job's learner can use; `None`: only the device's form is checked.
+    pub cuda_devices: Option<i64>,
+}
+
+impl Admission {
+    /// The orchestrator's: checkpoints confined to `data_dir` (canonicalised here), device
+    /// indices checked against `cuda_devices`.
+    pub fn server(data_dir: &Path, cuda_devices: i64) -> std::io::Result<Admission> {
+        Ok(Admission {
+            data_dir: Some(std::fs::canonicalize(data_dir)?),
+            cuda_devices: Some(cuda_devices),
+        })
+    }
+}
+
+#[derive(Clone, Debug, Error, PartialEq)]
 pub enum ValidationError {
     #[error("{field}: {message}")]
     Invalid { field: String, message: String },
@@ -96,21 +138,66 @@ pub struct TrainPlan {
     pub layout: Option<String>,
 }
 
-/// Checks `spec`; a valid one becomes the plan of its processes.
+/// Checks `spec` as a client can (no confinement of checkpoint paths, no device count);
+/// a valid one becomes the plan of its processes.
 pub fn validate(spec: Option<&pb::JobSpec>) -> Result<JobPlan, ValidationError> {
+    validate_with(spec, &Admission::default())
+}
+
+/// Checks `spec` under `admission` (the orchestrator's: [`Admission::server`]).
+pub fn validate_with(
+    spec: Option<&pb::JobSpec>,
+    admission: &Admission,
+) -> Result<JobPlan, ValidationError> {
     match spec.and_then(|s| s.kind.as_ref()) {
         None => Err(ValidationError::invalid(
             "spec",
             "missing; set one of spec.train, spec.evaluate, spec.finetune",
         )),
-        Some(pb::job_spec::Kind::Train(train)) => validate_train(train).map(JobPlan::Train),
+        Some(pb::job_spec::Kind::Train(train)) => {
+            validate_train(train, admission).map(JobPlan::Train)
+        }
         Some(pb::job_spec::Kind::Finetune(finetune)) => {
-            validate_finetune(finetune).map(JobPlan::Train)
+            validate_finetune(finetune, admission).map(JobPlan::Train)
         }
         Some(pb::job_spec::Kind::Evaluate(evaluate)) => {
-            validate_evaluate(evaluate).map(JobPlan::Evaluate)
+            validate_evaluate(evaluate, admission).map(JobPlan::Evaluate)
         }
     }
+}
+
+/// The full agent-config check of a config a job would build, and the size cap.
+fn checked_config(
+    field: &str,
+    config: &AgentConfig,
+    admission: &Admission,
+) -> Result<(), ValidationError> {
+    config
+        .validate_for(admission.cuda_devices)
+        .map_err(|e| ValidationError::invalid(field, e.to_string()))?;
+    let parameters = config.parameter_estimate();
+    if parameters > MAX_PARAMETERS {
+        return Err(ValidationError::invalid(
+            field,
+            format!(
+                "the model would have about {parameters:.3e} parameters; at most \
+                 {MAX_PARAMETERS:.0e} (rssm.deter {}, rssm.units {}, cnn_depth {})",
+                config.rssm.deter, config.rssm.units, config.encoder.cnn_depth
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// A seed the processes can read back (an i64 in their TOML configs).
+fn checked_seed(field: &str, seed: u64) -> Result<u64, ValidationError> {
+    if seed > MAX_TOML_INT {
+        return Err(ValidationError::invalid(
+            field,
+            format!("{seed} is above the largest seed, {MAX_TOML_INT} (2^63 - 1)"),
+        ));
+    }
+    Ok(seed)
 }
 
 /// Checks a ScaleJob's actor count.
@@ -118,7 +205,10 @@ pub fn validate_scale(actors: i32) -> Result<u32, ValidationError> {
     actor_count("actors", actors, false)
 }
 
-fn validate_train(train: &pb::TrainJob) -> Result<TrainPlan, ValidationError> {
+fn validate_train(
+    train: &pb::TrainJob,
+    admission: &Admission,
+) -> Result<TrainPlan, ValidationError> {
     let agent = catalog::agent_kind(&train.agent).ok_or_else(|| {
         ValidationError::invalid(
             "train.agent",
@@ -142,7 +232,27 @@ fn validate_train(train: &pb::TrainJob) -> Result<TrainPlan, ValidationError> {
     }
     let max_updates = positive_steps("train.steps", train.steps)?;
     let actors = actor_count("train.actors", train.actors, false)?;
+    let seed = checked_seed("train.seed", train.seed)?;
+    if train.overrides.len() > MAX_OVERRIDES {
+        return Err(ValidationError::invalid(
+            "train.overrides",
+            format!(
+                "{} overrides; at most {MAX_OVERRIDES}",
+                train.overrides.len()
+            ),
+        ));
+    }
     for text in &train.overrides {
+        if text.len() > MAX_OVERRIDE_BYTES {
+            return Err(ValidationError::invalid(
+                "train.overrides",
+                format!(
+                    "an override of {} bytes ('{}...'); at most {MAX_OVERRIDE_BYTES}",
+                    text.len(),
+                    text.chars().take(32).collect::<String>()
+                ),
+            ));
+        }
         let field = text.split('=').next().unwrap_or_default().trim();
         if JOB_SET_FIELDS.contains(&field) {
             return Err(ValidationError::invalid(
@@ -160,8 +270,9 @@ fn validate_train(train: &pb::TrainJob) -> Result<TrainPlan, ValidationError> {
         format!("seed={}", train.seed),
     ];
     overrides.extend(train.overrides.iter().cloned());
-    AgentConfig::preset(&train.preset, &overrides)
+    let config = AgentConfig::preset(&train.preset, &overrides)
         .map_err(|e| ValidationError::invalid("train.overrides", e.to_string()))?;
+    checked_config("train.overrides", &config, admission)?;
     Ok(TrainPlan {
         agent,
         task,
@@ -169,7 +280,7 @@ fn validate_train(train: &pb::TrainJob) -> Result<TrainPlan, ValidationError> {
         overrides,
         max_updates,
         actors,
-        seed: train.seed,
+        seed,
         init_checkpoint: None,
         freeze: Vec::new(),
         solve_return: None,
@@ -177,10 +288,14 @@ fn validate_train(train: &pb::TrainJob) -> Result<TrainPlan, ValidationError> {
     })
 }
 
-fn validate_finetune(finetune: &pb::FineTuneJob) -> Result<TrainPlan, ValidationError> {
-    let checkpoint = Checkpoint::read("finetune.checkpoint", &finetune.checkpoint)?;
+fn validate_finetune(
+    finetune: &pb::FineTuneJob,
+    admission: &Admission,
+) -> Result<TrainPlan, ValidationError> {
+    let checkpoint = Checkpoint::read("finetune.checkpoint", &finetune.checkpoint, admission)?;
     let task = trainable_task("finetune.task", &finetune.task)?;
     let config = &checkpoint.config;
+    checked_config("finetune.checkpoint", config, admission)?;
     check_shapes("finetune.task", task, config)?;
     let components = config.agent.components();
     for name in &finetune.freeze {
@@ -196,6 +311,20 @@ fn validate_finetune(finetune: &pb::FineTuneJob) -> Result<TrainPlan, Validation
         }
     }
     let steps = positive_steps("finetune.steps", finetune.steps)?;
+    let max_updates = checkpoint
+        .step
+        .checked_add(steps)
+        .filter(|&total| total <= MAX_TOML_INT)
+        .ok_or_else(|| {
+            ValidationError::invalid(
+                "finetune.steps",
+                format!(
+                    "{steps} updates after the checkpoint's {} would pass {MAX_TOML_INT} (2^63 - 1)",
+                    checkpoint.step
+                ),
+            )
+        })?;
+    let seed = checked_seed("finetune.seed", finetune.seed)?;
     if let Some(bar) = finetune.solve_return.filter(|b| !b.is_finite()) {
         return Err(ValidationError::invalid(
             "finetune.solve_return",
@@ -204,15 +333,15 @@ fn validate_finetune(finetune: &pb::FineTuneJob) -> Result<TrainPlan, Validation
     }
     let actors = actor_count("finetune.actors", finetune.actors, true)?;
     let mut overrides = overrides_of(config);
-    overrides.push(format!("seed={}", finetune.seed));
+    overrides.push(format!("seed={seed}"));
     Ok(TrainPlan {
         agent: config.agent,
         task,
         preset: BASE_PRESET.into(),
         overrides,
-        max_updates: checkpoint.step + steps,
+        max_updates,
         actors,
-        seed: finetune.seed,
+        seed,
         init_checkpoint: Some(checkpoint.path),
         freeze: finetune.freeze.clone(),
         solve_return: finetune.solve_return.or(task.solve_return),
@@ -223,8 +352,12 @@ fn validate_finetune(finetune: &pb::FineTuneJob) -> Result<TrainPlan, Validation
 /// Most episodes per suite entry of one Evaluate job.
 pub const MAX_EVAL_EPISODES: i32 = 100;
 
-fn validate_evaluate(evaluate: &pb::EvaluateJob) -> Result<EvalPlan, ValidationError> {
-    let checkpoint = Checkpoint::read("evaluate.checkpoint", &evaluate.checkpoint)?;
+fn validate_evaluate(
+    evaluate: &pb::EvaluateJob,
+    admission: &Admission,
+) -> Result<EvalPlan, ValidationError> {
+    let checkpoint = Checkpoint::read("evaluate.checkpoint", &evaluate.checkpoint, admission)?;
+    checked_config("evaluate.checkpoint", &checkpoint.config, admission)?;
     let Some(task) = catalog::task(&evaluate.suite) else {
         return Err(ValidationError::invalid(
             "evaluate.suite",
@@ -260,6 +393,16 @@ fn validate_evaluate(evaluate: &pb::EvaluateJob) -> Result<EvalPlan, ValidationE
         }
     };
     let layout = checked_layout("evaluate.layout", task, evaluate.layout.as_deref())?;
+    // Episode e of every entry runs on an env seeded with seed + e.
+    if evaluate.seed > MAX_TOML_INT - evaluate.episodes as u64 {
+        return Err(ValidationError::invalid(
+            "evaluate.seed",
+            format!(
+                "{} + {} episodes is above the largest seed, {MAX_TOML_INT} (2^63 - 1)",
+                evaluate.seed, evaluate.episodes
+            ),
+        ));
+    }
     Ok(EvalPlan {
         agent: checkpoint.config.agent,
         checkpoint: checkpoint.path,
@@ -378,41 +521,43 @@ struct Checkpoint {
 }
 
 impl Checkpoint {
-    fn read(field: &str, path: &str) -> Result<Checkpoint, ValidationError> {
-        if path.is_empty() {
+    /// The checkpoint at `text` (relative paths resolve against the orchestrator's working
+    /// directory), confined to `admission.data_dir`; its header alone is read.
+    fn read(field: &str, text: &str, admission: &Admission) -> Result<Checkpoint, ValidationError> {
+        if text.is_empty() {
             return Err(ValidationError::invalid(
                 field,
                 "missing; give the path of a step-N.ckpt file",
             ));
         }
-        let path = PathBuf::from(path);
-        if !path.is_file() {
-            return Err(ValidationError::NotFound {
-                field: field.into(),
-                message: format!("no checkpoint file at {}", path.display()),
-            });
+        // One answer for every path refused before it is read, whatever the reason.
+        let not_found = || ValidationError::NotFound {
+            field: field.into(),
+            message: match &admission.data_dir {
+                Some(dir) => format!(
+                    "no checkpoint file at {text} inside the data directory {}",
+                    dir.display()
+                ),
+                None => format!("no checkpoint file at {text}"),
+            },
+        };
+        let path = std::fs::canonicalize(text).map_err(|_| not_found())?;
+        let inside = admission
+            .data_dir
+            .as_ref()
+            .is_none_or(|dir| path.starts_with(dir));
+        if !inside || !path.is_file() {
+            return Err(not_found());
         }
-        let config = hrl_agent::read_checkpoint_config(&path).map_err(|e| {
-            ValidationError::invalid(
-                field,
-                format!("{} is not a checkpoint: {e}", path.display()),
-            )
+        let header = hrl_agent::read_checkpoint_header(&path).map_err(|e| {
+            ValidationError::invalid(field, format!("{text} is not a checkpoint: {e}"))
         })?;
-        let step = checkpoint_step(&path).ok_or_else(|| {
-            ValidationError::invalid(
-                field,
-                format!("{} has no 'step' counter in its metadata", path.display()),
-            )
-        })?;
-        Ok(Checkpoint { path, config, step })
+        Ok(Checkpoint {
+            path,
+            config: header.config,
+            step: header.step,
+        })
     }
-}
-
-/// The `step` metadata counter of a checkpoint file.
-fn checkpoint_step(path: &Path) -> Option<u64> {
-    let bytes = std::fs::read(path).ok()?;
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).ok()?;
-    header.metadata().as_ref()?.get("step")?.parse().ok()
 }
 
 /// Dotted overrides that turn [`BASE_PRESET`] into exactly `config`: one per leaf field.
@@ -571,6 +716,222 @@ mod tests {
             "{e}"
         );
         assert_eq!(field_of(validate(None).unwrap_err()), "spec");
+    }
+
+    /// The server's admission on a data directory with no CUDA device.
+    fn server(data_dir: &Path) -> Admission {
+        Admission::server(data_dir, 0).unwrap()
+    }
+
+    fn train_error(job: pb::TrainJob, admission: &Admission) -> String {
+        let e = validate_with(Some(&spec(pb::job_spec::Kind::Train(job))), admission).unwrap_err();
+        assert_eq!(
+            tonic::Status::from(e.clone()).code(),
+            tonic::Code::InvalidArgument
+        );
+        e.to_string()
+    }
+
+    #[test]
+    fn the_agent_config_is_checked_in_full_and_its_size_capped_before_anything_is_stored() {
+        let dir = tempfile::tempdir().unwrap();
+        let admission = server(dir.path());
+        let with = |overrides: &[&str]| pb::TrainJob {
+            overrides: overrides.iter().map(|s| s.to_string()).collect(),
+            ..train()
+        };
+        for (overrides, expected) in [
+            (vec!["rssm.classes=1"], "train.overrides: config field 'rssm.classes' = 1 is invalid: must be >= 2"),
+            (vec!["rssm.unimix=1.5"], "train.overrides: config field 'rssm.unimix' = 1.5"),
+            (
+                vec!["device=cuda:7"],
+                "train.overrides: config field 'device' = 'cuda:7' is invalid: this machine has 0 CUDA",
+            ),
+            (vec!["device=tpu"], "train.overrides: config field 'device' = 'tpu'"),
+            (vec!["rssm.deter=200000"], "train.overrides: the model would have about"),
+            (vec!["encoder.cnn_depth=4096"], "train.overrides: the model would have about"),
+        ] {
+            let message = train_error(with(&overrides), &admission);
+            assert!(message.starts_with(expected), "{overrides:?}: {message}");
+        }
+        let director = pb::TrainJob {
+            agent: "director".into(),
+            overrides: vec!["director.goal_horizon=0".into()],
+            ..train()
+        };
+        let message = train_error(director, &admission);
+        assert!(
+            message.starts_with(
+                "train.overrides: config field 'director.goal_horizon' = 0 is invalid: must be >= 1"
+            ),
+            "{message}"
+        );
+        // The client-side check does not know the server's devices, only the form.
+        validate(Some(&spec(pb::job_spec::Kind::Train(with(&[
+            "device=cuda:7",
+        ])))))
+        .unwrap();
+        // Override count and length.
+        let many: Vec<String> = (0..=MAX_OVERRIDES)
+            .map(|_| "rssm.deter=64".to_string())
+            .collect();
+        let message = train_error(
+            pb::TrainJob {
+                overrides: many,
+                ..train()
+            },
+            &admission,
+        );
+        assert!(message.contains("257 overrides; at most 256"), "{message}");
+        let long = format!("device={}", "x".repeat(MAX_OVERRIDE_BYTES));
+        let message = train_error(with(&[&long]), &admission);
+        assert!(message.contains("bytes ('device=xxx"), "{message}");
+        // Under the caps, a Director small job passes.
+        let ok = pb::TrainJob {
+            agent: "director".into(),
+            preset: "small".into(),
+            ..train()
+        };
+        validate_with(Some(&spec(pb::job_spec::Kind::Train(ok))), &admission).unwrap();
+    }
+
+    #[test]
+    fn seeds_and_step_totals_must_fit_the_processes_integers() {
+        let dir = tempfile::tempdir().unwrap();
+        let admission = server(dir.path());
+        let message = train_error(
+            pb::TrainJob {
+                seed: 1 << 63,
+                ..train()
+            },
+            &admission,
+        );
+        assert!(
+            message.starts_with("train.seed: 9223372036854775808 is above"),
+            "{message}"
+        );
+        let plan = validate_with(
+            Some(&spec(pb::job_spec::Kind::Train(pb::TrainJob {
+                seed: i64::MAX as u64,
+                ..train()
+            }))),
+            &admission,
+        )
+        .unwrap();
+        assert_eq!(train_plan(plan).seed, i64::MAX as u64);
+
+        let path = dir.path().join("step-0.ckpt");
+        let config =
+            AgentConfig::preset("tiny", &["action_size=6", "proprio_size=0", "seed=2"]).unwrap();
+        hrl_agent::build(config).unwrap().save(&path).unwrap();
+        let finetune = |steps: i64, seed: u64| pb::FineTuneJob {
+            checkpoint: path.display().to_string(),
+            task: "walker_speed".into(),
+            steps,
+            seed,
+            ..Default::default()
+        };
+        let check = |job: pb::FineTuneJob| {
+            validate_with(Some(&spec(pb::job_spec::Kind::Finetune(job))), &admission)
+        };
+        // The checkpoint is at step 0: i64::MAX updates fit, a seed of 2^63 does not.
+        assert_eq!(
+            train_plan(check(finetune(i64::MAX, 0)).unwrap()).max_updates,
+            i64::MAX as u64
+        );
+        let e = check(finetune(5, 1 << 63)).unwrap_err();
+        assert_eq!(field_of(e), "finetune.seed");
+        let evaluate = |seed: u64| pb::EvaluateJob {
+            checkpoint: path.display().to_string(),
+            suite: "walker_speed".into(),
+            episodes: 10,
+            seed,
+            ..Default::default()
+        };
+        let check = |job: pb::EvaluateJob| {
+            validate_with(Some(&spec(pb::job_spec::Kind::Evaluate(job))), &admission)
+        };
+        let e = check(evaluate(i64::MAX as u64 - 5)).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("evaluate.seed: 9223372036854775802 + 10 episodes"),
+            "{e}"
+        );
+        check(evaluate(i64::MAX as u64 - 10)).unwrap();
+    }
+
+    #[test]
+    fn checkpoints_outside_the_data_directory_get_the_answer_of_a_missing_one() {
+        let data = tempfile::tempdir().unwrap();
+        let elsewhere = tempfile::tempdir().unwrap();
+        let config =
+            AgentConfig::preset("tiny", &["action_size=6", "proprio_size=0", "seed=2"]).unwrap();
+        let agent = hrl_agent::build(config).unwrap();
+        let inside = data.path().join("jobs/job-1/step-0.ckpt");
+        std::fs::create_dir_all(inside.parent().unwrap()).unwrap();
+        agent.save(&inside).unwrap();
+        let outside = elsewhere.path().join("step-0.ckpt");
+        agent.save(&outside).unwrap();
+        // A symlink inside that points outside, and a `..` walk out.
+        let link = data.path().join("jobs/job-1/escape.ckpt");
+        std::os::unix::fs::symlink(&outside, &link).unwrap();
+        let walk = data
+            .path()
+            .join("jobs/job-1/../../")
+            .join(outside.strip_prefix("/").unwrap().to_path_buf());
+        let missing_outside = elsewhere.path().join("none.ckpt");
+        let missing_inside = data.path().join("jobs/none.ckpt");
+        let admission = server(data.path());
+        let evaluate = |path: &Path| pb::EvaluateJob {
+            checkpoint: path.display().to_string(),
+            suite: "walker_speed".into(),
+            episodes: 1,
+            ..Default::default()
+        };
+        let check = |path: &Path| {
+            validate_with(
+                Some(&spec(pb::job_spec::Kind::Evaluate(evaluate(path)))),
+                &admission,
+            )
+        };
+        let plan = check(&inside).unwrap();
+        let JobPlan::Evaluate(plan) = plan else {
+            panic!("{plan:?}")
+        };
+        assert_eq!(plan.checkpoint, std::fs::canonicalize(&inside).unwrap());
+        let data_dir = std::fs::canonicalize(data.path()).unwrap();
+        for path in [
+            &outside,
+            &link,
+            &walk,
+            &missing_outside,
+            &missing_inside,
+            data.path(),
+        ] {
+            let e = check(path).unwrap_err();
+            assert_eq!(
+                e,
+                ValidationError::NotFound {
+                    field: "evaluate.checkpoint".into(),
+                    message: format!(
+                        "no checkpoint file at {} inside the data directory {}",
+                        path.display(),
+                        data_dir.display()
+                    ),
+                },
+                "{}",
+                path.display()
+            );
+        }
+        // Inside, a file that is not a checkpoint is named as such.
+        let junk = data.path().join("jobs/junk.ckpt");
+        std::fs::write(&junk, b"not a checkpoint").unwrap();
+        let e = check(&junk).unwrap_err();
+        assert!(
+            matches!(&e, ValidationError::Invalid { .. })
+                && e.to_string().contains("is not a checkpoint"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -148,11 +148,11 @@ impl ServiceConfig {
                 "must be at least 1048576 (a chunk is ~800 kB)",
             );
         }
-        if !(s.drain_timeout_secs.is_finite() && s.drain_timeout_secs >= 0.0) {
+        if let Err(reason) = hrl_proto::duration::checked_secs(s.drain_timeout_secs, false) {
             return bad(
                 "drain_timeout_secs",
                 s.drain_timeout_secs.to_string(),
-                "must be a finite number of seconds, 0 or more",
+                &reason,
             );
         }
         Ok(())
@@ -183,6 +183,18 @@ mod tests {
         assert!(config.server.shm_enabled);
         assert_eq!(config.replay.log.dir, Path::new("/tmp/x"));
         assert_eq!(config.replay.tables["walker"].min_size, 10);
+    }
+
+    #[test]
+    fn a_drain_timeout_that_is_no_duration_is_refused() {
+        for value in ["inf", "nan", "-1.0", "1e308"] {
+            let text = format!("[server]\ndrain_timeout_secs = {value}\n[tables.train]\n");
+            let e = ServiceConfig::from_toml_str(&text).unwrap_err().to_string();
+            assert!(
+                e.contains("server.drain_timeout_secs") && e.contains("30 days"),
+                "{value}: {e}"
+            );
+        }
     }
 
     #[test]

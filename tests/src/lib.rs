@@ -44,7 +44,8 @@ pub struct Proc {
 }
 
 impl Proc {
-    /// Starts `binary --config <config>`.
+    /// Starts `binary --config <config>` in `dir` (its working directory, where relative
+    /// paths in its config resolve).
     pub fn spawn(binary: &str, name: &str, config: &Path, dir: &Path) -> Proc {
         let log = dir.join(format!("{name}.log"));
         let stderr = std::fs::OpenOptions::new()
@@ -55,6 +56,7 @@ impl Proc {
         let mut child = Command::new(bin(binary))
             .arg("--config")
             .arg(config)
+            .current_dir(dir)
             .stdout(Stdio::piped())
             .stderr(stderr)
             .spawn()

@@ -98,7 +98,7 @@ fn start_orchestrator(dir: &std::path::Path) -> Proc {
         "orchestrator.toml",
         &format!(
             r#"listen = "127.0.0.1:0"
-data_dir = "{dir}/data"
+data_dir = "data"
 token = "{TOKEN}"
 
 [local]
@@ -114,8 +114,7 @@ samples_per_insert = 4.0
 tolerance = 512.0
 min_size = 128
 publish_every = 5
-"#,
-            dir = dir.display()
+"#
         ),
     );
     Proc::spawn("hrl-orchestrator", "orchestrator", &config, dir)
@@ -172,6 +171,9 @@ async fn finished(jobs: &mut Jobs, id: &str) -> pb::Job {
 #[test]
 fn train_scale_cancel_and_evaluate_through_the_grpc_api() {
     let tmp = tempfile::tempdir().unwrap();
+    // In the orchestrator's environment (its config's token is the one it checks): the
+    // jobs' processes must not inherit it.
+    std::env::set_var("HRL_TOKEN", "the-users-token");
     let mut orchestrator = start_orchestrator(tmp.path());
     let address = orchestrator.address("hrl-orchestrator");
 
@@ -273,6 +275,44 @@ fn train_scale_cancel_and_evaluate_through_the_grpc_api() {
         })
         .await;
         assert_eq!(state(&running), pb::JobState::Running);
+
+        // A second orchestrator on the same data directory is refused before it touches the
+        // store (on start it would mark job A FAILED), and job A runs on.
+        let second = std::process::Command::new(hrl_e2e::bin("hrl-orchestrator"))
+            .arg("--config")
+            .arg(tmp.path().join("orchestrator.toml"))
+            .current_dir(tmp.path())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&second.stderr);
+        assert!(
+            !second.status.success(),
+            "a second orchestrator started: {stderr}"
+        );
+        assert!(
+            stderr.contains("is in use by another hrl-orchestrator")
+                && stderr.contains(&format!("pid {}", orchestrator.pid())),
+            "{stderr}"
+        );
+        assert_eq!(state(&get(&mut jobs, &a.id).await), pb::JobState::Running);
+        let mut read = Vec::new();
+        for process in running.processes.iter().filter(|p| p.running && p.pid > 0) {
+            let Ok(environ) = std::fs::read(format!("/proc/{}/environ", process.pid)) else {
+                continue; // exited since
+            };
+            let environ = String::from_utf8_lossy(&environ);
+            assert!(environ.contains("PATH="), "{}: {environ}", process.name);
+            assert!(
+                !environ.contains("HRL_TOKEN="),
+                "{} inherited HRL_TOKEN",
+                process.name
+            );
+            read.push(process.name.clone());
+        }
+        assert!(
+            read.iter().any(|n| n == "learner"),
+            "read the environments of {read:?}"
+        );
 
         // Job B: cancelled once its replay, learner and actor run.
         let b = jobs

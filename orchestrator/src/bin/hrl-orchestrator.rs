@@ -1,7 +1,8 @@
 //! `hrl-orchestrator`: the control-plane process. Thin on purpose: flags, logging, signals
 //! and wiring here; the service, store and launcher are in the library.
 //!
-//! On start it marks jobs that a previous run left PENDING or RUNNING as FAILED (their
+//! On start it locks its data directory (a second orchestrator on it exits with an error
+//! naming the first one's pid) and resolves it to an absolute path, then marks jobs that a previous run left PENDING or RUNNING as FAILED (their
 //! processes died with it and are not adopted), then prints `hrl-orchestrator listening on
 //! <address>` (the real port when the config says port 0). SIGINT or SIGTERM stop it
 //! gracefully: the server stops accepting calls, every running job's processes get SIGTERM
@@ -16,6 +17,8 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::Parser;
 use hrl_orchestrator::config::LauncherKind;
+use hrl_orchestrator::data_dir::DataDir;
+use hrl_orchestrator::validate::Admission;
 use hrl_orchestrator::{
     JobService, KubernetesLauncher, Launcher, LocalLauncher, OrchestratorConfig, Store,
 };
@@ -41,9 +44,13 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     hrl_proto::logging::init(args.log_format);
-    let config = OrchestratorConfig::load(&args.config)
+    let mut config = OrchestratorConfig::load(&args.config)
         .with_context(|| format!("loading {}", args.config.display()))?;
     let token = config.resolve_token()?;
+    // Held until exit: no second orchestrator on this directory, and an absolute path for
+    // every job's processes (which run in their own working directories).
+    let data_dir = DataDir::open(&config.data_dir)?;
+    config.data_dir = data_dir.path().to_path_buf();
     let jobs_dir = config.data_dir.join("jobs");
     std::fs::create_dir_all(&jobs_dir)
         .with_context(|| format!("creating {}", jobs_dir.display()))?;
@@ -79,7 +86,14 @@ fn main() -> anyhow::Result<()> {
         ),
     };
     info!(launcher = ?config.launcher, "launcher ready");
-    let service = JobService::new(store, launcher.clone(), jobs_dir, cancel_wait);
+    // A local job's learner runs here; pods of the Kubernetes launcher request no GPU yet.
+    let cuda_devices = match config.launcher {
+        LauncherKind::Local => tch::Cuda::device_count(),
+        LauncherKind::Kubernetes => 0,
+    };
+    let admission = Admission::server(&config.data_dir, cuda_devices)
+        .with_context(|| format!("resolving {}", config.data_dir.display()))?;
+    let service = JobService::new(store, launcher.clone(), jobs_dir, cancel_wait, admission);
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

@@ -184,7 +184,7 @@ pub struct TrainArgs {
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// Learner checkpoint (`step-N.ckpt`) readable by the orchestrator.
+    /// Learner checkpoint (`step-N.ckpt`) inside the orchestrator's data directory.
     #[arg(long)]
     pub checkpoint: String,
     /// Task whose evaluation suite runs, e.g. walker_speed.
@@ -209,7 +209,7 @@ pub struct EvalArgs {
 
 #[derive(Args, Debug)]
 pub struct FinetuneArgs {
-    /// Learner checkpoint (`step-N.ckpt`) readable by the orchestrator.
+    /// Learner checkpoint (`step-N.ckpt`) inside the orchestrator's data directory.
     #[arg(long)]
     pub checkpoint: String,
     #[arg(long)]

@@ -265,12 +265,25 @@ pub async fn submit(
     Ok(exit_code(&job))
 }
 
+/// Every job, page after page.
 async fn list_jobs(client: &mut Jobs) -> Result<Vec<pb::Job>, CliError> {
-    Ok(client
-        .list_jobs(pb::ListJobsRequest::default())
-        .await?
-        .into_inner()
-        .jobs)
+    let mut jobs = Vec::new();
+    let mut page_token = String::new();
+    loop {
+        let page = client
+            .list_jobs(pb::ListJobsRequest {
+                page_size: crate::service::MAX_PAGE_SIZE as i32,
+                page_token,
+                ..Default::default()
+            })
+            .await?
+            .into_inner();
+        jobs.extend(page.jobs);
+        if page.next_page_token.is_empty() {
+            return Ok(jobs);
+        }
+        page_token = page.next_page_token;
+    }
 }
 
 async fn get_job(client: &mut Jobs, id: &str) -> Result<pb::Job, CliError> {

@@ -616,6 +616,8 @@ impl Supervisor {
             .arg("--config")
             .arg(&spec.config)
             .current_dir(&self.layout.dir)
+            // The user's bearer token is the orchestrator's, not the job's.
+            .env_remove(crate::config::TOKEN_ENV)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(stderr);

@@ -54,6 +54,9 @@ impl InProcessService {
             launcher.clone(),
             jobs_dir,
             Duration::from_secs(1),
+            // Checkpoints are not confined: the tests that use this write them anywhere;
+            // the real server's confinement is tested in `validate` and end to end.
+            crate::validate::Admission::default(),
         );
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let address = listener.local_addr().unwrap();
