@@ -170,38 +170,33 @@ pub struct CheckpointHeader {
 /// checked against the file's length. Loading the file checks the rest (shapes, checksum).
 pub fn read_checkpoint_header(path: &Path) -> Result<CheckpointHeader, AgentError> {
     let metadata = crate::checkpoint::read_header_metadata(path)?;
-    let what = path.display().to_string();
-    let missing = |key| crate::error::CheckpointError::Metadata {
-        what: what.clone(),
-        key,
-    };
-    let config = metadata.get("config").ok_or_else(|| missing("config"))?;
-    let step = metadata
-        .get("step")
-        .and_then(|s| s.parse().ok())
-        .ok_or_else(|| missing("step"))?;
+    let step = metadata.get("step").and_then(|s| s.parse().ok()).ok_or(
+        crate::error::CheckpointError::Metadata {
+            what: path.display().to_string(),
+            key: "step",
+        },
+    )?;
     Ok(CheckpointHeader {
-        config: AgentConfig::from_toml_str(config)?,
+        config: config_in(path, &metadata)?,
         step,
     })
 }
 
-/// The config stored in a checkpoint, to rebuild the agent that wrote it.
+/// The config stored in a checkpoint, to rebuild the agent that wrote it (from the header
+/// alone, as [`read_checkpoint_header`]).
 pub fn read_checkpoint_config(path: &Path) -> Result<AgentConfig, AgentError> {
-    let bytes = crate::checkpoint::read_file(path)?;
-    let what = path.display().to_string();
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| {
-        crate::error::CheckpointError::Corrupt {
-            what: what.clone(),
-            reason: format!("{e:?}"),
-        }
-    })?;
-    let text = header
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get("config"))
+    let metadata = crate::checkpoint::read_header_metadata(path)?;
+    config_in(path, &metadata)
+}
+
+fn config_in(
+    path: &Path,
+    metadata: &std::collections::HashMap<String, String>,
+) -> Result<AgentConfig, AgentError> {
+    let text = metadata
+        .get("config")
         .ok_or(crate::error::CheckpointError::Metadata {
-            what,
+            what: path.display().to_string(),
             key: "config",
         })?;
     Ok(AgentConfig::from_toml_str(text)?)
