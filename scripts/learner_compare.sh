@@ -40,7 +40,7 @@ grpc_listen = "127.0.0.1:0"
 shm_prefix = "$PREFIX/replay"
 [log]
 dir = "$OUT/replay-log"
-fsync = "never"
+fsync = "lossy_os_writeback"
 [tables.train]
 max_steps = 1000000
 samples_per_insert = 32.0

@@ -3,7 +3,7 @@
 //!
 //! - insert: N ant-sized chunks (64 steps, proprio 153, action 8, ~830 kB) through
 //!   `GrpcChunkSink` (loopback TCP) and `ShmChunkSink` (iceoryx2), each until every chunk is
-//!   acknowledged (in the durable log, fsync `never`), against `Replay::insert` of the same
+//!   acknowledged (in the durable log, fsync `lossy_os_writeback`), against `Replay::insert` of the same
 //!   bytes. Server and client share this process (the shm path still crosses shared memory,
 //!   the gRPC path a real socket).
 //! - sample: 16 x 64 batches (~13 MB) through `GrpcBatchSource` and `ShmBatchSource`
@@ -65,7 +65,7 @@ fn chunk(sequence: u64, rng: &mut ChaCha8Rng) -> Chunk {
 fn service_config(dir: &Path, prefix: &str) -> ServiceConfig {
     let mut config = ServiceConfig::default();
     config.replay.log.dir = dir.to_path_buf();
-    config.replay.log.fsync = FsyncPolicy::Never;
+    config.replay.log.fsync = FsyncPolicy::LossyOsWriteback;
     config.replay.log.segment_bytes = 64 << 20;
     config.replay.tables = BTreeMap::from([(
         "train".to_string(),
@@ -170,7 +170,7 @@ fn main() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let encoded: Vec<Vec<u8>> = (0..CHUNKS).map(|s| chunk(s, &mut rng).encode()).collect();
     println!(
-        "insert: {CHUNKS} chunks of {STEPS} steps, proprio {PROPRIO}, action {ACTION} ({} kB each), fsync never",
+        "insert: {CHUNKS} chunks of {STEPS} steps, proprio {PROPRIO}, action {ACTION} ({} kB each), fsync lossy_os_writeback",
         encoded[0].len() / 1000
     );
     let baseline = insert_in_process(&encoded);

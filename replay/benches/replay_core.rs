@@ -1,9 +1,12 @@
 //! Replay core benchmark: insert throughput into a table with its log on disk, and batch
 //! sample latency, each printed next to a baseline measured in the same run.
 //!
-//! - insert: `Replay::insert` (decode + validate + dedupe + log append + store) of 64-step
-//!   chunks, fsync `never` and `every_n = 64`; baseline: appending the same bytes to a plain
-//!   file with the same fsync cadence.
+//! - insert: `Replay::insert` (decode + validate + dedupe + log append + store, and under
+//!   `before_ack` the group-commit fsync) of 64-step chunks from 1 and from 4 inserting
+//!   threads (one actor id each, as actors are), for the three fsync policies, run
+//!   interleaved for `ROUNDS` rounds: the durable default `before_ack` against the old
+//!   default `lossy_every_n = 64` in the same run, and each against appending the same bytes
+//!   to a plain file with one thread.
 //! - sample: 16 x 64 batches from 8192 stored steps, `sample` (fresh batch) and `sample_into`
 //!   (reused batch); baseline: one `copy_from_slice` of the same number of bytes into a
 //!   reused buffer.
@@ -31,15 +34,16 @@ const STORED_CHUNKS: u64 = 128;
 const BATCH: usize = 16;
 const SEQ_LEN: usize = 64;
 const SAMPLES: usize = 300;
+const ROUNDS: usize = 3;
 
-fn chunk(sequence: u64, rng: &mut ChaCha8Rng) -> Chunk {
+fn chunk(actor_id: u64, sequence: u64, rng: &mut ChaCha8Rng) -> Chunk {
     let episode = sequence / 16; // 1024-step episodes, like DMC's 1000
     let mut is_first = vec![0u8; STEPS];
     let mut is_last = vec![0u8; STEPS];
     is_first[0] = sequence.is_multiple_of(16) as u8;
     is_last[STEPS - 1] = (sequence % 16 == 15) as u8;
     Chunk {
-        actor_id: 1,
+        actor_id,
         env_index: 0,
         sequence,
         first_env_step: sequence * STEPS as u64,
@@ -90,7 +94,15 @@ fn percentile(sorted: &[Duration], p: f64) -> Duration {
 fn main() {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let encoded: Vec<Vec<u8>> = (0..INSERT_CHUNKS)
-        .map(|s| chunk(s, &mut rng).encode())
+        .map(|s| chunk(1, s, &mut rng).encode())
+        .collect();
+    // The same number of chunks from 4 actors, 48 each.
+    let by_actor: Vec<Vec<Vec<u8>>> = (0..4u64)
+        .map(|a| {
+            (0..INSERT_CHUNKS / 4)
+                .map(|s| chunk(a + 1, s, &mut rng).encode())
+                .collect()
+        })
         .collect();
     let total_bytes: usize = encoded.iter().map(|b| b.len()).sum();
     let mb = total_bytes as f64 / 1e6;
@@ -108,7 +120,7 @@ fn main() {
     let dir = tempfile::tempdir().unwrap();
     let options = LogOptions {
         segment_bytes: 64 << 20,
-        fsync: FsyncPolicy::Never,
+        fsync: FsyncPolicy::LossyOsWriteback,
     };
     let (mut log, _) =
         SegmentLog::open(dir.path(), options, |_, _| Ok::<(), LogError>(())).unwrap();
@@ -117,49 +129,117 @@ fn main() {
         log.append(bytes).unwrap();
     }
     println!(
-        "log append alone (fsync never): {:.0} MB/s",
+        "log append alone (no fsync): {:.0} MB/s",
         mb / started.elapsed().as_secs_f64()
     );
     drop((log, dir));
 
-    for (name, fsync, every) in [
-        ("never", FsyncPolicy::Never, 0u64),
-        ("every_n=64", FsyncPolicy::EveryN(64), 64),
-    ] {
-        let dir = tempfile::tempdir().unwrap();
-        let replay = Replay::open(config(dir.path(), fsync)).unwrap();
-        let started = Instant::now();
-        for bytes in &encoded {
-            replay.insert("train", bytes).unwrap();
+    let policies = [
+        ("lossy_os_writeback", FsyncPolicy::LossyOsWriteback, 0u64),
+        ("lossy_every_n=64", FsyncPolicy::LossyEveryN(64), 64),
+        ("before_ack", FsyncPolicy::BeforeAck, 1),
+    ];
+    // chunks/s per (policy, threads), one entry per round; rounds alternate the order.
+    let mut rates: BTreeMap<(usize, usize), Vec<f64>> = BTreeMap::new();
+    let mut plain: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
+    for round in 0..ROUNDS {
+        let mut order: Vec<usize> = (0..policies.len()).collect();
+        if round % 2 == 1 {
+            order.reverse();
         }
-        let insert_s = started.elapsed().as_secs_f64();
+        for &p in &order {
+            let (_, fsync, every) = policies[p];
+            for threads in [1usize, 4] {
+                let dir = tempfile::tempdir().unwrap();
+                let replay = Replay::open(config(dir.path(), fsync)).unwrap();
+                let started = Instant::now();
+                if threads == 1 {
+                    for bytes in &encoded {
+                        replay.insert("train", bytes).unwrap();
+                    }
+                } else {
+                    std::thread::scope(|scope| {
+                        for chunks in &by_actor {
+                            let replay = &replay;
+                            scope.spawn(move || {
+                                for bytes in chunks {
+                                    replay.insert("train", bytes).unwrap();
+                                }
+                            });
+                        }
+                    });
+                }
+                let insert_s = started.elapsed().as_secs_f64();
+                let stats = replay.stats();
+                assert_eq!(stats.tables["train"].inserted_chunks, INSERT_CHUNKS);
+                rates
+                    .entry((p, threads))
+                    .or_default()
+                    .push(INSERT_CHUNKS as f64 / insert_s);
+                if round == 0 {
+                    println!(
+                        "  {:<18} {threads} thread(s): {} fsyncs for {INSERT_CHUNKS} chunks",
+                        policies[p].0, stats.logs["train"].fsyncs
+                    );
+                }
+                drop(replay);
 
-        let path = dir.path().join("baseline.bin");
-        let mut file = File::create(&path).unwrap();
-        let started = Instant::now();
-        for (i, bytes) in encoded.iter().enumerate() {
-            file.write_all(&(bytes.len() as u32).to_le_bytes()).unwrap();
-            file.write_all(&[0; 4]).unwrap();
-            file.write_all(bytes).unwrap();
-            if every > 0 && (i as u64 + 1).is_multiple_of(every) {
-                file.sync_data().unwrap();
+                if threads == 1 {
+                    let path = dir.path().join("baseline.bin");
+                    let mut file = File::create(&path).unwrap();
+                    let started = Instant::now();
+                    for (i, bytes) in encoded.iter().enumerate() {
+                        file.write_all(&(bytes.len() as u32).to_le_bytes()).unwrap();
+                        file.write_all(&[0; 28]).unwrap();
+                        file.write_all(bytes).unwrap();
+                        if every > 0 && (i as u64 + 1).is_multiple_of(every) {
+                            file.sync_data().unwrap();
+                        }
+                    }
+                    plain
+                        .entry(p)
+                        .or_default()
+                        .push(INSERT_CHUNKS as f64 / started.elapsed().as_secs_f64());
+                }
             }
         }
-        let baseline_s = started.elapsed().as_secs_f64();
-        let stats = replay.stats();
+    }
+    let median = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let chunk_mb = encoded[0].len() as f64 / 1e6;
+    println!("insert, median of {ROUNDS} interleaved rounds (chunks/s, MB/s):");
+    for (p, (name, _, _)) in policies.iter().enumerate() {
+        for threads in [1usize, 4] {
+            let r = median(&rates[&(p, threads)]);
+            let extra = if threads == 1 {
+                let b = median(&plain[&p]);
+                format!(
+                    " | plain file, same fsync cadence {b:>6.0} chunks/s | replay/plain {:.2}",
+                    r / b
+                )
+            } else {
+                String::new()
+            };
+            println!(
+                "insert fsync={name:<18} {threads} thread(s): {r:>6.0} chunks/s {:>6.0} MB/s{extra}",
+                r * chunk_mb
+            );
+        }
+    }
+    for threads in [1usize, 4] {
+        let durable = median(&rates[&(2, threads)]);
+        let old = median(&rates[&(1, threads)]);
         println!(
-            "insert fsync={name:<11} {INSERT_CHUNKS} chunks: {:>7.0} MB/s {:>7.0} chunks/s | plain file append {:>7.0} MB/s | replay/plain {:.2} (log: {} segments, table: {} chunks)",
-            mb / insert_s,
-            INSERT_CHUNKS as f64 / insert_s,
-            mb / baseline_s,
-            baseline_s / insert_s,
-            stats.logs["train"].segments,
-            stats.tables["train"].chunks,
+            "before_ack / lossy_every_n=64 (the old default), {threads} thread(s): {:.2}",
+            durable / old
         );
     }
 
     let dir = tempfile::tempdir().unwrap();
-    let replay = Replay::open(config(dir.path(), FsyncPolicy::Never)).unwrap();
+    let replay = Replay::open(config(dir.path(), FsyncPolicy::LossyOsWriteback)).unwrap();
     for bytes in &encoded {
         replay.insert("train", bytes).unwrap();
     }

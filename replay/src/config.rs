@@ -8,7 +8,7 @@
 //! [log]
 //! dir = "replay-log"
 //! segment_bytes = 268435456
-//! fsync = { every_n = 64 }     # or "always", "never"
+//! fsync = "before_ack"         # or { lossy_every_n = 64 }, "lossy_os_writeback"
 //!
 //! [tables.train]
 //! max_steps = 1000000
@@ -86,7 +86,7 @@ impl Default for LogConfig {
         Self {
             dir: PathBuf::from("replay-log"),
             segment_bytes: 256 << 20,
-            fsync: FsyncPolicy::EveryN(64),
+            fsync: FsyncPolicy::BeforeAck,
         }
     }
 }
@@ -158,11 +158,11 @@ impl ReplayConfig {
                 &format!("must be at least {MIN_SEGMENT_BYTES}"),
             );
         }
-        if self.log.fsync == FsyncPolicy::EveryN(0) {
+        if self.log.fsync == FsyncPolicy::LossyEveryN(0) {
             return bad(
                 "log.fsync".into(),
-                "{ every_n = 0 }".into(),
-                "every_n must be at least 1 (or use \"always\" / \"never\")",
+                "{ lossy_every_n = 0 }".into(),
+                "lossy_every_n must be at least 1 (or use \"before_ack\" / \"lossy_os_writeback\")",
             );
         }
         if self.tables.is_empty() {
@@ -243,18 +243,28 @@ mod tests {
         let config = ReplayConfig::from_toml_str("").unwrap();
         assert_eq!(config, ReplayConfig::default());
         assert_eq!(config.tables["train"].samples_per_insert, 512.0);
-        assert_eq!(config.log.fsync, FsyncPolicy::EveryN(64));
+        assert_eq!(config.log.fsync, FsyncPolicy::BeforeAck);
     }
 
     #[test]
     fn fsync_policies_parse_from_toml() {
         for (text, policy) in [
-            ("\"always\"", FsyncPolicy::Always),
-            ("\"never\"", FsyncPolicy::Never),
-            ("{ every_n = 8 }", FsyncPolicy::EveryN(8)),
+            ("\"before_ack\"", FsyncPolicy::BeforeAck),
+            ("\"lossy_os_writeback\"", FsyncPolicy::LossyOsWriteback),
+            ("{ lossy_every_n = 8 }", FsyncPolicy::LossyEveryN(8)),
         ] {
             let config = ReplayConfig::from_toml_str(&format!("[log]\nfsync = {text}\n")).unwrap();
             assert_eq!(config.log.fsync, policy);
+        }
+        // The names before the durable default said when, not what a crash may lose: refused,
+        // and the error lists the names there are now.
+        for old in ["\"always\"", "\"never\"", "{ every_n = 8 }"] {
+            let err = ReplayConfig::from_toml_str(&format!("[log]\nfsync = {old}\n")).unwrap_err();
+            let text = err.to_string();
+            assert!(
+                text.contains("before_ack") && text.contains("lossy_os_writeback"),
+                "{old}: {text}"
+            );
         }
     }
 
@@ -298,7 +308,7 @@ mod tests {
             ),
             ("[tables.\"a/b\"]\n", "a/b"),
             ("[log]\nsegment_bytes = 10\n", "log.segment_bytes"),
-            ("[log]\nfsync = { every_n = 0 }\n", "log.fsync"),
+            ("[log]\nfsync = { lossy_every_n = 0 }\n", "log.fsync"),
         ];
         for (text, field) in cases {
             let err = ReplayConfig::from_toml_str(text).unwrap_err();

@@ -56,7 +56,9 @@ pub use chunk::{
 pub use config::{ConfigError, LogConfig, ReplayConfig, TableConfig};
 pub use episodes::{EpisodeLog, EpisodesSince, FinishedEpisode};
 pub use grpc_client::{GrpcBatchSource, GrpcChunkSink};
-pub use log::{FsyncPolicy, LogError, LogOptions, RecordId, Recovery, SegmentInfo, SegmentLog};
+pub use log::{
+    FsyncPolicy, LogError, LogOptions, RecordId, Recovery, SegmentInfo, SegmentLog, SyncTicket,
+};
 pub use rate_limiter::{RateLimiter, SampleToInsertRatio};
 pub use remover::{FifoRemover, Remover};
 pub use replay::{LogStats, Replay, ReplayError, ReplayStats};

@@ -2,10 +2,14 @@
 //! (shm, gRPC) will call.
 //!
 //! Why this exists: the acknowledgement rule lives here. `insert` is
-//! decode -> validate -> dedupe -> append to the table's log -> store in the table -> ack;
-//! a chunk is acknowledged (the call returns `Ok`) only once its bytes are in the log, and
-//! on [`Replay::open`] every table is rebuilt from its log, so an acknowledged chunk survives
-//! a crash. Each table logs to its own directory `<log.dir>/<table name>/`; when FIFO
+//! decode -> validate -> dedupe -> append to the table's log -> store in the table ->
+//! fsync (group commit) -> ack; a chunk is acknowledged (the call returns `Ok`) only once
+//! its bytes are in the log and, under the default `log.fsync = "before_ack"`, on stable
+//! storage, and on [`Replay::open`] every table is rebuilt from its log, so an acknowledged
+//! chunk survives a crash of the process or of the machine. A stored chunk can be sampled
+//! before its fsync finishes; if that fsync fails, the log cuts the unsynced records and
+//! refuses inserts until replay restarts (nothing unsynced was acknowledged, so senders
+//! retry and the restart rebuilds the table from exactly what is on disk). Each table logs to its own directory `<log.dir>/<table name>/`; when FIFO
 //! eviction has emptied a table's oldest log segment of live chunks, that whole segment is
 //! deleted.
 //!
@@ -14,11 +18,13 @@
 //!
 //! Lock order: a table's log mutex, then the table's own mutex. Inserts into one table are
 //! serialised by its log (an insert waiting for the rate limiter holds up the inserts behind
-//! it, which are waiting for the same thing); samples take only the table mutex.
+//! it, which are waiting for the same thing); the fsync takes the log mutex again after
+//! letting it go, which is what lets other inserts write into the same group; samples take
+//! only the table mutex.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Condvar, Mutex, MutexGuard};
 use std::time::Duration;
 
 use hrl_agent::Batch;
@@ -27,7 +33,7 @@ use thiserror::Error;
 
 use crate::chunk::{Chunk, ChunkError};
 use crate::config::{ConfigError, ReplayConfig};
-use crate::log::{LogError, LogOptions, RecordId, Recovery, SegmentLog};
+use crate::log::{FsyncPolicy, LogError, LogOptions, RecordId, Recovery, SegmentLog};
 use crate::stats::TableStats;
 use crate::table::{InsertOutcome, Table, TableError};
 
@@ -62,6 +68,12 @@ pub struct LogStats {
     pub segments: usize,
     pub records: u64,
     pub bytes: u64,
+    /// fsyncs so far and how many failed (group commit makes the first smaller than the
+    /// inserts under `before_ack`).
+    pub fsyncs: u64,
+    pub fsync_failures: u64,
+    /// Why the log refuses inserts until replay restarts, after a failed write or fsync.
+    pub poisoned: Option<String>,
 }
 
 /// Everything replay reports (the data plane's `Stats` call).
@@ -91,6 +103,48 @@ pub struct Replay {
 struct LoggedTable {
     table: Table,
     log: Mutex<SegmentLog>,
+    /// Signalled whenever a group-commit fsync finishes (or fails).
+    synced: Condvar,
+}
+
+impl LoggedTable {
+    /// Returns once every record before `upto` is durable (group commit): if no fsync is
+    /// running, this caller runs one for everything written so far, with the log lock let
+    /// go, so that the inserts that write meanwhile are covered by the next one; otherwise
+    /// it waits for the running one and looks again.
+    fn wait_durable<'a>(
+        &'a self,
+        mut log: MutexGuard<'a, SegmentLog>,
+        upto: RecordId,
+    ) -> Result<(), LogError> {
+        loop {
+            if let Some(why) = log.poisoned() {
+                return Err(LogError::Poisoned {
+                    dir: log.dir().to_path_buf(),
+                    detail: why.to_string(),
+                });
+            }
+            if log.synced() >= upto {
+                return Ok(());
+            }
+            if log.sync_in_flight() {
+                log = self
+                    .synced
+                    .wait(log)
+                    .unwrap_or_else(|poisoned| poisoned.into_inner());
+                continue;
+            }
+            let Some(ticket) = log.begin_sync()? else {
+                continue;
+            };
+            drop(log);
+            let result = ticket.run();
+            log = lock(&self.log);
+            let finished = log.finish_sync(ticket, result);
+            self.synced.notify_all();
+            finished?;
+        }
+    }
 }
 
 /// Why a log record could not be restored, before the table name is attached.
@@ -156,6 +210,7 @@ impl Replay {
                 LoggedTable {
                     table,
                     log: Mutex::new(log),
+                    synced: Condvar::new(),
                 },
             );
         }
@@ -190,6 +245,13 @@ impl Replay {
             }
         })?;
         let mut log = lock(&logged.log);
+        // A record that closes the segment fsyncs it, which must not overlap a group fsync.
+        while log.sync_in_flight() && log.would_roll(chunk_bytes.len()) {
+            log = logged
+                .synced
+                .wait(log)
+                .unwrap_or_else(|poisoned| poisoned.into_inner());
+        }
         let outcome = logged.table.insert_with(chunk, timeout, |_| {
             log.append(chunk_bytes)
                 .map(|_| ())
@@ -206,6 +268,15 @@ impl Replay {
                     drops.1 = Some(format!("table '{table}': {e}"));
                 }
             }
+        }
+        if self.config.log.fsync == FsyncPolicy::BeforeAck {
+            let written = log.next_record_id();
+            logged
+                .wait_durable(log, written)
+                .map_err(|source| ReplayError::Log {
+                    table: table.to_string(),
+                    source,
+                })?;
         }
         Ok(outcome)
     }
@@ -251,17 +322,29 @@ impl Replay {
         &self.recovery
     }
 
-    /// Forces every log to stable storage (graceful shutdown).
+    /// Forces every log to stable storage (graceful shutdown). Every table is tried; the
+    /// first failure is returned.
     pub fn flush(&self) -> Result<(), ReplayError> {
+        let mut first_error = None;
         for (name, logged) in &self.tables {
-            lock(&logged.log)
-                .sync()
-                .map_err(|source| ReplayError::Log {
+            if let Err(source) = lock(&logged.log).sync() {
+                first_error.get_or_insert(ReplayError::Log {
                     table: name.clone(),
                     source,
-                })?;
+                });
+            }
         }
-        Ok(())
+        first_error.map_or(Ok(()), Err)
+    }
+
+    /// The first table whose log refuses inserts after a failed write or fsync, and why.
+    /// Such a replay serves samples but stores nothing until it restarts.
+    pub fn poisoned(&self) -> Option<(String, String)> {
+        self.tables.iter().find_map(|(name, logged)| {
+            lock(&logged.log)
+                .poisoned()
+                .map(|why| (name.clone(), why.to_string()))
+        })
     }
 
     pub fn config(&self) -> &ReplayConfig {
@@ -280,6 +363,9 @@ impl Replay {
                     segments: log.segments().len(),
                     records: log.records(),
                     bytes: log.bytes(),
+                    fsyncs: log.fsyncs().0,
+                    fsync_failures: log.fsyncs().1,
+                    poisoned: log.poisoned().map(str::to_string),
                 },
             );
         }
@@ -340,7 +426,6 @@ mod tests {
     use super::*;
     use crate::chunk::tests::test_chunk;
     use crate::config::TableConfig;
-    use crate::log::FsyncPolicy;
     use crate::table::tests::timeless;
 
     /// One table "train" with a rate limiter that never gets in the way.
@@ -348,7 +433,7 @@ mod tests {
         let mut config = ReplayConfig::default();
         config.log.dir = dir.to_path_buf();
         config.log.segment_bytes = segment_bytes;
-        config.log.fsync = FsyncPolicy::Never;
+        config.log.fsync = FsyncPolicy::LossyOsWriteback;
         config.tables = BTreeMap::from([(
             "train".to_string(),
             TableConfig {
@@ -411,6 +496,121 @@ mod tests {
             InsertOutcome::Duplicate
         );
         assert_eq!(replay.stats().logs["train"].records, records);
+    }
+
+    #[test]
+    fn by_default_a_chunk_is_acknowledged_only_once_an_fsync_covers_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = config(dir.path(), 10_000, 1 << 20);
+        c.log.fsync = ReplayConfig::default().log.fsync;
+        assert_eq!(c.log.fsync, FsyncPolicy::BeforeAck);
+        let replay = Replay::open(c).unwrap();
+        for s in 0..6 {
+            replay
+                .insert("train", &test_chunk(7, s, 8, 0, 1).encode())
+                .unwrap();
+            let log = lock(&replay.tables["train"].log);
+            assert_eq!(
+                log.synced(),
+                log.next_record_id(),
+                "chunk {s} acknowledged unsynced"
+            );
+        }
+        // A retry of an acknowledged chunk is a Duplicate, and needs no fsync of its own.
+        let fsyncs = replay.stats().logs["train"].fsyncs;
+        assert_eq!(
+            replay
+                .insert("train", &test_chunk(7, 5, 8, 0, 1).encode())
+                .unwrap(),
+            InsertOutcome::Duplicate
+        );
+        assert_eq!(replay.stats().logs["train"].fsyncs, fsyncs);
+        // The lossy policy acknowledges before the fsync.
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = config(dir.path(), 10_000, 1 << 20);
+        c.log.fsync = FsyncPolicy::LossyEveryN(4);
+        let replay = Replay::open(c).unwrap();
+        for s in 0..3 {
+            replay
+                .insert("train", &test_chunk(7, s, 8, 0, 1).encode())
+                .unwrap();
+        }
+        let log = lock(&replay.tables["train"].log);
+        assert_eq!(
+            (log.synced(), log.next_record_id()),
+            (RecordId(0), RecordId(3))
+        );
+    }
+
+    #[test]
+    fn concurrent_inserts_share_fsyncs_and_every_acknowledged_chunk_is_synced() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = config(dir.path(), 1_000_000, 1 << 20);
+        c.log.fsync = FsyncPolicy::BeforeAck;
+        let replay = Replay::open(c.clone()).unwrap();
+        std::thread::scope(|scope| {
+            for actor in 1..=8u64 {
+                let replay = &replay;
+                scope.spawn(move || {
+                    for s in 0..25 {
+                        replay
+                            .insert("train", &test_chunk(actor, s, 8, 0, 1).encode())
+                            .unwrap();
+                        let log = lock(&replay.tables["train"].log);
+                        assert!(log.synced() >= RecordId(1), "acknowledged before any fsync");
+                    }
+                });
+            }
+        });
+        let stats = replay.stats();
+        let log = &stats.logs["train"];
+        assert_eq!(log.records, 200);
+        assert!(log.fsyncs <= 200 && log.fsync_failures == 0, "{log:?}");
+        drop(replay);
+        let replay = Replay::open(c).unwrap();
+        assert_eq!(replay.recovery()["train"].records, 200);
+        for actor in 1..=8u64 {
+            assert_eq!(replay.max_sequence("train", actor).unwrap(), Some(24));
+        }
+    }
+
+    #[test]
+    fn a_failed_fsync_acknowledges_nothing_refuses_retries_and_the_restart_stores_each_chunk_once()
+    {
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = config(dir.path(), 10_000, 1 << 20);
+        c.log.fsync = FsyncPolicy::BeforeAck;
+        let replay = Replay::open(c.clone()).unwrap();
+        let chunk = |s| test_chunk(7, s, 8, 0, 1).encode();
+        replay.insert("train", &chunk(0)).unwrap();
+        lock(&replay.tables["train"].log).fail_next_sync = true;
+        let err = replay.insert("train", &chunk(1)).unwrap_err();
+        assert!(err.to_string().contains("injected fsync failure"), "{err}");
+        // The sender retries: refused again (not logged a second time), with what to do.
+        let err = replay.insert("train", &chunk(1)).unwrap_err();
+        assert!(err.to_string().contains("restart the process"), "{err}");
+        let err = replay.insert("train", &chunk(2)).unwrap_err();
+        assert!(err.to_string().contains("restart the process"), "{err}");
+        let stats = replay.stats();
+        let log = &stats.logs["train"];
+        assert_eq!((log.records, log.fsync_failures), (1, 1), "{log:?}");
+        assert!(replay.poisoned().unwrap().1.contains("cut off the file"));
+        drop(replay);
+
+        let replay = Replay::open(c.clone()).unwrap();
+        assert_eq!(replay.recovery()["train"].records, 1);
+        assert_eq!(replay.max_sequence("train", 7).unwrap(), Some(0));
+        assert!(replay.poisoned().is_none());
+        for s in 1..3 {
+            assert!(matches!(
+                replay.insert("train", &chunk(s)).unwrap(),
+                InsertOutcome::Inserted { .. }
+            ));
+        }
+        drop(replay);
+        let replay = Replay::open(c).unwrap();
+        assert_eq!(replay.recovery()["train"].records, 3);
+        assert_eq!(replay.max_sequence("train", 7).unwrap(), Some(2));
     }
 
     #[test]
@@ -529,9 +729,14 @@ mod tests {
     #[test]
     fn log_segments_are_dropped_whole_once_fifo_evicted_all_their_chunks() {
         let dir = tempfile::tempdir().unwrap();
-        let chunk_bytes = test_chunk(7, 0, 8, 0, 1).encode().len() as u64 + 8;
+        let chunk_bytes =
+            test_chunk(7, 0, 8, 0, 1).encode().len() as u64 + crate::log::RECORD_HEADER_BYTES;
         // Three records per segment; the table keeps 5 chunks of 8 steps.
-        let cfg = config(dir.path(), 40, 3 * chunk_bytes);
+        let cfg = config(
+            dir.path(),
+            40,
+            crate::log::SEGMENT_HEADER_BYTES + 3 * chunk_bytes,
+        );
         let replay = Replay::open(cfg.clone()).unwrap();
         for s in 0..20 {
             replay

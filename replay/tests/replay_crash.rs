@@ -94,7 +94,7 @@ fn write_config(dir: &Path, listen: &str, prefix: &str, tolerance: f64) -> PathB
         &path,
         format!(
             "[server]\ngrpc_listen = \"{listen}\"\nshm_prefix = \"{prefix}\"\ndrain_timeout_secs = 5.0\n\
-             [log]\ndir = \"{}\"\nfsync = \"never\"\n\
+             [log]\ndir = \"{}\"\n\
              [tables.train]\nmax_steps = 100000\nsamples_per_insert = 1.0\ntolerance = {tolerance:?}\n\
              min_size = 0\nseq_len = 4\nbatch_size = 2\nproprio_size = {PROPRIO}\naction_size = {ACTION}\n",
             dir.join("log").display()

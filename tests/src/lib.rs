@@ -339,7 +339,6 @@ drain_timeout_secs = 5.0
 
 [log]
 dir = "{dir}/replay-log"
-fsync = "never"
 
 [tables.train]
 max_steps = 1000000

@@ -3,7 +3,10 @@
 //! Thin on purpose: flags, logging and signals here; everything else is
 //! [`hrl_replay::ReplayServer`]. On start it prints one line to stdout,
 //! `hrl-replay listening on <address>`, with the real port when the config says port 0.
-//! SIGINT or SIGTERM shut it down gracefully (drain, flush the logs, exit 0).
+//! SIGINT or SIGTERM shut it down gracefully (drain, flush the logs, exit 0). A table log
+//! that a failed write or fsync poisoned (see `log.rs`) makes it shut down and exit 1, so
+//! that its supervisor (the orchestrator, Kubernetes) restarts it and the restart rebuilds
+//! every table from what is on disk.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -13,7 +16,10 @@ use clap::Parser;
 use hrl_proto::logging::LogFormat;
 use hrl_replay::{ReplayServer, ServiceConfig};
 use tokio::signal::unix::{signal, SignalKind};
-use tracing::info;
+use tracing::{error, info};
+
+/// How often the process looks for a poisoned table log.
+const POISON_POLL: std::time::Duration = std::time::Duration::from_millis(500);
 
 /// Replay for hrl: stores trajectory chunks durably and serves batches at the train ratio.
 #[derive(Parser, Debug)]
@@ -50,9 +56,25 @@ async fn serve(config: ServiceConfig) -> anyhow::Result<()> {
     writeln!(stdout, "hrl-replay listening on {}", server.grpc_address())?;
     stdout.flush()?;
     drop(stdout);
+    let replay = server.replay().clone();
+    let poisoned = async move {
+        loop {
+            tokio::time::sleep(POISON_POLL).await;
+            if let Some(found) = replay.poisoned() {
+                return found;
+            }
+        }
+    };
     let signal_name = tokio::select! {
         _ = interrupt.recv() => "SIGINT",
         _ = terminate.recv() => "SIGTERM",
+        (table, why) = poisoned => {
+            error!(table, why, "a table log refuses inserts; shutting down so that a restart recovers it from disk");
+            if let Err(e) = server.shutdown().await {
+                error!(error = %e, "shutdown after the log failure");
+            }
+            anyhow::bail!("table '{table}': {why}; exiting so that a restart recovers the log from disk");
+        }
     };
     info!(
         signal = signal_name,

@@ -290,7 +290,11 @@ fn answer_insert(
     held: &mut Held<InsertRequestIn>,
     stop: &Stop,
 ) {
-    let bytes = request.payload();
+    // One copy out of the shared segment before anything reads it: the sender still maps
+    // that memory, and bytes it rewrote between the decode and the log append would leave a
+    // logged record that does not decode (and a replay that cannot restart).
+    let owned = request.payload().to_vec();
+    let bytes = owned.as_slice();
     let id = ChunkId::peek(bytes);
     let _span = debug_span!(
         "shm_insert",

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use hrl_proto::v1 as pb;
 use hrl_replay::{
-    Chunk, FsyncPolicy, ReplayServer, ServerConfig, ServiceConfig, TableConfig, Task, IMAGE_BYTES,
+    Chunk, ReplayServer, ServerConfig, ServiceConfig, TableConfig, Task, IMAGE_BYTES,
 };
 
 pub const STEPS: usize = 8;
@@ -81,7 +81,6 @@ pub fn free_table() -> TableConfig {
 pub fn config(dir: &Path, test: &str, table: TableConfig) -> ServiceConfig {
     let mut config = ServiceConfig::default();
     config.replay.log.dir = dir.to_path_buf();
-    config.replay.log.fsync = FsyncPolicy::Never;
     config.replay.log.segment_bytes = 64 << 20;
     config.replay.tables = BTreeMap::from([("train".to_string(), table)]);
     config.server = ServerConfig {
