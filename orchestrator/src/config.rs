@@ -49,6 +49,13 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+/// The most steps in one chunk (`run.chunk_steps`).
+pub const MAX_CHUNK_STEPS: usize = 4096;
+/// The most steps in one batch (`run.batch_size x run.seq_len`).
+pub const MAX_BATCH_STEPS: usize = 4096;
+/// The most envs one actor process steps (`run.envs_per_actor`).
+pub const MAX_ENVS_PER_ACTOR: usize = 256;
+
 /// The environment variable that holds the bearer token when the config does not.
 pub const TOKEN_ENV: &str = "HRL_TOKEN";
 
@@ -285,6 +292,25 @@ impl OrchestratorConfig {
                 return bad(field, "0".into(), "must be at least 1");
             }
         }
+        // What one chunk and one batch can be: both travel as one gRPC message of at most
+        // 64 MiB (replay's `server.max_message_bytes`), ~12.3 kB per 64x64x3 step.
+        for (field, value, max) in [
+            ("run.chunk_steps", run.chunk_steps, MAX_CHUNK_STEPS),
+            (
+                "run.batch_size x run.seq_len",
+                run.batch_size.saturating_mul(run.seq_len),
+                MAX_BATCH_STEPS,
+            ),
+            ("run.envs_per_actor", run.envs_per_actor, MAX_ENVS_PER_ACTOR),
+        ] {
+            if value > max {
+                return bad(
+                    field,
+                    value.to_string(),
+                    &format!("must be at most {max} (a chunk or a batch travels as one 64 MiB gRPC message)"),
+                );
+            }
+        }
         if run.publish_every == 0 || run.log_every == 0 {
             return bad(
                 "run.publish_every / run.log_every",
@@ -437,6 +463,20 @@ mod tests {
         assert!(e.to_string().contains("lerner"), "{e}");
         let e = OrchestratorConfig::from_toml_str("[run]\nseq_len = 0").unwrap_err();
         assert!(e.to_string().contains("run.seq_len"), "{e}");
+        for (text, field) in [
+            ("[run]\nchunk_steps = 5000", "run.chunk_steps"),
+            (
+                "[run]\nbatch_size = 64\nseq_len = 128",
+                "run.batch_size x run.seq_len",
+            ),
+            ("[run]\nenvs_per_actor = 1000", "run.envs_per_actor"),
+        ] {
+            let e = OrchestratorConfig::from_toml_str(text).unwrap_err();
+            assert!(
+                e.to_string().contains(field) && e.to_string().contains("at most"),
+                "{text}: {e}"
+            );
+        }
     }
 
     #[test]

@@ -19,7 +19,15 @@
 //!   continues after what replay holds, so nothing of the dead stream lands after that.
 //! - **Sample**: a batch is sampled only after the response stream has room for it (a
 //!   bounded buffer of one batch), so a slow or gone learner never makes replay count batches
-//!   nobody trained on.
+//!   nobody trained on. A batch that could never fit the rate limiter's tolerance or one
+//!   gRPC message is refused before anything is sampled.
+//! - **Bounds** ([`Limits`], from `[server]`): at most `max_insert_streams` Insert and
+//!   `max_sample_streams` Sample streams at once (one more gets RESOURCE_EXHAUSTED, and every
+//!   open stream goes on), and at most `max_read_ahead_bytes` of chunks read off all Insert
+//!   streams and not yet stored (a stream whose next chunk does not fit stops reading until
+//!   bytes are freed, so HTTP/2 flow control holds its sender back). Each stream runs at most
+//!   one blocking-pool task at a time, and the binary's pool is larger than both stream caps
+//!   together, so streams waiting on the rate limiter never starve Stats or LastSequence.
 
 use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -29,29 +37,73 @@ use hrl_agent::Batch;
 use hrl_proto::v1 as pb;
 use pb::health_check_response::Status as HealthStatus;
 use pb::insert_ack::Outcome;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, OwnedSemaphorePermit, Semaphore};
 use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status, Streaming};
 use tracing::{debug, info_span, warn, Instrument};
 
 use crate::admission::{insert_when_admitted, sample_when_admitted};
-use crate::batch_layout::encode_batch;
+use crate::batch_layout::{encode_batch, BatchLayout};
 use crate::chunk::ChunkId;
 use crate::replay::{Replay, ReplayError, ReplayStats};
+use crate::service_config::ServerConfig;
 use crate::shutdown::Shutdown;
 use crate::table::{InsertOutcome, TableError};
+
+/// What the gRPC clients of one replay may hold at once (see the module doc).
+#[derive(Clone, Debug)]
+pub struct Limits {
+    insert_streams: Arc<Semaphore>,
+    max_insert_streams: usize,
+    sample_streams: Arc<Semaphore>,
+    max_sample_streams: usize,
+    read_ahead: Arc<Semaphore>,
+    max_message_bytes: usize,
+}
+
+impl Limits {
+    pub fn new(server: &ServerConfig) -> Limits {
+        Limits {
+            insert_streams: Arc::new(Semaphore::new(server.max_insert_streams)),
+            max_insert_streams: server.max_insert_streams,
+            sample_streams: Arc::new(Semaphore::new(server.max_sample_streams)),
+            max_sample_streams: server.max_sample_streams,
+            read_ahead: Arc::new(Semaphore::new(server.max_read_ahead_bytes)),
+            max_message_bytes: server.max_message_bytes,
+        }
+    }
+
+    fn stream(
+        streams: &Arc<Semaphore>,
+        max: usize,
+        kind: &str,
+        field: &str,
+    ) -> Result<OwnedSemaphorePermit, Status> {
+        streams.clone().try_acquire_owned().map_err(|_| {
+            Status::resource_exhausted(format!(
+                "replay serves at most {max} {kind} streams at once and all of them are open; \
+                 retry later, or raise server.{field}"
+            ))
+        })
+    }
+}
 
 /// The `hrl.v1.Replay` service.
 #[derive(Clone, Debug)]
 pub struct ReplayGrpc {
     replay: Arc<Replay>,
     shutdown: Shutdown,
+    limits: Limits,
 }
 
 impl ReplayGrpc {
-    pub fn new(replay: Arc<Replay>, shutdown: Shutdown) -> ReplayGrpc {
-        ReplayGrpc { replay, shutdown }
+    pub fn new(replay: Arc<Replay>, shutdown: Shutdown, limits: Limits) -> ReplayGrpc {
+        ReplayGrpc {
+            replay,
+            shutdown,
+            limits,
+        }
     }
 }
 
@@ -66,12 +118,23 @@ impl pb::replay_server::Replay for ReplayGrpc {
         &self,
         request: Request<Streaming<pb::InsertRequest>>,
     ) -> Result<Response<Self::InsertStream>, Status> {
+        let stream = Limits::stream(
+            &self.limits.insert_streams,
+            self.limits.max_insert_streams,
+            "Insert",
+            "max_insert_streams",
+        )?;
         let span = info_span!("insert_stream", peer = ?request.remote_addr());
         let incoming = request.into_inner();
         let (acks, receiver) = mpsc::channel(16);
+        let (replay, shutdown) = (self.replay.clone(), self.shutdown.clone());
+        let read_ahead = self.limits.read_ahead.clone();
         tokio::spawn(
-            insert_stream(self.replay.clone(), self.shutdown.clone(), incoming, acks)
-                .instrument(span),
+            async move {
+                insert_stream(replay, shutdown, incoming, acks, read_ahead).await;
+                drop(stream);
+            }
+            .instrument(span),
         );
         Ok(Response::new(Box::pin(ReceiverStream::new(receiver))))
     }
@@ -106,10 +169,45 @@ impl pb::replay_server::Replay for ReplayGrpc {
                 2.0 * table_config.tolerance
             )));
         }
+        let (proprio_size, action_size) = self
+            .replay
+            .table(&shape.table)
+            .map_err(|e| Status::not_found(e.to_string()))?
+            .sizes();
+        let encoded = BatchLayout::new(
+            shape.batch_size as u64,
+            shape.seq_len as u64,
+            proprio_size.unwrap_or(0) as u64,
+            action_size.unwrap_or(0) as u64,
+        )
+        .map(|layout| layout.total);
+        // The SampledBatch message adds a few bytes of framing to the batch.
+        let room = self.limits.max_message_bytes.saturating_sub(1024);
+        if encoded.is_none_or(|bytes| bytes > room) {
+            return Err(Status::invalid_argument(format!(
+                "table '{}': a batch of {} x {} steps is {} bytes encoded, more than one gRPC message \
+                 may carry (server.max_message_bytes = {}); ask for fewer or shorter sequences",
+                shape.table,
+                shape.batch_size,
+                shape.seq_len,
+                encoded.map_or("too many".to_string(), |b| b.to_string()),
+                self.limits.max_message_bytes
+            )));
+        }
+        let stream = Limits::stream(
+            &self.limits.sample_streams,
+            self.limits.max_sample_streams,
+            "Sample",
+            "max_sample_streams",
+        )?;
         let (batches, receiver) = mpsc::channel(1);
+        let (replay, shutdown) = (self.replay.clone(), self.shutdown.clone());
         tokio::spawn(
-            sample_stream(self.replay.clone(), self.shutdown.clone(), shape, batches)
-                .instrument(span),
+            async move {
+                sample_stream(replay, shutdown, shape, batches).await;
+                drop(stream);
+            }
+            .instrument(span),
         );
         Ok(Response::new(Box::pin(ReceiverStream::new(receiver))))
     }
@@ -194,8 +292,10 @@ async fn insert_stream(
     shutdown: Shutdown,
     mut incoming: Streaming<pb::InsertRequest>,
     acks: mpsc::Sender<Result<pb::InsertAck, Status>>,
+    read_ahead: Arc<Semaphore>,
 ) {
-    let (read, mut requests) = mpsc::channel(INSERT_READ_AHEAD);
+    let (read, mut requests) =
+        mpsc::channel::<(pb::InsertRequest, OwnedSemaphorePermit)>(INSERT_READ_AHEAD);
     let reading = shutdown.clone();
     // Set when the client's stream fails (not on a clean end of stream: then every chunk it
     // sent is still stored and acknowledged, unless the client is gone before its ack, which
@@ -211,7 +311,18 @@ async fn insert_stream(
             };
             match next {
                 Ok(Some(request)) => {
-                    if read.send(request).await.is_err() {
+                    // The chunk's bytes count against every stream's read-ahead until it is
+                    // stored; while they do not fit, this stream reads nothing more.
+                    let bytes = u32::try_from(request.chunk.len().max(1)).unwrap_or(u32::MAX);
+                    let permit = tokio::select! {
+                        biased;
+                        _ = reading.wait() => break,
+                        permit = read_ahead.clone().acquire_many_owned(bytes) => match permit {
+                            Ok(permit) => permit,
+                            Err(_) => break,
+                        },
+                    };
+                    if read.send((request, permit)).await.is_err() {
                         break;
                     }
                 }
@@ -227,7 +338,9 @@ async fn insert_stream(
     loop {
         // Chunks read ahead but not started when shutdown comes are not acknowledged; the
         // client re-sends them.
-        let request = tokio::select! {
+        // `_read_ahead` gives the chunk's bytes back to the read-ahead budget when dropped,
+        // after the chunk is stored (or refused).
+        let (request, _read_ahead) = tokio::select! {
             biased;
             _ = shutdown.wait() => break,
             request = requests.recv() => match request {
@@ -237,7 +350,7 @@ async fn insert_stream(
         };
         if hung_up.load(Ordering::SeqCst) || acks.is_closed() {
             abandon(&replay, &request);
-            while let Ok(request) = requests.try_recv() {
+            while let Ok((request, _)) = requests.try_recv() {
                 abandon(&replay, &request);
             }
             break;

@@ -22,7 +22,7 @@ use tokio::task::JoinHandle;
 use tokio_stream::wrappers::TcpListenerStream;
 use tracing::{info, info_span, warn};
 
-use crate::grpc_server::{HealthGrpc, ReplayGrpc};
+use crate::grpc_server::{HealthGrpc, Limits, ReplayGrpc};
 use crate::log::Recovery;
 use crate::replay::{Replay, ReplayError};
 use crate::service_config::{ServerConfig, ServiceConfig};
@@ -109,10 +109,13 @@ impl ReplayServer {
         } else {
             None
         };
-        let replay_service =
-            pb::replay_server::ReplayServer::new(ReplayGrpc::new(replay.clone(), shutdown.clone()))
-                .max_decoding_message_size(server.max_message_bytes)
-                .max_encoding_message_size(server.max_message_bytes);
+        let replay_service = pb::replay_server::ReplayServer::new(ReplayGrpc::new(
+            replay.clone(),
+            shutdown.clone(),
+            Limits::new(server),
+        ))
+        .max_decoding_message_size(server.max_message_bytes)
+        .max_encoding_message_size(server.max_message_bytes);
         let health_service =
             pb::health_server::HealthServer::new(HealthGrpc::new(shutdown.clone()));
         let stopping = shutdown.clone();

@@ -14,6 +14,10 @@
 //! shm_max_learners = 2               # same-host batch readers at once
 //! max_message_bytes = 67108864       # largest gRPC message (a 16 x 64 batch is ~13 MB)
 //! drain_timeout_secs = 10.0          # graceful shutdown gives in-flight streams this long
+//! max_insert_streams = 64            # gRPC Insert streams open at once; past it RESOURCE_EXHAUSTED
+//! max_sample_streams = 16            # gRPC Sample streams open at once; past it RESOURCE_EXHAUSTED
+//! max_read_ahead_bytes = 268435456   # chunk bytes read off all Insert streams, not yet stored
+//! max_blocking_threads = 128         # tokio's blocking pool (the binary's runtime)
 //!
 //! [log]
 //! dir = "replay-log"
@@ -48,7 +52,22 @@ pub struct ServerConfig {
     pub max_message_bytes: usize,
     /// How long graceful shutdown waits for in-flight streams before it closes them.
     pub drain_timeout_secs: f64,
+    /// gRPC Insert streams open at once; one more is refused with RESOURCE_EXHAUSTED.
+    pub max_insert_streams: usize,
+    /// gRPC Sample streams open at once; one more is refused with RESOURCE_EXHAUSTED.
+    pub max_sample_streams: usize,
+    /// Chunk bytes read off all Insert streams together and not yet stored. A stream whose
+    /// next chunk does not fit waits (and stops reading, so HTTP/2 flow control holds its
+    /// sender back); at least `max_message_bytes`, so any one chunk fits.
+    pub max_read_ahead_bytes: usize,
+    /// Threads of the binary's blocking pool, where every call into the library core runs.
+    /// A stream uses at most one at a time, so this must be at least both stream caps plus
+    /// 8 spare for Stats and LastSequence: waiting streams can never take them all.
+    pub max_blocking_threads: usize,
 }
+
+/// Blocking threads kept for calls other than the streams' (Stats, LastSequence).
+pub const SPARE_BLOCKING_THREADS: usize = 8;
 
 impl Default for ServerConfig {
     fn default() -> Self {
@@ -60,6 +79,10 @@ impl Default for ServerConfig {
             shm_max_learners: 2,
             max_message_bytes: 64 << 20,
             drain_timeout_secs: 10.0,
+            max_insert_streams: 64,
+            max_sample_streams: 16,
+            max_read_ahead_bytes: 256 << 20,
+            max_blocking_threads: 128,
         }
     }
 }
@@ -155,6 +178,43 @@ impl ServiceConfig {
                 &reason,
             );
         }
+        if s.max_message_bytes > u32::MAX as usize {
+            return bad(
+                "max_message_bytes",
+                s.max_message_bytes.to_string(),
+                "must be below 4 GiB",
+            );
+        }
+        for (field, value) in [
+            ("max_insert_streams", s.max_insert_streams),
+            ("max_sample_streams", s.max_sample_streams),
+        ] {
+            if value == 0 || value > 100_000 {
+                return bad(field, value.to_string(), "must be 1 to 100000");
+            }
+        }
+        if s.max_read_ahead_bytes < s.max_message_bytes || s.max_read_ahead_bytes > 1 << 40 {
+            return bad(
+                "max_read_ahead_bytes",
+                s.max_read_ahead_bytes.to_string(),
+                &format!(
+                    "must be at least max_message_bytes ({}), so that any one chunk fits, and at most 1 TiB",
+                    s.max_message_bytes
+                ),
+            );
+        }
+        let needed = s.max_insert_streams + s.max_sample_streams + SPARE_BLOCKING_THREADS;
+        if s.max_blocking_threads < needed || s.max_blocking_threads > 100_000 {
+            return bad(
+                "max_blocking_threads",
+                s.max_blocking_threads.to_string(),
+                &format!(
+                    "must be at least max_insert_streams + max_sample_streams + {SPARE_BLOCKING_THREADS} \
+                     ({needed}), so that streams waiting on the rate limiter never take every thread, \
+                     and at most 100000"
+                ),
+            );
+        }
         Ok(())
     }
 }
@@ -220,6 +280,26 @@ mod tests {
             (
                 "[tables.train]\nmin_size = 2000000\n",
                 "tables.train.min_size",
+            ),
+            (
+                "[server]\nmax_insert_streams = 0\n",
+                "server.max_insert_streams",
+            ),
+            (
+                "[server]\nmax_sample_streams = 0\n",
+                "server.max_sample_streams",
+            ),
+            (
+                "[server]\nmax_read_ahead_bytes = 1048576\n",
+                "server.max_read_ahead_bytes",
+            ),
+            (
+                "[server]\nmax_insert_streams = 500\n",
+                "server.max_blocking_threads",
+            ),
+            (
+                "[server]\nmax_blocking_threads = 80\n",
+                "server.max_blocking_threads",
             ),
         ] {
             let err = ServiceConfig::from_toml_str(text).unwrap_err();

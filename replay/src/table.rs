@@ -413,6 +413,13 @@ impl Table {
 
     /// The highest sequence number accepted from `actor_id` (stored, evicted or recovered);
     /// an actor resumes after it.
+    /// The proprio and action sizes chunks must have: configured, or set by the first chunk
+    /// (`None` until then).
+    pub fn sizes(&self) -> (Option<usize>, Option<usize>) {
+        let state = self.lock();
+        (state.proprio_size, state.action_size)
+    }
+
     pub fn max_sequence(&self, actor_id: u64) -> Option<u64> {
         self.lock().sequences.max(actor_id)
     }

@@ -42,6 +42,9 @@ fn main() -> anyhow::Result<()> {
         .with_context(|| format!("loading {}", args.config.display()))?;
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
+        // Every call into the library core runs on this pool, one per stream at a time; the
+        // config checks it is larger than both stream caps together.
+        .max_blocking_threads(config.server.max_blocking_threads)
         .build()
         .context("starting the tokio runtime")?
         .block_on(serve(config))
