@@ -18,9 +18,15 @@ spec:
       labels:
         app.kubernetes.io/name: hrl-orchestrator
     spec:
-      # The image runs as uid 10001; volumes become writable by its group.
+      # Least privilege: the image's non-root user (uid 10001; volumes become writable by
+      # its group), the runtime's default seccomp profile.
       securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
         fsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
       serviceAccountName: hrl-orchestrator
       # On SIGTERM it deletes the objects of the jobs it runs and marks them FAILED.
       terminationGracePeriodSeconds: 120
@@ -28,6 +34,13 @@ spec:
         - name: orchestrator
           image: hrl
           imagePullPolicy: IfNotPresent
+          # No privilege escalation, no capabilities, a read-only root file system (scratch
+          # space is the /tmp emptyDir).
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: [ALL]
           command: [hrl-orchestrator, --config, /etc/hrl/orchestrator.toml, --log-format, json]
           env:
             - name: HRL_TOKEN
@@ -43,6 +56,8 @@ spec:
               port: grpc
             periodSeconds: 5
           volumeMounts:
+            - name: tmp
+              mountPath: /tmp
             - name: config
               mountPath: /etc/hrl
               readOnly: true
@@ -55,3 +70,5 @@ spec:
         - name: data
           persistentVolumeClaim:
             claimName: hrl-data
+        - name: tmp
+          emptyDir: {}

@@ -1,5 +1,5 @@
 # The orchestrator's identity: it creates, watches, scales and deletes the objects of the
-# jobs it runs, in its own namespace only.
+# jobs it runs, in its own namespace only, with the verbs it calls and no others.
 apiVersion: v1
 kind: ServiceAccount
 metadata:
@@ -10,18 +10,33 @@ kind: Role
 metadata:
   name: hrl-orchestrator
 rules:
+  # Exactly the calls orchestrator/src/launcher/kubernetes.rs makes (a test checks both
+  # ways). No pod creation: a Role that may create pods may mount any Secret of the
+  # namespace; pods come from the Job, StatefulSet and Deployment controllers.
   - apiGroups: [""]
-    resources: [services, configmaps, pods]
-    verbs: [get, list, watch, create, update, patch, delete, deletecollection]
+    resources: [configmaps]
+    verbs: [create, deletecollection]
+  - apiGroups: [""]
+    resources: [services]
+    verbs: [create, list, delete]
+  - apiGroups: [""]
+    resources: [pods]
+    verbs: [list]
   - apiGroups: [""]
     resources: [pods/log]
     verbs: [get]
   - apiGroups: [apps]
-    resources: [deployments, statefulsets]
-    verbs: [get, list, watch, create, update, patch, delete, deletecollection]
+    resources: [statefulsets]
+    verbs: [create, deletecollection]
+  - apiGroups: [apps]
+    resources: [deployments]
+    verbs: [create, patch, deletecollection]
   - apiGroups: [batch]
     resources: [jobs]
-    verbs: [get, list, watch, create, update, patch, delete, deletecollection]
+    verbs: [create, get, deletecollection]
+  - apiGroups: [networking.k8s.io]
+    resources: [networkpolicies]
+    verbs: [create, deletecollection]
 ---
 apiVersion: rbac.authorization.k8s.io/v1
 kind: RoleBinding

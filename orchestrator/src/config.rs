@@ -24,6 +24,12 @@
 //! backoff_limit = 3                 # pod retries of a learner or evaluator Job before it fails
 //! poll_secs = 5.0                   # how often a job's Kubernetes Job status is read
 //!
+//! [kubernetes.resources.learner]    # requests and limits of each component's pods (also
+//! cpu_request = "2"                 # replay, actor, evaluator); a component given here
+//! memory_request = "4Gi"            # needs all four; the defaults are in the code
+//! cpu_limit = "8"
+//! memory_limit = "16Gi"
+//!
 //! [run]                             # the data-plane shape of every job's processes
 //! batch_size = 16                   # B
 //! seq_len = 64                      # T
@@ -156,6 +162,50 @@ pub struct KubernetesConfig {
     /// Pod retries of a learner or evaluator Job before the Job (and the hrl job) fails.
     pub backoff_limit: u32,
     pub poll_secs: f64,
+    /// CPU and memory requests and limits of each component's pods.
+    pub resources: ComponentResources,
+}
+
+/// CPU and memory of one component's pods (Kubernetes quantities: `"2"`, `"500m"`, `"4Gi"`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PodResources {
+    pub cpu_request: String,
+    pub memory_request: String,
+    pub cpu_limit: String,
+    pub memory_limit: String,
+}
+
+impl PodResources {
+    fn new(cpu_request: &str, memory_request: &str, cpu_limit: &str, memory_limit: &str) -> Self {
+        Self {
+            cpu_request: cpu_request.into(),
+            memory_request: memory_request.into(),
+            cpu_limit: cpu_limit.into(),
+            memory_limit: memory_limit.into(),
+        }
+    }
+}
+
+/// [`PodResources`] per component; the defaults fit a `small` preset learner on CPU.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ComponentResources {
+    pub replay: PodResources,
+    pub learner: PodResources,
+    pub actor: PodResources,
+    pub evaluator: PodResources,
+}
+
+impl Default for ComponentResources {
+    fn default() -> Self {
+        Self {
+            replay: PodResources::new("1", "2Gi", "2", "8Gi"),
+            learner: PodResources::new("2", "4Gi", "8", "16Gi"),
+            actor: PodResources::new("1", "1Gi", "2", "4Gi"),
+            evaluator: PodResources::new("1", "1Gi", "2", "4Gi"),
+        }
+    }
 }
 
 impl Default for KubernetesConfig {
@@ -169,6 +219,7 @@ impl Default for KubernetesConfig {
             replay_storage: "20Gi".into(),
             backoff_limit: 3,
             poll_secs: 5.0,
+            resources: ComponentResources::default(),
         }
     }
 }
@@ -407,6 +458,34 @@ impl OrchestratorConfig {
                 "must be a Kubernetes quantity, e.g. 20Gi or 500M",
             );
         }
+        let r = &kube.resources;
+        for (component, pod) in [
+            ("replay", &r.replay),
+            ("learner", &r.learner),
+            ("actor", &r.actor),
+            ("evaluator", &r.evaluator),
+        ] {
+            for (field, value, cpu) in [
+                ("cpu_request", &pod.cpu_request, true),
+                ("memory_request", &pod.memory_request, false),
+                ("cpu_limit", &pod.cpu_limit, true),
+                ("memory_limit", &pod.memory_limit, false),
+            ] {
+                let ok = if cpu {
+                    is_quantity(value) || value.strip_suffix('m').is_some_and(is_quantity)
+                } else {
+                    is_quantity(value)
+                };
+                if !ok {
+                    return Err(ConfigError::BadValue {
+                        field: format!("kubernetes.resources.{component}.{field}"),
+                        value: value.clone(),
+                        reason: "must be a Kubernetes quantity, e.g. 2, 500m (cpu), 4Gi (memory)"
+                            .into(),
+                    });
+                }
+            }
+        }
         if kube.poll_secs.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return bad("poll_secs", &kube.poll_secs.to_string(), "must be positive");
         }
@@ -540,6 +619,16 @@ mod tests {
                 "kubernetes.image_pull_policy",
             ),
             ("replay_storage = \"20 GB\"", "kubernetes.replay_storage"),
+            // A value is inserted into the pod YAML verbatim: one that is not a quantity
+            // (here one that would add a field) is refused.
+            (
+                "resources.learner = { cpu_request = \"2\", memory_request = \"4Gi\", cpu_limit = \"8\", memory_limit = \"16Gi\\\"\\nkind: Pod\" }",
+                "kubernetes.resources.learner.memory_limit",
+            ),
+            (
+                "resources.actor = { cpu_request = \"500m\", memory_request = \"1Gi\", cpu_limit = \"2x\", memory_limit = \"4Gi\" }",
+                "kubernetes.resources.actor.cpu_limit",
+            ),
             ("poll_secs = 0.0", "kubernetes.poll_secs"),
             ("namspace = \"hrl\"", "namspace"),
         ] {

@@ -22,13 +22,35 @@ spec:
         hrl.dev/job: ${JOB}
         hrl.dev/component: actor
     spec:
-      # The image runs as uid 10001; volumes become writable by its group.
+      # Least privilege: the image's non-root user (uid 10001; volumes become writable by
+      # its group), the runtime's default seccomp profile.
       securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
         fsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
+      # The job's processes never call the Kubernetes API: no service account token.
+      automountServiceAccountToken: false
       containers:
         - name: actor
           image: "${IMAGE}"
           imagePullPolicy: ${IMAGE_PULL_POLICY}
+          # No privilege escalation, no capabilities, a read-only root file system (scratch
+          # space is the /tmp emptyDir).
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: [ALL]
+          resources:
+            requests:
+              cpu: "${CPU_REQUEST}"
+              memory: "${MEMORY_REQUEST}"
+            limits:
+              cpu: "${CPU_LIMIT}"
+              memory: "${MEMORY_LIMIT}"
           # The pods of a Deployment share one config, but replay keys chunks by actor_id:
           # each pod takes its own, 1 + the CRC of its pod name (a restarted container keeps
           # it, a new pod gets a new one; its env seeds follow from it).
@@ -45,7 +67,13 @@ spec:
                   fieldPath: metadata.name
             - name: MUJOCO_GL
               value: egl
+            # The root file system is read-only: caches that libraries write under $HOME go
+            # to the /tmp emptyDir.
+            - name: HOME
+              value: /tmp
           volumeMounts:
+            - name: tmp
+              mountPath: /tmp
             - name: config
               mountPath: /etc/hrl
               readOnly: true
@@ -56,4 +84,6 @@ spec:
           configMap:
             name: ${CONFIG_MAP}
         - name: run
+          emptyDir: {}
+        - name: tmp
           emptyDir: {}

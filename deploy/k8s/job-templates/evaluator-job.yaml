@@ -19,24 +19,54 @@ spec:
         hrl.dev/job: ${JOB}
         hrl.dev/component: evaluator
     spec:
-      # The image runs as uid 10001; volumes become writable by its group.
+      # Least privilege: the image's non-root user (uid 10001; volumes become writable by
+      # its group), the runtime's default seccomp profile.
       securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
         fsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
+      # The job's processes never call the Kubernetes API: no service account token.
+      automountServiceAccountToken: false
       restartPolicy: Never
       containers:
         - name: evaluator
           image: "${IMAGE}"
           imagePullPolicy: ${IMAGE_PULL_POLICY}
+          # No privilege escalation, no capabilities, a read-only root file system (scratch
+          # space is the /tmp emptyDir).
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: [ALL]
+          resources:
+            requests:
+              cpu: "${CPU_REQUEST}"
+              memory: "${MEMORY_REQUEST}"
+            limits:
+              cpu: "${CPU_LIMIT}"
+              memory: "${MEMORY_LIMIT}"
           command: [hrl-eval, --config, /etc/hrl/eval.toml, --log-format, json]
           env:
             - name: MUJOCO_GL
               value: egl
+            # The root file system is read-only: caches that libraries write under $HOME go
+            # to the /tmp emptyDir.
+            - name: HOME
+              value: /tmp
           volumeMounts:
+            - name: tmp
+              mountPath: /tmp
             - name: config
               mountPath: /etc/hrl
               readOnly: true
+            # Only the checkpoint's directory of the data volume, read-only.
             - name: data
-              mountPath: "${DATA_DIR}"
+              mountPath: "${CHECKPOINT_DIR}"
+              subPath: "${CHECKPOINT_SUBPATH}"
               readOnly: true
             - name: output
               mountPath: /var/lib/hrl-eval
@@ -48,4 +78,6 @@ spec:
           persistentVolumeClaim:
             claimName: ${DATA_CLAIM}
         - name: output
+          emptyDir: {}
+        - name: tmp
           emptyDir: {}

@@ -1,6 +1,7 @@
 # The learner: the job succeeds when it exits 0 (after max_updates). Its run_dir
 # (checkpoints, metrics.jsonl) is on the orchestrator's data volume, at the same path as in
-# the orchestrator's pod.
+# the orchestrator's pod; it mounts that directory alone (a subPath), and a FineTune's
+# checkpoint directory read-only beside it (added by the launcher).
 apiVersion: batch/v1
 kind: Job
 metadata:
@@ -19,14 +20,36 @@ spec:
         hrl.dev/job: ${JOB}
         hrl.dev/component: learner
     spec:
-      # The image runs as uid 10001; volumes become writable by its group.
+      # Least privilege: the image's non-root user (uid 10001; volumes become writable by
+      # its group), the runtime's default seccomp profile.
       securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
         fsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
+      # The job's processes never call the Kubernetes API: no service account token.
+      automountServiceAccountToken: false
       restartPolicy: Never
       containers:
         - name: learner
           image: "${IMAGE}"
           imagePullPolicy: ${IMAGE_PULL_POLICY}
+          # No privilege escalation, no capabilities, a read-only root file system (scratch
+          # space is the /tmp emptyDir).
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: [ALL]
+          resources:
+            requests:
+              cpu: "${CPU_REQUEST}"
+              memory: "${MEMORY_REQUEST}"
+            limits:
+              cpu: "${CPU_LIMIT}"
+              memory: "${MEMORY_LIMIT}"
           command: [hrl-learner, --config, /etc/hrl/learner.toml, --log-format, json]
           ports:
             - name: grpc
@@ -36,11 +59,15 @@ spec:
               port: grpc
             periodSeconds: 5
           volumeMounts:
+            - name: tmp
+              mountPath: /tmp
             - name: config
               mountPath: /etc/hrl
               readOnly: true
+            # Only this job's run dir of the data volume, at the path its config names.
             - name: data
-              mountPath: "${DATA_DIR}"
+              mountPath: "${RUN_DIR}"
+              subPath: "${RUN_SUBPATH}"
       volumes:
         - name: config
           configMap:
@@ -48,3 +75,5 @@ spec:
         - name: data
           persistentVolumeClaim:
             claimName: ${DATA_CLAIM}
+        - name: tmp
+          emptyDir: {}

@@ -26,13 +26,35 @@ spec:
         hrl.dev/job: ${JOB}
         hrl.dev/component: replay
     spec:
-      # The image runs as uid 10001; volumes become writable by its group.
+      # Least privilege: the image's non-root user (uid 10001; volumes become writable by
+      # its group), the runtime's default seccomp profile.
       securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
         fsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
+      # The job's processes never call the Kubernetes API: no service account token.
+      automountServiceAccountToken: false
       containers:
         - name: replay
           image: "${IMAGE}"
           imagePullPolicy: ${IMAGE_PULL_POLICY}
+          # No privilege escalation, no capabilities, a read-only root file system (scratch
+          # space is the /tmp emptyDir).
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: [ALL]
+          resources:
+            requests:
+              cpu: "${CPU_REQUEST}"
+              memory: "${MEMORY_REQUEST}"
+            limits:
+              cpu: "${CPU_LIMIT}"
+              memory: "${MEMORY_LIMIT}"
           command: [hrl-replay, --config, /etc/hrl/replay.toml, --log-format, json]
           ports:
             - name: grpc
@@ -42,6 +64,8 @@ spec:
               port: grpc
             periodSeconds: 5
           volumeMounts:
+            - name: tmp
+              mountPath: /tmp
             - name: config
               mountPath: /etc/hrl
               readOnly: true
@@ -51,6 +75,8 @@ spec:
         - name: config
           configMap:
             name: ${CONFIG_MAP}
+        - name: tmp
+          emptyDir: {}
   volumeClaimTemplates:
     - metadata:
         name: replay-log

@@ -407,6 +407,11 @@ fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
         created,
         [
             (
+                format!("/apis/networking.k8s.io/v1/namespaces/{ns}/networkpolicies").as_str(),
+                "NetworkPolicy",
+                "hrl-job-1-ingress"
+            ),
+            (
                 format!("/api/v1/namespaces/{ns}/configmaps").as_str(),
                 "ConfigMap",
                 "hrl-job-1-config"
@@ -438,7 +443,15 @@ fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
             ),
         ]
     );
-    let components = ["config", "replay", "replay", "learner", "learner", "actor"];
+    let components = [
+        "network-policy",
+        "config",
+        "replay",
+        "replay",
+        "learner",
+        "learner",
+        "actor",
+    ];
     for ((_, body), component) in posts.iter().zip(components) {
         assert_eq!(body["metadata"]["namespace"], ns, "{body}");
         assert_labels(body, &job, component);
@@ -475,6 +488,25 @@ fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
             .any(|v| v["persistentVolumeClaim"]["claimName"] == "hrl-data"),
         "{volumes}"
     );
+    // The learner sees its own run dir of the data volume, not the volume.
+    let mounts = learner["spec"]["template"]["spec"]["containers"][0]["volumeMounts"]
+        .as_array()
+        .unwrap();
+    let data_mounts: Vec<_> = mounts.iter().filter(|m| m["name"] == "data").collect();
+    assert_eq!(data_mounts.len(), 1, "{mounts:?}");
+    assert_eq!(data_mounts[0]["subPath"], "jobs/job-1/learner");
+    assert_eq!(
+        data_mounts[0]["mountPath"],
+        data.path().join("jobs/job-1/learner").display().to_string()
+    );
+
+    // Only the job's own pods may connect to its pods.
+    let policy = by_kind("NetworkPolicy");
+    assert_eq!(policy["spec"]["policyTypes"], json!(["Ingress"]));
+    assert_eq!(policy["spec"]["podSelector"]["matchLabels"][JOB_LABEL], job);
+    let from = &policy["spec"]["ingress"][0]["from"];
+    assert_eq!(from.as_array().unwrap().len(), 1, "{from}");
+    assert_eq!(from[0]["podSelector"]["matchLabels"][JOB_LABEL], job);
 
     let files = &by_kind("ConfigMap")["data"];
     let actor_toml: toml::Table = files["actor.toml"].as_str().unwrap().parse().unwrap();
@@ -581,6 +613,9 @@ fn scale_patches_replicas_and_cancel_deletes_by_the_job_label() {
                 None
             ),
             collection(format!("/api/v1/namespaces/{ns}/configmaps")),
+            collection(format!(
+                "/apis/networking.k8s.io/v1/namespaces/{ns}/networkpolicies"
+            )),
         ]
     );
     let service_list = mock
@@ -682,11 +717,11 @@ fn an_evaluate_job_runs_the_evaluator_job_and_records_the_result_lines_of_its_lo
         .iter()
         .map(|(_, b)| b["kind"].as_str().unwrap())
         .collect();
-    assert_eq!(kinds, ["ConfigMap", "Job"]);
-    let evaluator = &posts[1].1;
+    assert_eq!(kinds, ["NetworkPolicy", "ConfigMap", "Job"]);
+    let evaluator = &posts[2].1;
     assert_eq!(evaluator["metadata"]["name"], "hrl-job-1-evaluator");
     assert_labels(evaluator, &job, "evaluator");
-    let eval_toml: toml::Table = posts[0].1["data"]["eval.toml"]
+    let eval_toml: toml::Table = posts[1].1["data"]["eval.toml"]
         .as_str()
         .unwrap()
         .parse()
@@ -787,6 +822,326 @@ fn every_job_template_renders_to_a_valid_object_for_a_sample_plan() {
         fill("t.yaml", "name: hrl-${JOB}", &values).unwrap(),
         "name: hrl-job-1"
     );
+}
+
+/// The pod spec of every workload in `objects`, by component.
+fn pod_specs(objects: &JobObjects) -> Vec<(&'static str, k8s_openapi::api::core::v1::PodSpec)> {
+    let mut pods = Vec::new();
+    if let Some((statefulset, _)) = &objects.replay {
+        pods.push((
+            "replay",
+            statefulset.spec.clone().unwrap().template.spec.unwrap(),
+        ));
+    }
+    if let Some((job, _)) = &objects.learner {
+        pods.push(("learner", job.spec.clone().unwrap().template.spec.unwrap()));
+    }
+    if let Some(deployment) = &objects.actors {
+        pods.push((
+            "actor",
+            deployment.spec.clone().unwrap().template.spec.unwrap(),
+        ));
+    }
+    if let Some(job) = &objects.evaluator {
+        pods.push((
+            "evaluator",
+            job.spec.clone().unwrap().template.spec.unwrap(),
+        ));
+    }
+    pods
+}
+
+#[test]
+fn every_job_pod_runs_least_privileged_with_resource_limits_and_sees_only_its_own_data() {
+    let data_dir = Path::new("/var/lib/hrl");
+    let mut config = KubernetesConfig::default();
+    config.resources.actor = crate::config::PodResources {
+        cpu_request: "500m".into(),
+        memory_request: "768Mi".into(),
+        cpu_limit: "1".into(),
+        memory_limit: "2Gi".into(),
+    };
+    let shape = RunShape::default();
+    let checkpoint = data_dir.join("jobs/job-1/learner/checkpoints/step-10.ckpt");
+    let finetune = match train_plan(2) {
+        JobPlan::Train(mut train) => {
+            train.init_checkpoint = Some(checkpoint.clone());
+            JobPlan::Train(train)
+        }
+        JobPlan::Evaluate(_) => unreachable!(),
+    };
+    let mut seen = Vec::new();
+    for (plan, job) in [(finetune, "job-12"), (eval_plan(data_dir), "job-13")] {
+        let layout =
+            JobLayout::in_cluster(&data_dir.join("jobs").join(job), job, cluster_wiring(job));
+        let context = RenderContext {
+            job,
+            layout: &layout,
+            config: &config,
+            shape: &shape,
+            data_dir,
+        };
+        let objects = render_job(&context, &plan).unwrap();
+        let policy = objects.network_policy.spec.clone().unwrap();
+        assert_eq!(
+            policy.pod_selector.unwrap().match_labels.unwrap()[JOB_LABEL],
+            job
+        );
+        for (component, pod) in pod_specs(&objects) {
+            seen.push(component);
+            let security = pod.security_context.clone().unwrap();
+            assert_eq!(security.run_as_non_root, Some(true), "{component}");
+            assert_eq!(security.run_as_user, Some(10001), "{component}");
+            assert_eq!(
+                security.seccomp_profile.unwrap().type_,
+                "RuntimeDefault",
+                "{component}"
+            );
+            assert!(
+                pod.service_account_name.is_none(),
+                "{component} needs no API access"
+            );
+            assert_eq!(
+                pod.automount_service_account_token,
+                Some(false),
+                "{component}"
+            );
+            let tmp = pod
+                .volumes
+                .as_ref()
+                .unwrap()
+                .iter()
+                .find(|v| v.name == "tmp");
+            assert!(
+                tmp.unwrap().empty_dir.is_some(),
+                "{component}: /tmp is an emptyDir"
+            );
+            for container in &pod.containers {
+                let c = container.security_context.clone().unwrap();
+                assert_eq!(c.allow_privilege_escalation, Some(false), "{component}");
+                assert_eq!(c.read_only_root_filesystem, Some(true), "{component}");
+                assert_eq!(
+                    c.capabilities.unwrap().drop.unwrap(),
+                    ["ALL"],
+                    "{component}"
+                );
+                let resources = container.resources.clone().unwrap();
+                let (requests, limits) = (resources.requests.unwrap(), resources.limits.unwrap());
+                for key in ["cpu", "memory"] {
+                    assert!(
+                        requests.contains_key(key) && limits.contains_key(key),
+                        "{component}"
+                    );
+                }
+                if component == "actor" {
+                    assert_eq!(requests["cpu"].0, "500m");
+                    assert_eq!(limits["memory"].0, "2Gi");
+                }
+                let mounts = container.volume_mounts.clone().unwrap();
+                assert!(mounts
+                    .iter()
+                    .any(|m| m.name == "tmp" && m.mount_path == "/tmp"));
+                let data: Vec<_> = mounts.iter().filter(|m| m.name == "data").collect();
+                match component {
+                    "learner" => {
+                        // Its own run dir read-write, the FineTune checkpoint's dir read-only.
+                        let subpaths: Vec<_> = data
+                            .iter()
+                            .map(|m| (m.sub_path.clone().unwrap(), m.read_only.unwrap_or(false)))
+                            .collect();
+                        assert_eq!(
+                            subpaths,
+                            [
+                                ("jobs/job-12/learner".to_string(), false),
+                                ("jobs/job-1/learner/checkpoints".to_string(), true)
+                            ]
+                        );
+                        assert_eq!(
+                            data[1].mount_path,
+                            "/var/lib/hrl/jobs/job-1/learner/checkpoints"
+                        );
+                    }
+                    "evaluator" => {
+                        assert_eq!(data.len(), 1);
+                        assert_eq!(
+                            data[0].sub_path.as_deref(),
+                            Some("jobs/job-1/learner/checkpoints")
+                        );
+                        assert_eq!(data[0].read_only, Some(true));
+                    }
+                    _ => assert!(data.is_empty(), "{component} mounts no data volume"),
+                }
+            }
+        }
+    }
+    assert_eq!(seen, ["replay", "learner", "actor", "evaluator"]);
+
+    // The orchestrator's own pod (deploy/k8s) runs the same way.
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/k8s/orchestrator-deployment.yaml"),
+    )
+    .unwrap();
+    let deployment: Deployment = serde_saphyr::from_str(&text).unwrap();
+    let pod = deployment.spec.unwrap().template.spec.unwrap();
+    let security = pod.security_context.unwrap();
+    assert_eq!(
+        (security.run_as_non_root, security.run_as_user),
+        (Some(true), Some(10001))
+    );
+    assert_eq!(security.seccomp_profile.unwrap().type_, "RuntimeDefault");
+    let c = pod.containers[0].security_context.clone().unwrap();
+    assert_eq!(
+        (c.allow_privilege_escalation, c.read_only_root_filesystem),
+        (Some(false), Some(true))
+    );
+    assert_eq!(c.capabilities.unwrap().drop.unwrap(), ["ALL"]);
+
+    // A checkpoint outside the data directory cannot be mounted: refused, nothing rendered.
+    let outside = JobPlan::Evaluate(EvalPlan {
+        checkpoint: PathBuf::from("/etc/passwd"),
+        ..match eval_plan(data_dir) {
+            JobPlan::Evaluate(e) => e,
+            JobPlan::Train(_) => unreachable!(),
+        }
+    });
+    let layout = JobLayout::in_cluster(
+        &data_dir.join("jobs/job-14"),
+        "job-14",
+        cluster_wiring("job-14"),
+    );
+    let context = RenderContext {
+        job: "job-14",
+        layout: &layout,
+        config: &config,
+        shape: &shape,
+        data_dir,
+    };
+    let e = render_job(&context, &outside).unwrap_err();
+    assert!(
+        e.to_string().contains("not inside the data directory"),
+        "{e}"
+    );
+}
+
+/// (API group, resource, verb) of a request the launcher made to the API server.
+fn rbac_of(request: &Recorded) -> (String, String, String) {
+    let parts: Vec<&str> = request.path.trim_start_matches('/').split('/').collect();
+    let group = if parts[0] == "api" { "" } else { parts[1] };
+    let at = parts.iter().position(|p| *p == "namespaces").unwrap();
+    let (resource, name, sub) = (parts[at + 2], parts.get(at + 3), parts.get(at + 4));
+    let resource = match sub {
+        Some(sub) => format!("{resource}/{sub}"),
+        None => resource.to_string(),
+    };
+    let verb = match (request.method.as_str(), name, sub) {
+        ("POST", _, _) => "create",
+        ("GET", Some(_), _) => "get",
+        ("GET", None, _) if request.query.get("watch").is_some_and(|w| w == "true") => "watch",
+        ("GET", None, _) => "list",
+        ("PATCH", _, _) => "patch",
+        ("PUT", _, _) => "update",
+        ("DELETE", Some(_), _) => "delete",
+        ("DELETE", None, _) => "deletecollection",
+        (method, _, _) => panic!("unexpected {method} {}", request.path),
+    };
+    (group.to_string(), resource, verb.to_string())
+}
+
+#[test]
+fn the_orchestrator_role_grants_exactly_the_calls_the_launcher_makes() {
+    // Every call of a job's whole life: a Train job created, scaled and cancelled, an
+    // Evaluate job created, its pod listed and its log read when it succeeded.
+    let mock = Mock::default();
+    let url = start_mock(mock.clone());
+    let data = tempfile::tempdir().unwrap();
+    let (store, job) = store_with_job(data.path(), train_kind());
+    let launcher = KubernetesLauncher::new(
+        store.clone(),
+        kube_config(&url),
+        RunShape::default(),
+        data.path().to_path_buf(),
+    )
+    .unwrap();
+    launcher.launch(&job, train_plan(2)).unwrap();
+    wait_for("RUNNING", || {
+        job_state(&store, &job) == pb::JobState::Running
+    });
+    launcher.scale(&job, 3).unwrap();
+    wait_for("the scale PATCH", || {
+        mock.requests().iter().any(|r| r.method == "PATCH")
+    });
+    assert!(launcher.cancel(&job));
+    wait_for("CANCELLED", || {
+        job_state(&store, &job) == pb::JobState::Cancelled
+    });
+    launcher.shutdown("train part over");
+
+    let (store, job) = store_with_job(
+        data.path(),
+        pb::job_spec::Kind::Evaluate(pb::EvaluateJob::default()),
+    );
+    let launcher = KubernetesLauncher::new(
+        store.clone(),
+        kube_config(&url),
+        RunShape::default(),
+        data.path().to_path_buf(),
+    )
+    .unwrap();
+    launcher.launch(&job, eval_plan(data.path())).unwrap();
+    wait_for("RUNNING", || {
+        job_state(&store, &job) == pb::JobState::Running
+    });
+    let labels = json!({PART_OF_LABEL: "hrl", JOB_LABEL: job, COMPONENT_LABEL: "evaluator"});
+    let log = concat!(
+        r#"hrl-eval result {"task":"walker_speed","mode":"eval","params":{"v_target":0.0},"episode":0,"metrics":{"return":1.0}}"#,
+        "\n",
+    );
+    mock.add_pod(
+        NAMESPACE,
+        &format!("hrl-{job}-evaluator-x"),
+        labels,
+        "Succeeded",
+        log,
+    );
+    mock.set_job_status(&format!("hrl-{job}-evaluator"), json!({"succeeded": 1}));
+    wait_for("SUCCEEDED", || {
+        job_state(&store, &job) == pb::JobState::Succeeded
+    });
+    launcher.shutdown("test over");
+
+    let called: std::collections::BTreeSet<_> = mock.requests().iter().map(rbac_of).collect();
+    let rbac = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/k8s/rbac.yaml"),
+    )
+    .unwrap();
+    let mut granted = std::collections::BTreeSet::new();
+    for document in rbac.split("\n---\n") {
+        let object: Value = serde_saphyr::from_str(document).unwrap();
+        if object["kind"] != "Role" {
+            continue;
+        }
+        for rule in object["rules"].as_array().unwrap() {
+            for group in rule["apiGroups"].as_array().unwrap() {
+                for resource in rule["resources"].as_array().unwrap() {
+                    for verb in rule["verbs"].as_array().unwrap() {
+                        granted.insert((
+                            group.as_str().unwrap().to_string(),
+                            resource.as_str().unwrap().to_string(),
+                            verb.as_str().unwrap().to_string(),
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    let missing: Vec<_> = called.difference(&granted).collect();
+    let unused: Vec<_> = granted.difference(&called).collect();
+    assert!(
+        missing.is_empty(),
+        "calls the Role does not grant: {missing:?}"
+    );
+    assert!(unused.is_empty(), "grants no call needs: {unused:?}");
+    assert!(!granted.iter().any(|(_, r, v)| r == "pods" && v == "create"));
 }
 
 #[test]
