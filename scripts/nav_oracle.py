@@ -2,11 +2,16 @@
 privileged (it reads the target's position), scored by the task's own reward.
 
 usage: nav_oracle.py [--task point_box5] [--episodes 20] [--mode train|eval]
-                     [--action-repeat 2] [--spawn-min-dist D]
+                     [--action-repeat 2] [--spawn-min-dist D] [--target-stays]
+                     [--touch-bonus B ...]
 
-Prints a Markdown table: policy, return (mean ± std over episodes), targets reached.
-`--spawn-min-dist` overrides how far from the agent a touched target re-spawns
-(navtask.SPAWN_MIN_DIST, 2.0 m), to see what the rule costs; it changes nothing on disk.
+Prints a Markdown table: policy, return (mean ± std over episodes), targets reached, and for
+each `--touch-bonus B` the return if every touch also paid B (exact: a bonus does not change
+a scripted policy's path). What-ifs that change nothing on disk:
+- `--spawn-min-dist D`: how far from the agent a touched target re-spawns
+  (navtask.SPAWN_MIN_DIST, 2.0 m);
+- `--target-stays`: a touched target stays where it is ("targets reached" then counts the
+  env steps spent touching it).
 """
 
 import argparse
@@ -54,12 +59,14 @@ POLICIES = {
 }
 
 
-def run(task, policy, episodes, mode, repeat):
+def run(task, policy, episodes, mode, repeat, target_stays=False):
     rng = np.random.default_rng(0)
     returns, targets = [], []
     for episode in range(episodes):
         env = hrl_envs.make(task, mode=mode, seed=100 + episode, action_repeat=repeat)
         env.reset()
+        if target_stays:
+            env._sample_target = lambda xy, env=env: tuple(env.target_xy)
         while not env.step(np.array(policy(env, rng), np.float32))["is_last"]:
             pass
         metrics = env._metrics()
@@ -76,17 +83,26 @@ def main():
     p.add_argument("--mode", default="train")
     p.add_argument("--action-repeat", type=int, default=2)
     p.add_argument("--spawn-min-dist", type=float)
+    p.add_argument("--target-stays", action="store_true")
+    p.add_argument("--touch-bonus", type=float, action="append", default=[])
     a = p.parse_args()
     if a.spawn_min_dist is not None:
         navtask.SPAWN_MIN_DIST = a.spawn_min_dist
+    where = ("a touched target stays" if a.target_stays
+             else f"re-spawn at least {navtask.SPAWN_MIN_DIST} m from the agent")
     print(f"{a.task}, mode {a.mode}, action repeat {a.action_repeat}, {a.episodes} episodes, "
-          f"re-spawn at least {navtask.SPAWN_MIN_DIST} m from the agent\n")
-    print("| policy | return (mean ± std) | targets reached |")
-    print("|---|---|---|")
+          f"{where}\n")
+    bonus_heads = "".join(f" return with {b:g} per touch |" for b in a.touch_bonus)
+    print(f"| policy | return (mean ± std) | targets reached |{bonus_heads}")
+    print("|---|---|---|" + "---|" * len(a.touch_bonus))
     for name, policy in POLICIES.items():
-        returns, targets = run(a.task, policy, a.episodes, a.mode, a.action_repeat)
+        returns, targets = run(a.task, policy, a.episodes, a.mode, a.action_repeat,
+                               a.target_stays)
+        bonus = "".join(
+            f" {statistics.mean(r + b * t for r, t in zip(returns, targets)):.1f} |"
+            for b in a.touch_bonus)
         print(f"| {name} | {statistics.mean(returns):.1f} ± {statistics.stdev(returns):.1f} "
-              f"| {statistics.mean(targets):.2f} |")
+              f"| {statistics.mean(targets):.2f} |{bonus}")
 
 
 if __name__ == "__main__":
