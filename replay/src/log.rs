@@ -527,51 +527,15 @@ impl SegmentLog {
             }
             Err(source) => source,
         };
-        self.fsync_failures += 1;
-        let mut detail = format!("fsync of {} failed: {source}", ticket.path.display());
-        let mut cut = || -> io::Result<u64> {
-            let mut cut_records = 0;
-            while self
-                .segments
-                .back()
-                .is_some_and(|s| s.first > ticket.segment_first)
-            {
-                let newer = self.segments.pop_back().expect("checked");
-                fs::remove_file(&newer.path)?;
-                cut_records += newer.records;
-            }
-            let segment = self
-                .segments
-                .back_mut()
-                .expect("the ticket's segment is kept");
-            let file = OpenOptions::new().write(true).open(&segment.path)?;
-            file.set_len(ticket.synced_bytes_before)?;
-            file.sync_all()?;
-            File::open(&self.dir)?.sync_all()?;
-            let records_after = self.next_id.0 - ticket.synced_before.0 - cut_records;
-            cut_records += records_after;
-            segment.records -= records_after;
-            segment.bytes = ticket.synced_bytes_before;
-            self.active = file;
-            Ok(cut_records)
-        };
-        match cut() {
-            Ok(records) => {
-                detail += &format!(
-                    "; the {records} record(s) written since the last good fsync were cut off the file and not acknowledged"
-                );
-                self.next_id = ticket.synced_before;
-                self.synced = ticket.synced_before;
-                self.synced_bytes = ticket.synced_bytes_before;
-                self.unsynced = 0;
-            }
-            Err(e) => detail += &format!("; cutting the unsynced records off failed too: {e}"),
-        }
-        self.poisoned = Some(detail);
-        Err(LogError::Io {
-            path: ticket.path,
+        Err(self.fail_sync(
+            ticket.path,
             source,
-        })
+            Some((
+                ticket.segment_first,
+                ticket.synced_before,
+                ticket.synced_bytes_before,
+            )),
+        ))
     }
 
     /// Forces everything appended so far to stable storage (graceful shutdown).
@@ -623,42 +587,69 @@ impl SegmentLog {
                 Ok(())
             }
             Err(source) => {
-                self.fsync_failures += 1;
                 // What to cut: under BeforeAck everything since the last good fsync (none of
                 // it was acknowledged); under a lossy policy only the record being appended
                 // (the others were acknowledged already), or nothing.
-                let cut = match (self.options.fsync, current) {
-                    (FsyncPolicy::BeforeAck, _) => {
-                        Some((self.synced_bytes, self.next_id.0 - self.synced.0))
-                    }
-                    (_, Some(start)) => Some((start, 1)),
+                let first = segment.first;
+                let keep = match (self.options.fsync, current) {
+                    (FsyncPolicy::BeforeAck, _) => Some((first, self.synced, self.synced_bytes)),
+                    (_, Some(start)) => Some((first, RecordId(self.next_id.0 - 1), start)),
                     (_, None) => None,
                 };
-                let mut detail = format!("fsync of {} failed: {source}", path.display());
-                if let Some((cut_to, records)) = cut {
-                    match self
-                        .active
-                        .set_len(cut_to)
-                        .and_then(|()| self.active.sync_all())
-                    {
-                        Ok(()) => {
-                            detail += &format!(
-                                "; the {records} record(s) written since the last good fsync were cut off the file and not acknowledged"
-                            );
-                            segment.records -= records;
-                            segment.bytes = cut_to;
-                            self.next_id.0 -= records;
-                            self.unsynced = 0;
-                        }
-                        Err(e) => {
-                            detail += &format!("; cutting the unsynced records off failed too: {e}")
-                        }
-                    }
-                }
-                self.poisoned = Some(detail);
-                Err(LogError::Io { path, source })
+                Err(self.fail_sync(path, source, keep))
             }
         }
+    }
+
+    /// After a failed fsync: poisons the log and, when `keep` = (segment, records, bytes)
+    /// is given, cuts every later record off the files (see [`SegmentLog::cut_back`]).
+    /// Returns the error to report.
+    fn fail_sync(
+        &mut self,
+        path: PathBuf,
+        source: io::Error,
+        keep: Option<(RecordId, RecordId, u64)>,
+    ) -> LogError {
+        self.fsync_failures += 1;
+        let mut detail = format!("fsync of {} failed: {source}", path.display());
+        if let Some((segment, records, bytes)) = keep {
+            match self.cut_back(segment, records, bytes) {
+                Ok(cut) => {
+                    detail += &format!(
+                        "; the {cut} record(s) it left unacknowledged were cut off the file"
+                    )
+                }
+                Err(e) => detail += &format!("; cutting the unsynced records off failed too: {e}"),
+            }
+        }
+        self.poisoned = Some(detail);
+        LogError::Io { path, source }
+    }
+
+    /// Keeps the records before `keep` and nothing after: the segment that starts at
+    /// `segment` is cut to `keep_bytes`, every newer segment is deleted. Returns how many
+    /// records went.
+    fn cut_back(&mut self, segment: RecordId, keep: RecordId, keep_bytes: u64) -> io::Result<u64> {
+        let mut cut = 0;
+        while self.segments.back().is_some_and(|s| s.first > segment) {
+            let newer = self.segments.pop_back().expect("checked");
+            fs::remove_file(&newer.path)?;
+            cut += newer.records;
+        }
+        let kept = self.segments.back_mut().expect("the cut segment is kept");
+        let file = OpenOptions::new().append(true).open(&kept.path)?;
+        file.set_len(keep_bytes)?;
+        file.sync_all()?;
+        File::open(&self.dir)?.sync_all()?;
+        let in_segment = self.next_id.0 - keep.0 - cut;
+        kept.records -= in_segment;
+        kept.bytes = keep_bytes;
+        self.active = file;
+        self.next_id = keep;
+        self.synced = self.synced.min(keep);
+        self.synced_bytes = self.synced_bytes.min(keep_bytes);
+        self.unsynced = self.next_id.0 - self.synced.0;
+        Ok(cut + in_segment)
     }
 
     fn check_poisoned(&self) -> Result<(), LogError> {

@@ -174,7 +174,7 @@ fn sample_streams_past_the_cap_are_refused_and_batches_too_big_for_a_message_bef
                 .await
         };
         // 64 x 4 steps of 64x64x3 pixels are 3.1 MB: more than a 1 MiB message carries.
-        let err = sample(64, 4).await.err().expect("refused");
+        let err = sample(64, 4).await.expect_err("refused");
         assert_eq!(err.code(), Code::InvalidArgument, "{err}");
         assert!(
             err.message().contains("more than one gRPC message"),
@@ -190,8 +190,7 @@ fn sample_streams_past_the_cap_are_refused_and_batches_too_big_for_a_message_bef
         assert!(open_sample.message().await.unwrap().is_some());
         let err = sample(0, 0)
             .await
-            .err()
-            .expect("a second sample stream is refused");
+            .expect_err("a second sample stream is refused");
         assert_eq!(err.code(), Code::ResourceExhausted, "{err}");
         assert!(err.message().contains("server.max_sample_streams"), "{err}");
         drop(open_sample);
