@@ -58,6 +58,11 @@ pub enum ActorError {
     },
     #[error("interrupted by a shutdown signal before the evaluation finished (nothing written)")]
     Interrupted,
+    #[error(
+        "replay holds sequence number u64::MAX from actor {actor_id} in table '{table}': \
+         nothing can follow it; give this actor another actor_id"
+    )]
+    SequenceExhausted { actor_id: u64, table: String },
     #[error("{what} {path}: {source}")]
     Io {
         what: &'static str,
@@ -315,7 +320,15 @@ fn resume_sequence(
     let mut warned = false;
     loop {
         match sink.last_sequence(table, actor_id, Duration::from_secs(2)) {
-            Ok(last) => return Ok(last.map_or(0, |s| s + 1)),
+            Ok(None) => return Ok(0),
+            Ok(Some(last)) => {
+                return last
+                    .checked_add(1)
+                    .ok_or_else(|| ActorError::SequenceExhausted {
+                        actor_id,
+                        table: table.to_string(),
+                    })
+            }
             Err(SinkError::Timeout { last_error, .. }) if !shutdown.is_triggered() => {
                 if !warned {
                     warn!(%last_error, "waiting for replay to answer LastSequence");

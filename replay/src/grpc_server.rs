@@ -546,6 +546,7 @@ pub fn stats_to_proto(replay: &Replay, stats: &ReplayStats) -> pb::StatsResponse
                     ("wrong_shape".to_string(), t.rejected.wrong_shape),
                     ("rate_limited".to_string(), t.rejected.rate_limited),
                     ("abandoned".to_string(), t.rejected.abandoned),
+                    ("sequence".to_string(), t.rejected.sequence),
                 ]
                 .into_iter()
                 .collect(),

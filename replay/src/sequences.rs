@@ -5,10 +5,62 @@
 //! actor that restarts asks for the highest sequence number replay holds to resume after it.
 //! Evicted chunks stay in the set: a retry of an old chunk is still a duplicate.
 //!
+//! An insert must also move its actor forward ([`SequenceSet::check_next`]): a sequence number
+//! below the actor's highest that is not stored, more than [`MAX_SEQUENCE_STEP`] past it (a
+//! jump), or past `u64::MAX` (a wrap) is refused. An honest actor numbers its chunks 0, 1, 2, ...
+//! and re-sends only what was not acknowledged, in order; a gap appears only where a chunk was
+//! rejected. Without the rule a forged `sequence = u64::MAX` under a real actor's id would make
+//! that actor's next chunks look like duplicates (issue 15).
+//!
 //! Sequence numbers of one actor are mostly contiguous, so each actor's set is stored as
 //! disjoint inclusive ranges; memory grows with the number of gaps, not of chunks.
 
 use std::collections::{BTreeMap, HashMap};
+
+/// How far past an actor's highest stored sequence number its next chunk may be: room for
+/// chunks rejected on the way (a malformed or wrongly shaped chunk leaves a gap), not for a
+/// client that makes its numbers up.
+pub const MAX_SEQUENCE_STEP: u64 = 1024;
+
+/// Why a chunk's sequence number does not follow its actor's (see the module doc).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum SequenceRefusal {
+    /// Below the highest stored number and not stored itself.
+    Backwards { highest: u64 },
+    /// More than [`MAX_SEQUENCE_STEP`] past the highest stored number (or past 0 for an
+    /// actor with nothing stored).
+    Jump { highest: Option<u64> },
+    /// The actor's highest stored number is `u64::MAX`: nothing can follow it.
+    Wrapped,
+}
+
+impl std::fmt::Display for SequenceRefusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SequenceRefusal::Backwards { highest } => write!(
+                f,
+                "it is below this actor's highest stored sequence number {highest} and was never \
+                 stored; an actor's sequence numbers must increase"
+            ),
+            SequenceRefusal::Jump {
+                highest: Some(highest),
+            } => write!(
+                f,
+                "it jumps more than {MAX_SEQUENCE_STEP} past this actor's highest stored sequence \
+                 number {highest}; an actor numbers its chunks one after another"
+            ),
+            SequenceRefusal::Jump { highest: None } => write!(
+                f,
+                "replay holds nothing from this actor, and a new actor's first sequence number is \
+                 at most {MAX_SEQUENCE_STEP} (an actor starts at 0)"
+            ),
+            SequenceRefusal::Wrapped => write!(
+                f,
+                "this actor's highest stored sequence number is u64::MAX; its numbers cannot wrap"
+            ),
+        }
+    }
+}
 
 #[derive(Debug, Default)]
 pub struct SequenceSet {
@@ -22,6 +74,20 @@ impl SequenceSet {
             .get(&actor_id)
             .and_then(|ranges| ranges.range(..=sequence).next_back())
             .is_some_and(|(_, &end)| sequence <= end)
+    }
+
+    /// Whether a new (not stored) `sequence` may follow what `actor_id` has stored.
+    pub fn check_next(&self, actor_id: u64, sequence: u64) -> Result<(), SequenceRefusal> {
+        match self.max(actor_id) {
+            None if sequence <= MAX_SEQUENCE_STEP => Ok(()),
+            None => Err(SequenceRefusal::Jump { highest: None }),
+            Some(u64::MAX) => Err(SequenceRefusal::Wrapped),
+            Some(highest) if sequence < highest => Err(SequenceRefusal::Backwards { highest }),
+            Some(highest) if sequence - highest > MAX_SEQUENCE_STEP => Err(SequenceRefusal::Jump {
+                highest: Some(highest),
+            }),
+            Some(_) => Ok(()),
+        }
     }
 
     /// Adds `sequence`; returns false if it was already present.
@@ -85,6 +151,56 @@ mod tests {
         assert!(!set.contains(8, 0), "actors are separate");
         assert_eq!(set.max(9), Some(6));
         assert_eq!(set.max(8), None);
+    }
+
+    #[test]
+    fn a_new_sequence_number_must_move_its_actor_forward_by_a_bounded_step() {
+        let mut set = SequenceSet::default();
+        assert_eq!(set.check_next(1, 0), Ok(()));
+        assert_eq!(set.check_next(1, MAX_SEQUENCE_STEP), Ok(()));
+        assert_eq!(
+            set.check_next(1, MAX_SEQUENCE_STEP + 1),
+            Err(SequenceRefusal::Jump { highest: None })
+        );
+        assert_eq!(
+            set.check_next(1, u64::MAX),
+            Err(SequenceRefusal::Jump { highest: None })
+        );
+        for s in [0, 1, 2, 4] {
+            set.check_next(1, s).unwrap();
+            set.insert(1, s);
+        }
+        assert_eq!(set.check_next(1, 5), Ok(()));
+        assert_eq!(set.check_next(1, 4 + MAX_SEQUENCE_STEP), Ok(()));
+        assert_eq!(
+            set.check_next(1, 5 + MAX_SEQUENCE_STEP),
+            Err(SequenceRefusal::Jump { highest: Some(4) })
+        );
+        assert_eq!(
+            set.check_next(1, u64::MAX),
+            Err(SequenceRefusal::Jump { highest: Some(4) })
+        );
+        assert_eq!(
+            set.check_next(1, 3),
+            Err(SequenceRefusal::Backwards { highest: 4 })
+        );
+        assert_eq!(set.check_next(2, 0), Ok(()), "actors are separate");
+        // A set read back from an old log may hold u64::MAX: nothing may follow it.
+        let mut wrapped = SequenceSet::default();
+        wrapped.insert(4, u64::MAX);
+        assert_eq!(wrapped.check_next(4, 0), Err(SequenceRefusal::Wrapped));
+        assert_eq!(
+            wrapped.check_next(4, u64::MAX - 1),
+            Err(SequenceRefusal::Wrapped)
+        );
+        for refusal in [
+            SequenceRefusal::Backwards { highest: 4 },
+            SequenceRefusal::Jump { highest: Some(4) },
+            SequenceRefusal::Jump { highest: None },
+            SequenceRefusal::Wrapped,
+        ] {
+            assert!(refusal.to_string().contains("sequence number"), "{refusal}");
+        }
     }
 
     #[test]

@@ -19,6 +19,8 @@ pub struct Rejections {
     pub wrong_shape: u64,
     /// The rate limiter did not admit the insert within the caller's timeout.
     pub rate_limited: u64,
+    /// Sequence numbers that go backwards, jump or wrap ([`crate::sequences::SequenceRefusal`]).
+    pub sequence: u64,
     /// Chunks dropped unstored because their sender hung up before they were admitted (none
     /// was acknowledged; a restarted sender continues from replay's last sequence).
     pub abandoned: u64,

@@ -28,7 +28,7 @@ use crate::episodes::{EpisodeLog, EpisodesSince};
 use crate::rate_limiter::{RateLimiter, SampleToInsertRatio};
 use crate::remover::{FifoRemover, Remover};
 use crate::sampler::{Sampler, UniformSampler};
-use crate::sequences::SequenceSet;
+use crate::sequences::{SequenceRefusal, SequenceSet};
 use crate::stats::{RateMeter, Rejections, TableStats};
 use crate::store::{ChunkStore, Span};
 
@@ -83,6 +83,15 @@ pub enum TableError {
     },
     #[error("table '{table}': invalid sample request: {detail}")]
     InvalidRequest { table: String, detail: String },
+    #[error(
+        "table '{table}': chunk of actor {actor_id} with sequence number {sequence} refused: {why}"
+    )]
+    Sequence {
+        table: String,
+        actor_id: u64,
+        sequence: u64,
+        why: SequenceRefusal,
+    },
 }
 
 /// Stored chunks and the policies that govern them (see the module doc).
@@ -237,6 +246,16 @@ impl Table {
                 state.counters.rejected.duplicate += 1;
                 return Ok(InsertOutcome::Duplicate);
             }
+            if let Err(why) = state.sequences.check_next(chunk.actor_id, chunk.sequence) {
+                state.counters.rejected.sequence += 1;
+                return Err(TableError::Sequence {
+                    table: self.name.clone(),
+                    actor_id: chunk.actor_id,
+                    sequence: chunk.sequence,
+                    why,
+                }
+                .into());
+            }
             if state.rate_limiter.can_insert(steps) {
                 break;
             }
@@ -265,7 +284,8 @@ impl Table {
     }
 
     /// Stores a chunk read back from the durable log on start: shape and duplicate checks
-    /// apply, the rate limiter does not (see [`RateLimiter::on_recover`]).
+    /// apply; the sequence rule does not (what the log holds was acknowledged, and a log
+    /// written before the rule may hold any numbers); the rate limiter does not (see [`RateLimiter::on_recover`]).
     pub fn restore(&self, chunk: Chunk) -> Result<InsertOutcome, TableError> {
         let mut state = self.lock();
         state.check_shape(&self.name, &chunk)?;

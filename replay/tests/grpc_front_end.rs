@@ -105,6 +105,86 @@ fn grpc_insert_acks_stored_then_duplicate_for_the_same_sequence_and_health_serve
     stop(&runtime, server);
 }
 
+/// Issue 15: a forged `sequence = u64::MAX` under a real actor's id used to make every later
+/// chunk of that actor a DUPLICATE (after its `LastSequence + 1` wrapped to 0). Now a number
+/// that jumps, goes back or would wrap is refused by name, and the real actor goes on.
+#[test]
+fn forged_sequence_numbers_that_jump_go_back_or_wrap_are_refused_and_the_real_actor_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let runtime = runtime();
+    let server = start(&runtime, config(dir.path(), "grpc_sequences", free_table()));
+    let address = server.grpc_address();
+    runtime.block_on(async {
+        let outcomes = |acks: Vec<pb::InsertAck>| -> Vec<(u64, Outcome, String)> {
+            acks.into_iter()
+                .map(|a| (a.sequence, Outcome::try_from(a.outcome).unwrap(), a.error))
+                .collect()
+        };
+        // The forger goes first, before actor 7 has stored anything.
+        let forged = outcomes(
+            insert_all(address, vec![request("train", chunk(7, u64::MAX).encode())]).await,
+        );
+        assert_eq!(forged[0].1, Outcome::Rejected, "{forged:?}");
+        assert!(
+            forged[0].2.contains("first sequence number"),
+            "{}",
+            forged[0].2
+        );
+        assert_eq!(
+            last_sequence(address, 7).await,
+            None,
+            "nothing stored for actor 7"
+        );
+
+        let acks = outcomes(
+            insert_all(
+                address,
+                vec![
+                    request("train", chunk(7, 0).encode()),
+                    request("train", chunk(7, 1).encode()),
+                    request("train", chunk(7, u64::MAX).encode()),
+                    request("train", chunk(7, 1 + 1025).encode()),
+                    request("train", chunk(7, 3).encode()),
+                    request("train", chunk(7, 2).encode()),
+                ],
+            )
+            .await,
+        );
+        let kinds: Vec<_> = acks.iter().map(|(s, o, _)| (*s, *o)).collect();
+        assert_eq!(
+            kinds,
+            [
+                (0, Outcome::Stored),
+                (1, Outcome::Stored),
+                (u64::MAX, Outcome::Rejected),
+                (1026, Outcome::Rejected),
+                (3, Outcome::Stored),
+                (2, Outcome::Rejected),
+            ],
+            "{acks:?}"
+        );
+        assert!(
+            acks[2].2.contains("jumps more than 1024 past") && acks[2].2.contains("actor 7"),
+            "{}",
+            acks[2].2
+        );
+        assert!(acks[5].2.contains("must increase"), "{}", acks[5].2);
+        assert_eq!(last_sequence(address, 7).await, Some(3));
+        let (stats, _) = table_stats(address).await;
+        assert_eq!(stats.rejected["sequence"], 4);
+        assert_eq!(
+            (stats.chunks, stats.log_records),
+            (3, 3),
+            "refused chunks change nothing"
+        );
+        // The real actor continues after what replay holds.
+        let next =
+            outcomes(insert_all(address, vec![request("train", chunk(7, 4).encode())]).await);
+        assert_eq!(next[0].1, Outcome::Stored);
+    });
+    stop(&runtime, server);
+}
+
 #[test]
 fn grpc_bad_crc_wrong_shape_and_unknown_table_are_rejected_by_name_counted_and_change_nothing() {
     let dir = tempfile::tempdir().unwrap();

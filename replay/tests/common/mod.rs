@@ -37,7 +37,7 @@ pub fn chunk_shaped(
         actor_id,
         env_index: 0,
         sequence,
-        first_env_step: sequence * steps as u64,
+        first_env_step: sequence.wrapping_mul(steps as u64),
         task: Task {
             name: "walker_speed".into(),
             params: BTreeMap::from([("v_target".to_string(), 2.0)]),
@@ -45,14 +45,14 @@ pub fn chunk_shaped(
         proprio_size,
         action_size,
         image: (0..steps * IMAGE_BYTES)
-            .map(|i| (i as u64 + sequence) as u8)
+            .map(|i| (i as u64).wrapping_add(sequence) as u8)
             .collect(),
         proprio: (0..steps * proprio_size).map(|i| i as f32 * 0.5).collect(),
         action: (0..steps * action_size)
             .map(|i| ((i % 5) as f32 - 2.0) / 2.0)
             .collect(),
         reward: (0..steps)
-            .map(|k| (sequence * steps as u64 + k as u64) as f32)
+            .map(|k| sequence.wrapping_mul(steps as u64).wrapping_add(k as u64) as f32)
             .collect(),
         is_first,
         is_last: vec![0; steps],
