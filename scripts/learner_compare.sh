@@ -22,7 +22,7 @@ UPDATES=${HRL_COMPARE_UPDATES:-30}
 ROUNDS=${HRL_COMPARE_ROUNDS:-2}
 rm -rf "$OUT"
 mkdir -p "$OUT"
-cargo build -q --bins -p hrl-replay -p hrl-learner -p hrl-actor
+cargo build -q --bins -p hrl-replay -p hrl-learner -p hrl-actor -p hrl-orchestrator
 BIN=target/debug
 PREFIX="hrl-compare-$$"
 # The [agent] and [replay] sections actors and learners share.
@@ -60,6 +60,9 @@ transport = "shm"
 shm_service = "$PREFIX/params"
 TOML
 done
+
+# The job's data-plane credentials (replay and the learner authenticate by default).
+eval "$($BIN/hrl credentials)"
 
 pids=()
 cleanup() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done; wait 2>/dev/null || true; }

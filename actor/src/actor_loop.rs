@@ -23,6 +23,7 @@ use hrl_learner::{
     ConfigError, GrpcParamsSource, MetricsLog, ParamsError, ParamsSource, ShmParamsSource,
     Transport,
 };
+use hrl_proto::credential::{Credential, Role};
 use hrl_replay::chunk::Task;
 use hrl_replay::{
     ChunkSink, GrpcChunkSink, ShmChunkSink, Shutdown, SinkError, SinkOptions, SinkStats,
@@ -63,6 +64,8 @@ pub enum ActorError {
          nothing can follow it; give this actor another actor_id"
     )]
     SequenceExhausted { actor_id: u64, table: String },
+    #[error("credentials: {0}")]
+    Credentials(String),
     #[error("{what} {path}: {source}")]
     Io {
         what: &'static str,
@@ -137,10 +140,14 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
     }
     let mut agent = build(agent_config)?;
 
+    // The actor's job token (HRL_JOB_TOKEN, set by the orchestrator), sent with every call to
+    // replay and to the learner.
+    let credential = Credential::from_env(Role::Actor).map_err(ActorError::Credentials)?;
     let options = SinkOptions {
         // `send` gives up after this long with a full buffer and the loop asks again, so
         // that a shutdown is seen while replay holds inserts back (the train ratio).
         full_timeout: Duration::from_secs(1),
+        credential: credential.clone(),
         ..SinkOptions::default()
     };
     let replay = &config.replay;
@@ -151,7 +158,10 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
     let first_sequence = resume_sequence(sink.as_mut(), &replay.table, config.actor_id, shutdown)?;
     let mut params: Box<dyn ParamsSource> = match config.params.transport {
         Transport::Shm => Box::new(ShmParamsSource::new(&config.params.shm_service)?),
-        Transport::Grpc => Box::new(GrpcParamsSource::connect(&config.params.address)?),
+        Transport::Grpc => Box::new(GrpcParamsSource::connect(
+            &config.params.address,
+            credential,
+        )?),
     };
     let (n, a, p) = (envs.num_envs(), envs.action_size(), envs.proprio_size());
     let mut writer = ChunkWriter::new(config.actor_id, n, config.chunk_steps, p, a, first_sequence);

@@ -16,6 +16,10 @@ rules:
   - apiGroups: [""]
     resources: [configmaps]
     verbs: [create, deletecollection]
+  # Each job's credentials: created and deleted, never read back.
+  - apiGroups: [""]
+    resources: [secrets]
+    verbs: [create, deletecollection]
   - apiGroups: [""]
     resources: [services]
     verbs: [create, list, delete]

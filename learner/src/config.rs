@@ -137,6 +137,15 @@ pub struct ParamsSection {
     pub grpc_listen: String,
     /// iceoryx2 publish-subscribe service for same-host actors; empty: none.
     pub shm_service: String,
+    /// Whether WatchParams callers must carry a token of this job (`hrl_proto::credential`).
+    /// The job key comes from [`ParamsSection::job_key`] or `HRL_JOB_KEY` (the orchestrator
+    /// sets it); false serves the weights to anyone who can reach the port, for a learner on a
+    /// private machine only. The learner's own calls to replay carry the learner's token
+    /// whenever it has the key.
+    pub authenticate: bool,
+    /// The job key, when the embedding program has it (tests); never in the TOML file.
+    #[serde(skip)]
+    pub job_key: Option<hrl_proto::credential::JobKey>,
 }
 
 impl Default for ParamsSection {
@@ -145,6 +154,8 @@ impl Default for ParamsSection {
             publish_every: 10,
             grpc_listen: "127.0.0.1:0".into(),
             shm_service: "hrl/params".into(),
+            authenticate: true,
+            job_key: None,
         }
     }
 }

@@ -13,6 +13,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use hrl_agent::{build, Agent, AgentError};
+use hrl_proto::credential::{Credential, Gate, JobKey, Role, KEY_ENV};
 use hrl_proto::v1 as pb;
 use hrl_replay::grpc_server::HealthGrpc;
 use hrl_replay::{
@@ -23,7 +24,7 @@ use tokio_stream::wrappers::TcpListenerStream;
 use tracing::{info, info_span, warn};
 
 use crate::checkpoints::{CheckpointDir, CheckpointDirError};
-use crate::config::{ConfigError, LearnerConfig, Transport};
+use crate::config::{ConfigError, LearnerConfig, ParamsSection, Transport};
 use crate::metrics_log::MetricsLog;
 use crate::params_bus::{ParamsError, ParamsPublisher, ParamsUpdate, MAX_PARAMS_BYTES};
 use crate::prefetch::{Batches, Inline, Prefetcher};
@@ -50,6 +51,8 @@ pub enum LearnerError {
     },
     #[error("gRPC server on {address}: {detail}")]
     Server { address: String, detail: String },
+    #[error("{0}")]
+    Credentials(String),
 }
 
 /// How a run ended.
@@ -77,6 +80,33 @@ pub struct Learner {
     grpc_address: SocketAddr,
     shutdown: Shutdown,
     server: Option<tokio::task::JoinHandle<Result<(), tonic::transport::Error>>>,
+    /// The learner's job token for its calls to replay (Sample, Stats, Episodes).
+    credential: Credential,
+}
+
+/// The learner's two sides of the job's credentials: the check of its WatchParams callers
+/// and the token of its own calls to replay (see `ParamsSection::authenticate`).
+fn credentials(params: &ParamsSection) -> Result<(Gate, Credential), LearnerError> {
+    let key = match &params.job_key {
+        Some(key) => Some(key.clone()),
+        None => JobKey::from_env().map_err(LearnerError::Credentials)?,
+    };
+    let credential = match &key {
+        Some(key) => Credential::token(&key.token(Role::Learner)),
+        None => Credential::from_env(Role::Learner).map_err(LearnerError::Credentials)?,
+    };
+    if !params.authenticate {
+        warn!("[params] authenticate = false: WatchParams serves the weights to every caller");
+        return Ok((Gate::new(None, "learner"), credential));
+    }
+    let key = key.ok_or_else(|| {
+        LearnerError::Credentials(format!(
+            "[params] authenticate = true but {KEY_ENV} is not set: start the learner with the \
+             job's key in {KEY_ENV} (the orchestrator does; `hrl credentials` makes one for a \
+             hand-started run), or set [params] authenticate = false on a private machine"
+        ))
+    })?;
+    Ok((Gate::new(Some(key), "learner"), credential))
 }
 
 impl Learner {
@@ -87,6 +117,7 @@ impl Learner {
             let path = path.to_path_buf();
             move |source| LearnerError::Io { what, path, source }
         };
+        let (gate, credential) = credentials(&config.params)?;
         std::fs::create_dir_all(&config.run_dir).map_err(io("creating", &config.run_dir))?;
         if config.torch_threads > 0 {
             tch::set_num_threads(config.torch_threads as i32);
@@ -133,7 +164,7 @@ impl Learner {
             detail: e.to_string(),
         })?;
         let params_service =
-            pb::params_server::ParamsServer::new(publisher.grpc_service(shutdown.clone()))
+            pb::params_server::ParamsServer::new(publisher.grpc_service(shutdown.clone(), gate))
                 .max_encoding_message_size(MAX_PARAMS_BYTES);
         let health_service = pb::health_server::HealthServer::new(HealthGrpc::for_component(
             "learner",
@@ -161,6 +192,7 @@ impl Learner {
             grpc_address,
             shutdown,
             server: Some(server),
+            credential,
         };
         learner.publish()?;
         Ok(learner)
@@ -204,8 +236,10 @@ impl Learner {
     pub fn run(mut self) -> Result<LearnerSummary, LearnerError> {
         let _span = info_span!("learner", run_dir = %self.config.run_dir.display()).entered();
         let replay = &self.config.replay;
-        let options =
-            SourceOptions::new(replay.table.clone()).shape(replay.batch_size, replay.seq_len);
+        let options = SourceOptions {
+            credential: self.credential.clone(),
+            ..SourceOptions::new(replay.table.clone()).shape(replay.batch_size, replay.seq_len)
+        };
         let source: Box<dyn BatchSource> = match replay.transport {
             Transport::Shm => Box::new(ShmBatchSource::new(&replay.shm_prefix, options)?),
             Transport::Grpc => Box::new(GrpcBatchSource::connect(&replay.address, options)?),
@@ -392,6 +426,7 @@ impl Learner {
                     after,
                     limit: 0,
                 };
+                let request = self.credential.request(request);
                 Some(client.episodes(request).await.ok()?.into_inner())
             };
             tokio::time::timeout(Duration::from_secs(1), call)
@@ -409,7 +444,7 @@ impl Learner {
             let call = async {
                 let mut client = pb::replay_client::ReplayClient::connect(uri).await.ok()?;
                 let stats = client
-                    .stats(pb::StatsRequest::default())
+                    .stats(self.credential.request(pb::StatsRequest::default()))
                     .await
                     .ok()?
                     .into_inner();

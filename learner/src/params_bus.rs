@@ -12,11 +12,14 @@
 //!   actor that does not read never blocks the learner.
 //! - Other hosts: `hrl.v1.Params/WatchParams`, a server stream that sends the current version
 //!   and then every newer one ([`ParamsGrpc`]); [`GrpcParamsSource`] reconnects on its own.
+//!   Each call carries the caller's job token (`hrl_proto::credential`): the weights are
+//!   served to this job's actors only. A refused token ends the watch and `poll` says why.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use hrl_proto::credential::{Credential, Gate, Role};
 use hrl_proto::v1 as pb;
 use hrl_replay::Shutdown;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -49,6 +52,8 @@ pub enum ParamsError {
     TooLarge { len: usize },
     #[error("cannot start the gRPC params client for {address}: {detail}")]
     Grpc { address: String, detail: String },
+    #[error("the learner at {address} refused this actor's credential: {detail}")]
+    Refused { address: String, detail: String },
 }
 
 /// User header of a shm params sample.
@@ -180,10 +185,13 @@ impl ParamsPublisher {
 
     /// The `hrl.v1.Params` gRPC service over the same versions; its streams end when
     /// `shutdown` triggers (so that the server's graceful shutdown does not wait forever).
-    pub fn grpc_service(&self, shutdown: Shutdown) -> ParamsGrpc {
+    /// The gRPC service; `gate` checks each WatchParams caller's job token (an actor's or
+    /// the learner's).
+    pub fn grpc_service(&self, shutdown: Shutdown, gate: Gate) -> ParamsGrpc {
         ParamsGrpc {
             latest: self.latest.clone(),
             shutdown,
+            gate,
         }
     }
 }
@@ -193,6 +201,7 @@ impl ParamsPublisher {
 pub struct ParamsGrpc {
     latest: Arc<watch::Sender<Option<ParamsUpdate>>>,
     shutdown: Shutdown,
+    gate: Gate,
 }
 
 #[tonic::async_trait]
@@ -204,6 +213,8 @@ impl pb::params_server::Params for ParamsGrpc {
         &self,
         request: Request<pb::WatchParamsRequest>,
     ) -> Result<Response<Self::WatchParamsStream>, Status> {
+        self.gate
+            .admit(&request, "WatchParams", &[Role::Actor, Role::Learner])?;
         let mut after = request.into_inner().after_version;
         let mut receiver = self.latest.subscribe();
         let (sender, stream) = mpsc::channel(1);
@@ -291,14 +302,18 @@ impl ParamsSource for ShmParamsSource {
 /// in a background thread; `poll` returns what arrived.
 pub struct GrpcParamsSource {
     latest: Arc<Mutex<Option<ParamsUpdate>>>,
+    /// Set when the learner refused the credential (it will not change by asking again).
+    refused: Arc<Mutex<Option<String>>>,
+    address: String,
     last_version: u64,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl GrpcParamsSource {
-    /// `address`: `host:port` of the learner's gRPC server.
-    pub fn connect(address: &str) -> Result<GrpcParamsSource, ParamsError> {
+    /// `address`: `host:port` of the learner's gRPC server; `credential`: the actor's job
+    /// token, sent with every WatchParams call.
+    pub fn connect(address: &str, credential: Credential) -> Result<GrpcParamsSource, ParamsError> {
         let uri = format!("http://{address}");
         let endpoint =
             tonic::transport::Endpoint::from_shared(uri).map_err(|e| ParamsError::Grpc {
@@ -313,12 +328,20 @@ impl GrpcParamsSource {
                 detail: e.to_string(),
             })?;
         let latest = Arc::new(Mutex::new(None));
+        let refused = Arc::new(Mutex::new(None));
         let stop = Arc::new(AtomicBool::new(false));
         let thread = std::thread::Builder::new()
             .name("params watch".into())
             .spawn({
-                let (latest, stop, address) = (latest.clone(), stop.clone(), address.to_string());
-                move || runtime.block_on(watch_loop(endpoint, address, latest, stop))
+                let watch = Watch {
+                    endpoint,
+                    address: address.to_string(),
+                    credential,
+                    latest: latest.clone(),
+                    refused: refused.clone(),
+                    stop: stop.clone(),
+                };
+                move || runtime.block_on(watch_loop(watch))
             })
             .map_err(|e| ParamsError::Grpc {
                 address: address.to_string(),
@@ -326,6 +349,8 @@ impl GrpcParamsSource {
             })?;
         Ok(GrpcParamsSource {
             latest,
+            refused,
+            address: address.to_string(),
             last_version: 0,
             stop,
             thread: Some(thread),
@@ -333,23 +358,34 @@ impl GrpcParamsSource {
     }
 }
 
-async fn watch_loop(
+/// What the watch thread needs.
+struct Watch {
     endpoint: tonic::transport::Endpoint,
     address: String,
+    credential: Credential,
     latest: Arc<Mutex<Option<ParamsUpdate>>>,
+    refused: Arc<Mutex<Option<String>>>,
     stop: Arc<AtomicBool>,
-) {
+}
+
+async fn watch_loop(watch: Watch) {
     let mut wait = Duration::from_millis(50);
-    while !stop.load(Ordering::Relaxed) {
-        let after = latest
+    while !watch.stop.load(Ordering::Relaxed) {
+        let after = watch
+            .latest
             .lock()
             .expect("params lock")
             .as_ref()
             .map_or(0, |u| u.version);
-        match watch_once(&endpoint, after, &latest, &stop).await {
+        match watch_once(&watch, after).await {
             Ok(()) => wait = Duration::from_millis(50),
-            Err(e) => {
-                debug!(%address, error = %e, "params: watch failed; reconnecting");
+            Err(WatchEnd::Refused(detail)) => {
+                warn!(address = %watch.address, %detail, "params: the learner refused this actor's credential");
+                *watch.refused.lock().expect("params lock") = Some(detail);
+                return;
+            }
+            Err(WatchEnd::Failed(e)) => {
+                debug!(address = %watch.address, error = %e, "params: watch failed; reconnecting");
                 tokio::time::sleep(wait).await;
                 wait = (wait * 2).min(Duration::from_secs(2));
             }
@@ -357,26 +393,44 @@ async fn watch_loop(
     }
 }
 
-async fn watch_once(
-    endpoint: &tonic::transport::Endpoint,
-    after_version: u64,
-    latest: &Mutex<Option<ParamsUpdate>>,
-    stop: &AtomicBool,
-) -> Result<(), String> {
-    let channel = endpoint.connect().await.map_err(|e| e.to_string())?;
+enum WatchEnd {
+    Refused(String),
+    Failed(String),
+}
+
+fn watch_end(status: Status) -> WatchEnd {
+    match status.code() {
+        tonic::Code::Unauthenticated | tonic::Code::PermissionDenied => {
+            WatchEnd::Refused(status.message().to_string())
+        }
+        _ => WatchEnd::Failed(status.to_string()),
+    }
+}
+
+async fn watch_once(watch: &Watch, after_version: u64) -> Result<(), WatchEnd> {
+    let (latest, stop) = (&watch.latest, &watch.stop);
+    let channel = watch
+        .endpoint
+        .connect()
+        .await
+        .map_err(|e| WatchEnd::Failed(e.to_string()))?;
     let mut client =
         pb::params_client::ParamsClient::new(channel).max_decoding_message_size(MAX_PARAMS_BYTES);
     let mut stream = client
-        .watch_params(pb::WatchParamsRequest { after_version })
+        .watch_params(
+            watch
+                .credential
+                .request(pb::WatchParamsRequest { after_version }),
+        )
         .await
-        .map_err(|e| e.to_string())?
+        .map_err(watch_end)?
         .into_inner();
     while !stop.load(Ordering::Relaxed) {
         let next = tokio::time::timeout(Duration::from_millis(200), stream.message()).await;
         match next {
             Err(_) => continue, // no new version yet; check the stop flag
-            Ok(Err(status)) => return Err(status.to_string()),
-            Ok(Ok(None)) => return Err("the learner closed the stream".into()),
+            Ok(Err(status)) => return Err(watch_end(status)),
+            Ok(Ok(None)) => return Err(WatchEnd::Failed("the learner closed the stream".into())),
             Ok(Ok(Some(message))) => {
                 *latest.lock().expect("params lock") = Some(ParamsUpdate {
                     version: message.version,
@@ -391,6 +445,12 @@ async fn watch_once(
 
 impl ParamsSource for GrpcParamsSource {
     fn poll(&mut self) -> Result<Option<ParamsUpdate>, ParamsError> {
+        if let Some(detail) = self.refused.lock().expect("params lock").clone() {
+            return Err(ParamsError::Refused {
+                address: self.address.clone(),
+                detail,
+            });
+        }
         let latest = self.latest.lock().expect("params lock");
         match latest.as_ref() {
             Some(update) if update.version > self.last_version => {

@@ -4,6 +4,13 @@
 use std::process::Command;
 
 fn run(config: &str) -> (bool, String, tempfile::TempDir) {
+    run_with_key(
+        config,
+        Some(&hrl_proto::credential::JobKey::generate().to_hex()),
+    )
+}
+
+fn run_with_key(config: &str, key: Option<&str>) -> (bool, String, tempfile::TempDir) {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("learner.toml");
     std::fs::write(
@@ -11,11 +18,16 @@ fn run(config: &str) -> (bool, String, tempfile::TempDir) {
         config.replace("RUN", &tmp.path().join("run").display().to_string()),
     )
     .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_hrl-learner"))
+    let mut command = Command::new(env!("CARGO_BIN_EXE_hrl-learner"));
+    command
         .arg("--config")
         .arg(&path)
-        .output()
-        .unwrap();
+        .env_remove(hrl_proto::credential::KEY_ENV)
+        .env_remove(hrl_proto::credential::TOKEN_ENV);
+    if let Some(key) = key {
+        command.env(hrl_proto::credential::KEY_ENV, key);
+    }
+    let out = command.output().unwrap();
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
@@ -47,4 +59,26 @@ fn a_missing_init_checkpoint_is_an_error_that_names_the_file() {
     );
     assert!(!ok);
     assert!(err.contains("/nonexistent/step-1.ckpt"), "{err}");
+}
+
+#[test]
+fn a_learner_that_authenticates_needs_the_job_key_and_names_where_it_comes_from() {
+    let config =
+        "run_dir = \"RUN\"\n[agent]\noverrides = [\"action_size=6\"]\n[params]\nshm_service = \"\"";
+    let (ok, err, tmp) = run_with_key(config, None);
+    assert!(!ok);
+    assert!(
+        err.contains("HRL_JOB_KEY") && err.contains("[params] authenticate = false"),
+        "{err}"
+    );
+    assert!(
+        !tmp.path().join("run").exists(),
+        "nothing created without a key"
+    );
+    let (ok, err, _) = run_with_key(config, Some("not-a-key"));
+    assert!(!ok);
+    assert!(
+        err.contains("HRL_JOB_KEY: a job key is 64 hex digits"),
+        "{err}"
+    );
 }

@@ -83,6 +83,8 @@ fn service_config(dir: &Path, prefix: &str) -> ServiceConfig {
     config.server = ServerConfig {
         grpc_listen: "127.0.0.1:0".into(),
         shm_prefix: format!("hrl-bench/{}/{prefix}", std::process::id()),
+        // The credential check runs once per call (one HMAC per Insert stream), not per chunk.
+        authenticate: false,
         ..ServerConfig::default()
     };
     config

@@ -37,6 +37,10 @@
 use hrl_agent::{Batch, BatchError, IMAGE_CHANNELS, IMAGE_SIZE};
 use thiserror::Error;
 
+use crate::envelope::{get_f32s_into, get_u32, put_f32s, put_u32, Envelope, EnvelopeError};
+#[cfg(test)]
+use crate::envelope::{CRC_COVERS_FROM, CRC_OFFSET};
+
 /// The first 8 bytes of every encoded batch.
 pub const BATCH_MAGIC: [u8; 8] = *b"HRLBATCH";
 /// The batch layout version this build writes and reads.
@@ -45,8 +49,6 @@ pub const BATCH_LAYOUT_VERSION: u32 = 1;
 pub const BATCH_HEADER_BYTES: usize = 56;
 
 const PIXELS: usize = IMAGE_SIZE * IMAGE_SIZE * IMAGE_CHANNELS;
-const CRC_OFFSET: usize = 12;
-const CRC_COVERS_FROM: usize = 16;
 const BODY_ALIGN: u64 = 8;
 
 /// Why bytes are not a valid batch. Every variant says what was found and what was expected.
@@ -68,6 +70,35 @@ pub enum BatchLayoutError {
     #[error(transparent)]
     Invalid(#[from] BatchError),
 }
+
+impl From<EnvelopeError> for BatchLayoutError {
+    fn from(e: EnvelopeError) -> BatchLayoutError {
+        match e {
+            EnvelopeError::Truncated { expected, got } => {
+                BatchLayoutError::Truncated { expected, got }
+            }
+            EnvelopeError::BadMagic { found } => BatchLayoutError::BadMagic { found },
+            EnvelopeError::UnsupportedVersion { found, supported } => {
+                BatchLayoutError::UnsupportedVersion { found, supported }
+            }
+            EnvelopeError::TrailingBytes { total_len, got } => {
+                BatchLayoutError::SizesInconsistent {
+                    detail: format!("header says total_len {total_len} but {got} bytes were given"),
+                }
+            }
+            EnvelopeError::CrcMismatch { expected, got } => {
+                BatchLayoutError::CrcMismatch { expected, got }
+            }
+        }
+    }
+}
+
+/// The batch's envelope (`crate::envelope`): magic, version, CRC, length.
+const ENVELOPE: Envelope = Envelope {
+    magic: BATCH_MAGIC,
+    version: BATCH_LAYOUT_VERSION,
+    header_bytes: BATCH_HEADER_BYTES,
+};
 
 /// Byte offsets of one encoded batch, computed from B, T, P and A in this one place.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -175,9 +206,7 @@ pub fn encode_batch_into(batch: &Batch, out: &mut [u8]) {
         );
     }
     out[..BATCH_HEADER_BYTES].fill(0);
-    out[0..8].copy_from_slice(&BATCH_MAGIC);
-    put_u32(out, 8, BATCH_LAYOUT_VERSION);
-    put_u64(out, 16, layout.total as u64);
+    ENVELOPE.open(out);
     put_u32(out, 24, batch.b as u32);
     put_u32(out, 28, batch.t as u32);
     put_u32(out, 32, batch.proprio_size as u32);
@@ -205,8 +234,7 @@ pub fn encode_batch_into(batch: &Batch, out: &mut [u8]) {
     out[r].copy_from_slice(&batch.is_last);
     let r = body(out, layout.is_terminal, steps);
     out[r].copy_from_slice(&batch.is_terminal);
-    let crc = crc32c::crc32c(&out[CRC_COVERS_FROM..]);
-    put_u32(out, CRC_OFFSET, crc);
+    ENVELOPE.seal(out);
 }
 
 /// Decodes and validates untrusted bytes into a new batch. Never panics.
@@ -219,45 +247,8 @@ pub fn decode_batch(bytes: &[u8]) -> Result<Batch, BatchLayoutError> {
 /// Like [`decode_batch`], reusing `out`'s allocations (a learner's steady state). On error
 /// `out` holds unspecified (but consistent-length) contents.
 pub fn decode_batch_into(bytes: &[u8], out: &mut Batch) -> Result<(), BatchLayoutError> {
-    let got = bytes.len() as u64;
-    if bytes.len() >= BATCH_MAGIC.len() && bytes[..BATCH_MAGIC.len()] != BATCH_MAGIC {
-        let mut found = [0u8; 8];
-        found.copy_from_slice(&bytes[..8]);
-        return Err(BatchLayoutError::BadMagic { found });
-    }
-    if bytes.len() < BATCH_HEADER_BYTES {
-        return Err(BatchLayoutError::Truncated {
-            expected: BATCH_HEADER_BYTES as u64,
-            got,
-        });
-    }
-    let version = get_u32(bytes, 8);
-    if version != BATCH_LAYOUT_VERSION {
-        return Err(BatchLayoutError::UnsupportedVersion {
-            found: version,
-            supported: BATCH_LAYOUT_VERSION,
-        });
-    }
-    let total_len = get_u64(bytes, 16);
-    if got < total_len {
-        return Err(BatchLayoutError::Truncated {
-            expected: total_len,
-            got,
-        });
-    }
-    if got > total_len {
-        return Err(BatchLayoutError::SizesInconsistent {
-            detail: format!("header says total_len {total_len} but {got} bytes were given"),
-        });
-    }
-    let expected_crc = get_u32(bytes, CRC_OFFSET);
-    let actual_crc = crc32c::crc32c(&bytes[CRC_COVERS_FROM..]);
-    if expected_crc != actual_crc {
-        return Err(BatchLayoutError::CrcMismatch {
-            expected: expected_crc,
-            got: actual_crc,
-        });
-    }
+    ENVELOPE.check(bytes)?;
+    let total_len = bytes.len() as u64;
     let shape = [get_u32(bytes, 40), get_u32(bytes, 44), get_u32(bytes, 48)];
     let expected_shape = [IMAGE_SIZE as u32, IMAGE_SIZE as u32, IMAGE_CHANNELS as u32];
     if shape != expected_shape {
@@ -283,17 +274,17 @@ pub fn decode_batch_into(bytes: &[u8], out: &mut Batch) -> Result<(), BatchLayou
         &mut out.image,
         &bytes[layout.image..layout.image + steps * PIXELS],
     );
-    get_f32s(
+    get_f32s_into(
         &mut out.proprio,
         &bytes[layout.proprio..],
         steps * layout.proprio_size,
     );
-    get_f32s(
+    get_f32s_into(
         &mut out.action,
         &bytes[layout.action..],
         steps * layout.action_size,
     );
-    get_f32s(&mut out.reward, &bytes[layout.reward..], steps);
+    get_f32s_into(&mut out.reward, &bytes[layout.reward..], steps);
     copy_bytes(
         &mut out.is_first,
         &bytes[layout.is_first..layout.is_first + steps],
@@ -313,40 +304,6 @@ pub fn decode_batch_into(bytes: &[u8], out: &mut Batch) -> Result<(), BatchLayou
 fn copy_bytes(dst: &mut Vec<u8>, src: &[u8]) {
     dst.clear();
     dst.extend_from_slice(src);
-}
-
-fn put_u32(out: &mut [u8], at: usize, v: u32) {
-    out[at..at + 4].copy_from_slice(&v.to_le_bytes());
-}
-
-fn put_u64(out: &mut [u8], at: usize, v: u64) {
-    out[at..at + 8].copy_from_slice(&v.to_le_bytes());
-}
-
-fn put_f32s(out: &mut [u8], values: &[f32]) {
-    for (dst, v) in out.chunks_exact_mut(4).zip(values) {
-        dst.copy_from_slice(&v.to_le_bytes());
-    }
-}
-
-/// Callers guarantee `at + 4 <= bytes.len()` (the fixed header was length-checked).
-fn get_u32(bytes: &[u8], at: usize) -> u32 {
-    u32::from_le_bytes([bytes[at], bytes[at + 1], bytes[at + 2], bytes[at + 3]])
-}
-
-fn get_u64(bytes: &[u8], at: usize) -> u64 {
-    let mut b = [0u8; 8];
-    b.copy_from_slice(&bytes[at..at + 8]);
-    u64::from_le_bytes(b)
-}
-
-fn get_f32s(dst: &mut Vec<f32>, bytes: &[u8], n: usize) {
-    dst.clear();
-    dst.extend(
-        bytes[..n * 4]
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-    );
 }
 
 #[cfg(test)]

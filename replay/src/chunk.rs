@@ -54,6 +54,12 @@
 //! chunk A of the same env (`B.first_env_step == A.first_env_step + A.steps`) rather than
 //! guess it from arrival order, which a lost or rejected chunk would make wrong.
 
+use crate::envelope::{
+    get_f32s_into, get_u32, get_u64, get_u64s, put_f32s, put_u32, put_u64, put_u64s, Envelope,
+    EnvelopeError,
+};
+#[cfg(test)]
+use crate::envelope::{CRC_COVERS_FROM, CRC_OFFSET};
 use std::collections::BTreeMap;
 
 use thiserror::Error;
@@ -69,9 +75,12 @@ pub const IMAGE_BYTES: usize = IMAGE_SHAPE[0] * IMAGE_SHAPE[1] * IMAGE_SHAPE[2];
 /// Bytes of the fixed part of the header; the task section starts here.
 pub const FIXED_HEADER_BYTES: usize = 80;
 
-const CRC_OFFSET: usize = 12;
-/// The CRC covers everything after the CRC field.
-const CRC_COVERS_FROM: usize = 16;
+/// The chunk's envelope (`crate::envelope`): magic, version, CRC, length.
+const ENVELOPE: Envelope = Envelope {
+    magic: MAGIC,
+    version: LAYOUT_VERSION,
+    header_bytes: FIXED_HEADER_BYTES,
+};
 const BODY_ALIGN: u64 = 8;
 
 /// The task a chunk's steps were collected on: its name and parameters (e.g. `v_target`).
@@ -149,6 +158,24 @@ pub enum ChunkError {
         index: usize,
         value: f32,
     },
+}
+
+impl From<EnvelopeError> for ChunkError {
+    fn from(e: EnvelopeError) -> ChunkError {
+        match e {
+            EnvelopeError::Truncated { expected, got } => ChunkError::Truncated { expected, got },
+            EnvelopeError::BadMagic { found } => ChunkError::BadMagic { found },
+            EnvelopeError::UnsupportedVersion { found, supported } => {
+                ChunkError::UnsupportedVersion { found, supported }
+            }
+            EnvelopeError::TrailingBytes { total_len, got } => ChunkError::SizesInconsistent {
+                detail: format!("header says total_len {total_len} but {got} bytes were given"),
+            },
+            EnvelopeError::CrcMismatch { expected, got } => {
+                ChunkError::CrcMismatch { expected, got }
+            }
+        }
+    }
 }
 
 /// Byte offsets of one chunk's parts, computed from C, P, A and the task section length.
@@ -268,9 +295,7 @@ impl Chunk {
         )
         .expect("chunk sizes overflow the address space");
         let mut out = vec![0u8; layout.total];
-        out[0..8].copy_from_slice(&MAGIC);
-        put_u32(&mut out, 8, LAYOUT_VERSION);
-        put_u64(&mut out, 16, layout.total as u64);
+        ENVELOPE.open(&mut out);
         put_u64(&mut out, 24, self.actor_id);
         put_u64(&mut out, 32, self.sequence);
         put_u64(&mut out, 40, self.first_env_step);
@@ -293,8 +318,7 @@ impl Chunk {
         out[layout.is_terminal..layout.is_terminal + c].copy_from_slice(&self.is_terminal);
         put_u64s(&mut out[layout.episode_id..], &self.episode_id);
         put_u64s(&mut out[layout.policy_version..], &self.policy_version);
-        let crc = crc32c::crc32c(&out[CRC_COVERS_FROM..]);
-        put_u32(&mut out, CRC_OFFSET, crc);
+        ENVELOPE.seal(&mut out);
         out
     }
 
@@ -303,45 +327,8 @@ impl Chunk {
     /// Order of checks: length of the fixed header, magic, version, `total_len` against the
     /// input length, CRC, sizes, task section, then values ([`Chunk::validate`]).
     pub fn decode(bytes: &[u8]) -> Result<Chunk, ChunkError> {
-        let got = bytes.len() as u64;
-        if bytes.len() >= MAGIC.len() && bytes[..MAGIC.len()] != MAGIC {
-            let mut found = [0u8; 8];
-            found.copy_from_slice(&bytes[..8]);
-            return Err(ChunkError::BadMagic { found });
-        }
-        if bytes.len() < FIXED_HEADER_BYTES {
-            return Err(ChunkError::Truncated {
-                expected: FIXED_HEADER_BYTES as u64,
-                got,
-            });
-        }
-        let version = get_u32(bytes, 8);
-        if version != LAYOUT_VERSION {
-            return Err(ChunkError::UnsupportedVersion {
-                found: version,
-                supported: LAYOUT_VERSION,
-            });
-        }
-        let total_len = get_u64(bytes, 16);
-        if got < total_len {
-            return Err(ChunkError::Truncated {
-                expected: total_len,
-                got,
-            });
-        }
-        if got > total_len {
-            return Err(ChunkError::SizesInconsistent {
-                detail: format!("header says total_len {total_len} but {got} bytes were given"),
-            });
-        }
-        let expected_crc = get_u32(bytes, CRC_OFFSET);
-        let actual_crc = crc32c::crc32c(&bytes[CRC_COVERS_FROM..]);
-        if expected_crc != actual_crc {
-            return Err(ChunkError::CrcMismatch {
-                expected: expected_crc,
-                got: actual_crc,
-            });
-        }
+        ENVELOPE.check(bytes)?;
+        let total_len = bytes.len() as u64;
 
         let steps = get_u32(bytes, 52) as u64;
         let shape = [
@@ -578,51 +565,11 @@ impl<'a> Cursor<'a> {
     }
 }
 
-fn put_u32(out: &mut [u8], at: usize, v: u32) {
-    out[at..at + 4].copy_from_slice(&v.to_le_bytes());
-}
-
-fn put_u64(out: &mut [u8], at: usize, v: u64) {
-    out[at..at + 8].copy_from_slice(&v.to_le_bytes());
-}
-
-fn put_f32s(out: &mut [u8], values: &[f32]) {
-    for (dst, v) in out.chunks_exact_mut(4).zip(values) {
-        dst.copy_from_slice(&v.to_le_bytes());
-    }
-}
-
-fn put_u64s(out: &mut [u8], values: &[u64]) {
-    for (dst, v) in out.chunks_exact_mut(8).zip(values) {
-        dst.copy_from_slice(&v.to_le_bytes());
-    }
-}
-
-/// Callers guarantee `at + 4 <= bytes.len()` (the fixed header was length-checked).
-fn get_u32(bytes: &[u8], at: usize) -> u32 {
-    let mut b = [0u8; 4];
-    b.copy_from_slice(&bytes[at..at + 4]);
-    u32::from_le_bytes(b)
-}
-
-fn get_u64(bytes: &[u8], at: usize) -> u64 {
-    let mut b = [0u8; 8];
-    b.copy_from_slice(&bytes[at..at + 8]);
-    u64::from_le_bytes(b)
-}
-
+/// The first `n` little-endian f32 of `bytes`.
 fn get_f32s(bytes: &[u8], n: usize) -> Vec<f32> {
-    bytes[..n * 4]
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect()
-}
-
-fn get_u64s(bytes: &[u8], n: usize) -> Vec<u64> {
-    bytes[..n * 8]
-        .chunks_exact(8)
-        .map(|b| u64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]))
-        .collect()
+    let mut out = Vec::with_capacity(n);
+    get_f32s_into(&mut out, bytes, n);
+    out
 }
 
 #[cfg(test)]

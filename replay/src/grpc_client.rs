@@ -225,13 +225,14 @@ impl ChunkSink for GrpcChunkSink {
             let mut last_error = String::from("none recorded");
             loop {
                 let remaining = timeout.saturating_sub(started.elapsed());
-                match tokio::time::timeout(remaining, client.last_sequence(request.clone())).await {
+                let call = client.last_sequence(self.options.credential.request(request.clone()));
+                match tokio::time::timeout(remaining, call).await {
                     Err(_) => break,
                     Ok(Ok(reply)) => {
                         let reply = reply.into_inner();
                         return Ok(reply.known.then_some(reply.sequence));
                     }
-                    Ok(Err(status)) if status.code() == Code::NotFound => {
+                    Ok(Err(status)) if permanent(status.code()) => {
                         return Err(SinkError::Refused(status.message().to_string()))
                     }
                     Ok(Err(status)) => last_error = status.message().to_string(),
@@ -258,6 +259,15 @@ impl ChunkSink for GrpcChunkSink {
 }
 
 /// The sink's connection task: sessions, separated by backoff, until the sink is dropped.
+/// Answers that will not change by asking again: an unknown table, or a credential replay
+/// does not accept.
+fn permanent(code: Code) -> bool {
+    matches!(
+        code,
+        Code::NotFound | Code::Unauthenticated | Code::PermissionDenied
+    )
+}
+
 async fn run_sink(shared: Arc<SinkShared>, channel: Channel, options: SinkOptions) {
     let mut backoff = Backoff::new(options.reconnect_min, options.reconnect_max);
     loop {
@@ -313,24 +323,28 @@ async fn session(
             actor_id,
             table: table.clone(),
         };
-        let reply =
-            match tokio::time::timeout(options.ack_timeout, client.last_sequence(request)).await {
-                Err(_) => {
-                    return ended(
-                        format!(
-                            "LastSequence got no answer within {:?}",
-                            options.ack_timeout
-                        ),
-                        false,
-                    )
-                }
-                // Unknown table: its chunks will be rejected with the reason; nothing to drop.
-                Ok(Err(status)) if status.code() == Code::NotFound => continue,
-                Ok(Err(status)) => {
-                    return ended(format!("LastSequence failed: {}", status.message()), false)
-                }
-                Ok(Ok(reply)) => reply.into_inner(),
-            };
+        let reply = match tokio::time::timeout(
+            options.ack_timeout,
+            client.last_sequence(options.credential.request(request)),
+        )
+        .await
+        {
+            Err(_) => {
+                return ended(
+                    format!(
+                        "LastSequence got no answer within {:?}",
+                        options.ack_timeout
+                    ),
+                    false,
+                )
+            }
+            // Unknown table: its chunks will be rejected with the reason; nothing to drop.
+            Ok(Err(status)) if status.code() == Code::NotFound => continue,
+            Ok(Err(status)) => {
+                return ended(format!("LastSequence failed: {}", status.message()), false)
+            }
+            Ok(Ok(reply)) => reply.into_inner(),
+        };
         if reply.known {
             let dropped = shared.lock().drop_stored(&table, actor_id, reply.sequence);
             if dropped > 0 {
@@ -346,7 +360,10 @@ async fn session(
         }
     }
     let (requests, outgoing) = mpsc::channel(options.max_in_flight);
-    let mut acks = match client.insert(ReceiverStream::new(outgoing)).await {
+    let mut acks = match client
+        .insert(options.credential.request(ReceiverStream::new(outgoing)))
+        .await
+    {
         Ok(response) => response.into_inner(),
         Err(status) => {
             return ended(
@@ -485,7 +502,12 @@ async fn run_source(
     stop: Shutdown,
 ) {
     let mut backoff = Backoff::new(options.reconnect_min, options.reconnect_max);
-    let refused = |code: Code| matches!(code, Code::NotFound | Code::InvalidArgument);
+    let refused = |code: Code| {
+        matches!(
+            code,
+            Code::NotFound | Code::InvalidArgument | Code::Unauthenticated | Code::PermissionDenied
+        )
+    };
     loop {
         let mut client = ReplayClient::new(channel.clone())
             .max_decoding_message_size(options.max_message_bytes)
@@ -496,7 +518,7 @@ async fn run_source(
             seq_len: options.seq_len as u32,
             max_batches: 0,
         };
-        let why = match client.sample(request).await {
+        let why = match client.sample(options.credential.request(request)).await {
             Err(status) if refused(status.code()) => {
                 *last_error.lock().unwrap_or_else(|p| p.into_inner()) =
                     Some(status.message().to_string());

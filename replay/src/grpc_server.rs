@@ -21,6 +21,9 @@
 //!   bounded buffer of one batch), so a slow or gone learner never makes replay count batches
 //!   nobody trained on. A batch that could never fit the rate limiter's tolerance or one
 //!   gRPC message is refused before anything is sampled.
+//! - **Credentials** ([`Gate`], `[server] authenticate`): every method but Health first checks
+//!   the caller's job token: Insert and LastSequence take an actor's, Sample and Episodes the
+//!   learner's, Stats either. A refused call changes nothing.
 //! - **Bounds** ([`Limits`], from `[server]`): at most `max_insert_streams` Insert and
 //!   `max_sample_streams` Sample streams at once (one more gets RESOURCE_EXHAUSTED, and every
 //!   open stream goes on), and at most `max_read_ahead_bytes` of chunks read off all Insert
@@ -34,6 +37,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use hrl_agent::Batch;
+use hrl_proto::credential::{Gate, Role};
 use hrl_proto::v1 as pb;
 use pb::health_check_response::Status as HealthStatus;
 use pb::insert_ack::Outcome;
@@ -95,14 +99,16 @@ pub struct ReplayGrpc {
     replay: Arc<Replay>,
     shutdown: Shutdown,
     limits: Limits,
+    gate: Gate,
 }
 
 impl ReplayGrpc {
-    pub fn new(replay: Arc<Replay>, shutdown: Shutdown, limits: Limits) -> ReplayGrpc {
+    pub fn new(replay: Arc<Replay>, shutdown: Shutdown, limits: Limits, gate: Gate) -> ReplayGrpc {
         ReplayGrpc {
             replay,
             shutdown,
             limits,
+            gate,
         }
     }
 }
@@ -118,6 +124,7 @@ impl pb::replay_server::Replay for ReplayGrpc {
         &self,
         request: Request<Streaming<pb::InsertRequest>>,
     ) -> Result<Response<Self::InsertStream>, Status> {
+        self.gate.admit(&request, "Insert", &[Role::Actor])?;
         let stream = Limits::stream(
             &self.limits.insert_streams,
             self.limits.max_insert_streams,
@@ -143,6 +150,7 @@ impl pb::replay_server::Replay for ReplayGrpc {
         &self,
         request: Request<pb::SampleRequest>,
     ) -> Result<Response<Self::SampleStream>, Status> {
+        self.gate.admit(&request, "Sample", &[Role::Learner])?;
         let span = info_span!("sample_stream", peer = ?request.remote_addr());
         let request = request.into_inner();
         let table_config = self
@@ -215,8 +223,10 @@ impl pb::replay_server::Replay for ReplayGrpc {
     #[tracing::instrument(skip_all)]
     async fn stats(
         &self,
-        _request: Request<pb::StatsRequest>,
+        request: Request<pb::StatsRequest>,
     ) -> Result<Response<pb::StatsResponse>, Status> {
+        self.gate
+            .admit(&request, "Stats", &[Role::Learner, Role::Actor])?;
         let replay = self.replay.clone();
         let stats = tokio::task::spawn_blocking(move || replay.stats())
             .await
@@ -229,6 +239,7 @@ impl pb::replay_server::Replay for ReplayGrpc {
         &self,
         request: Request<pb::LastSequenceRequest>,
     ) -> Result<Response<pb::LastSequenceResponse>, Status> {
+        self.gate.admit(&request, "LastSequence", &[Role::Actor])?;
         let request = request.into_inner();
         tracing::Span::current()
             .record("table", request.table.as_str())
@@ -254,6 +265,7 @@ impl pb::replay_server::Replay for ReplayGrpc {
         &self,
         request: Request<pb::EpisodesRequest>,
     ) -> Result<Response<pb::EpisodesResponse>, Status> {
+        self.gate.admit(&request, "Episodes", &[Role::Learner])?;
         let request = request.into_inner();
         tracing::Span::current().record("table", request.table.as_str());
         let limit = match request.limit {

@@ -1,6 +1,8 @@
 //! hrl-replay: replay tables for hrl, built from separable parts as in Reverb.
 //!
-//! - [`chunk`]: the one byte layout of a chunk (shm payload, gRPC bytes, log record).
+//! - [`chunk`]: the one byte layout of a chunk (shm payload, gRPC bytes, log record); its
+//!   framing (magic, version, length, CRC) is the [`envelope`] it shares with the
+//!   [`batch_layout`].
 //! - [`log`]: the append-only, CRC32C-checked segment log that makes an acknowledged chunk
 //!   survive a crash.
 //! - [`table`]: a [`Table`] composes a [`Sampler`] ([`UniformSampler`]), a [`Remover`]
@@ -28,6 +30,7 @@ pub mod batch;
 pub mod batch_layout;
 pub mod chunk;
 pub mod config;
+pub mod envelope;
 pub mod episodes;
 pub mod grpc_client;
 pub mod grpc_server;

@@ -51,6 +51,8 @@ pub enum ServerError {
     Grpc(String),
     #[error("{0}")]
     Internal(String),
+    #[error("{0}")]
+    Credentials(String),
 }
 
 /// A running replay service (see the module doc).
@@ -68,6 +70,8 @@ impl ReplayServer {
     /// the front ends. Call within a tokio runtime (multi-threaded).
     pub async fn start(config: ServiceConfig) -> Result<ReplayServer, ServerError> {
         let ServiceConfig { replay, server } = config;
+        // Refuse before recovering the log, which can take a while.
+        server.gate().map_err(ServerError::Credentials)?;
         let replay = tokio::task::spawn_blocking(move || Replay::open(replay))
             .await
             .map_err(|e| ServerError::Internal(format!("opening replay panicked: {e}")))??;
@@ -82,6 +86,12 @@ impl ReplayServer {
         replay: Arc<Replay>,
         server: &ServerConfig,
     ) -> Result<ReplayServer, ServerError> {
+        let gate = server.gate().map_err(ServerError::Credentials)?;
+        if gate.is_open() {
+            warn!(
+                "[server] authenticate = false: every gRPC caller is admitted without a credential"
+            );
+        }
         let listener = TcpListener::bind(&server.grpc_listen)
             .await
             .map_err(|source| ServerError::Bind {
@@ -113,6 +123,7 @@ impl ReplayServer {
             replay.clone(),
             shutdown.clone(),
             Limits::new(server),
+            gate,
         ))
         .max_decoding_message_size(server.max_message_bytes)
         .max_encoding_message_size(server.max_message_bytes);

@@ -64,6 +64,16 @@ pub struct ServerConfig {
     /// A stream uses at most one at a time, so this must be at least both stream caps plus
     /// 8 spare for Stats and LastSequence: waiting streams can never take them all.
     pub max_blocking_threads: usize,
+    /// Whether every gRPC call but Health must carry a token of this job
+    /// (`hrl_proto::credential`): Insert and LastSequence an actor's, Sample and Episodes the
+    /// learner's, Stats either. The job key comes from [`ServerConfig::job_key`] or the
+    /// `HRL_JOB_KEY` environment variable (the orchestrator sets it); false lets anyone who
+    /// can reach the port in, for a replay on a private machine only.
+    pub authenticate: bool,
+    /// The job key, when the embedding program has it (tests); never read from or written to
+    /// the TOML file.
+    #[serde(skip)]
+    pub job_key: Option<hrl_proto::credential::JobKey>,
 }
 
 /// Blocking threads kept for calls other than the streams' (Stats, LastSequence).
@@ -83,6 +93,8 @@ impl Default for ServerConfig {
             max_sample_streams: 16,
             max_read_ahead_bytes: 256 << 20,
             max_blocking_threads: 128,
+            authenticate: true,
+            job_key: None,
         }
     }
 }
@@ -90,6 +102,28 @@ impl Default for ServerConfig {
 impl ServerConfig {
     pub fn drain_timeout(&self) -> Duration {
         Duration::from_secs_f64(self.drain_timeout_secs)
+    }
+
+    /// The check every gRPC method runs: with `authenticate`, the job key from
+    /// [`ServerConfig::job_key`] or `HRL_JOB_KEY`, and an error naming both when neither has
+    /// one.
+    pub fn gate(&self) -> Result<hrl_proto::credential::Gate, String> {
+        use hrl_proto::credential::{Gate, JobKey, KEY_ENV};
+        if !self.authenticate {
+            return Ok(Gate::new(None, "replay"));
+        }
+        let key = match &self.job_key {
+            Some(key) => key.clone(),
+            None => JobKey::from_env()?.ok_or_else(|| {
+                format!(
+                    "[server] authenticate = true but {KEY_ENV} is not set: start replay with the \
+                     job's key in {KEY_ENV} (the orchestrator does; `hrl credentials` makes one \
+                     for a hand-started run), or set [server] authenticate = false on a private \
+                     machine"
+                )
+            })?,
+        };
+        Ok(Gate::new(Some(key), "replay"))
     }
 }
 

@@ -40,6 +40,8 @@ pub struct SinkOptions {
     pub reconnect_max: Duration,
     /// Largest gRPC message either way.
     pub max_message_bytes: usize,
+    /// gRPC: the actor's job token, sent with every call (`hrl_proto::credential`).
+    pub credential: hrl_proto::credential::Credential,
     /// shm: bytes each loaned request slice starts with; a larger chunk grows the pool.
     pub chunk_bytes_hint: usize,
 }
@@ -54,6 +56,7 @@ impl Default for SinkOptions {
             reconnect_min: Duration::from_millis(50),
             reconnect_max: Duration::from_secs(2),
             max_message_bytes: 64 << 20,
+            credential: hrl_proto::credential::Credential::none(),
             chunk_bytes_hint: 1 << 20,
         }
     }

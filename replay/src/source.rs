@@ -65,6 +65,8 @@ pub struct SourceOptions {
     pub reconnect_max: Duration,
     /// gRPC: largest message (a 16 x 64 batch is ~13 MB).
     pub max_message_bytes: usize,
+    /// gRPC: the learner's job token, sent with every call (`hrl_proto::credential`).
+    pub credential: hrl_proto::credential::Credential,
 }
 
 impl SourceOptions {
@@ -79,6 +81,7 @@ impl SourceOptions {
             reconnect_min: Duration::from_millis(50),
             reconnect_max: Duration::from_secs(2),
             max_message_bytes: 64 << 20,
+            credential: hrl_proto::credential::Credential::none(),
         }
     }
 

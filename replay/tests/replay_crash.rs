@@ -93,7 +93,7 @@ fn write_config(dir: &Path, listen: &str, prefix: &str, tolerance: f64) -> PathB
     std::fs::write(
         &path,
         format!(
-            "[server]\ngrpc_listen = \"{listen}\"\nshm_prefix = \"{prefix}\"\ndrain_timeout_secs = 5.0\n\
+            "[server]\ngrpc_listen = \"{listen}\"\nshm_prefix = \"{prefix}\"\ndrain_timeout_secs = 5.0\nauthenticate = false\n\
              [log]\ndir = \"{}\"\n\
              [tables.train]\nmax_steps = 100000\nsamples_per_insert = 1.0\ntolerance = {tolerance:?}\n\
              min_size = 0\nseq_len = 4\nbatch_size = 2\nproprio_size = {PROPRIO}\naction_size = {ACTION}\n",

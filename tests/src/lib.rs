@@ -15,6 +15,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use hrl_proto::credential;
 use hrl_proto::v1 as pb;
 
 /// `target/<profile>/<name>`, next to the directory of this test executable.
@@ -53,10 +54,22 @@ impl Proc {
             .append(true)
             .open(&log)
             .expect("log file");
+        // The job credentials an orchestrator would hand out: the key to the servers, the
+        // actor token to the others.
+        let (credential, value) = match binary {
+            "hrl-replay" | "hrl-learner" => (credential::KEY_ENV, job_key().to_hex()),
+            _ => (
+                credential::TOKEN_ENV,
+                job_key().token(credential::Role::Actor),
+            ),
+        };
         let mut child = Command::new(bin(binary))
             .arg("--config")
             .arg(config)
             .current_dir(dir)
+            .env_remove(credential::KEY_ENV)
+            .env_remove(credential::TOKEN_ENV)
+            .env(credential, value)
             .stdout(Stdio::piped())
             .stderr(stderr)
             .spawn()
@@ -198,6 +211,17 @@ pub fn runtime() -> tokio::runtime::Runtime {
         .expect("tokio runtime")
 }
 
+/// The job key of every process [`Proc::spawn`] starts in this test process.
+pub fn job_key() -> &'static credential::JobKey {
+    static KEY: std::sync::OnceLock<credential::JobKey> = std::sync::OnceLock::new();
+    KEY.get_or_init(credential::JobKey::generate)
+}
+
+/// What a test sends to replay: the job's actor token.
+pub fn actor_credential() -> credential::Credential {
+    credential::Credential::token(&job_key().token(credential::Role::Actor))
+}
+
 /// Replay's Stats for table `table`.
 pub fn table_stats(address: &str, table: &str) -> pb::TableStats {
     runtime().block_on(async {
@@ -205,7 +229,7 @@ pub fn table_stats(address: &str, table: &str) -> pb::TableStats {
             .await
             .expect("connect to replay");
         let stats = client
-            .stats(pb::StatsRequest {})
+            .stats(actor_credential().request(pb::StatsRequest {}))
             .await
             .expect("Stats")
             .into_inner();
@@ -224,10 +248,10 @@ pub fn last_sequence(address: &str, table: &str, actor_id: u64) -> Option<u64> {
             .await
             .expect("connect to replay");
         let reply = client
-            .last_sequence(pb::LastSequenceRequest {
+            .last_sequence(actor_credential().request(pb::LastSequenceRequest {
                 actor_id,
                 table: table.into(),
-            })
+            }))
             .await
             .expect("LastSequence")
             .into_inner();

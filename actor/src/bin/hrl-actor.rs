@@ -61,17 +61,10 @@ fn main() -> anyhow::Result<()> {
     runtime.spawn({
         let shutdown = shutdown.clone();
         async move {
-            use tokio::signal::unix::{signal, SignalKind};
-            let (Ok(mut interrupt), Ok(mut terminate)) = (
-                signal(SignalKind::interrupt()),
-                signal(SignalKind::terminate()),
-            ) else {
+            let Ok(mut signals) = hrl_proto::signals::StopSignals::install() else {
                 return;
             };
-            let name = tokio::select! {
-                _ = interrupt.recv() => "SIGINT",
-                _ = terminate.recv() => "SIGTERM",
-            };
+            let name = signals.recv().await;
             info!(signal = name, "stopping: flushing chunks to replay");
             shutdown.trigger();
         }

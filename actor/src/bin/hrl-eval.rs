@@ -39,21 +39,14 @@ fn main() -> anyhow::Result<()> {
         .enable_all()
         .build()
         .context("starting the tokio runtime")?;
-    let (mut interrupt, mut terminate) = {
-        use tokio::signal::unix::{signal, SignalKind};
+    let mut signals = {
         let _guard = runtime.enter();
-        (
-            signal(SignalKind::interrupt()).context("SIGINT handler")?,
-            signal(SignalKind::terminate()).context("SIGTERM handler")?,
-        )
+        hrl_proto::signals::StopSignals::install().context("SIGINT and SIGTERM handlers")?
     };
     let stopping = shutdown.clone();
     std::thread::spawn(move || {
         runtime.block_on(async move {
-            let name = tokio::select! {
-                _ = interrupt.recv() => "SIGINT",
-                _ = terminate.recv() => "SIGTERM",
-            };
+            let name = signals.recv().await;
             info!(signal = name, "stopping the evaluation");
             stopping.trigger();
         })

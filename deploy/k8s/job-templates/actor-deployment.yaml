@@ -61,6 +61,12 @@ spec:
               sed "s/^actor_id = .*/actor_id = $((id + 1))/" /etc/hrl/actor.toml > /tmp/actor.toml &&
               exec hrl-actor --config /tmp/actor.toml --log-format json
           env:
+            # The job's data-plane credential (hrl_proto::credential), from the job's Secret.
+            - name: HRL_JOB_TOKEN
+              valueFrom:
+                secretKeyRef:
+                  name: ${CREDENTIALS_SECRET}
+                  key: actor-token
             - name: POD_NAME
               valueFrom:
                 fieldRef:

@@ -51,6 +51,13 @@ spec:
               cpu: "${CPU_LIMIT}"
               memory: "${MEMORY_LIMIT}"
           command: [hrl-learner, --config, /etc/hrl/learner.toml, --log-format, json]
+          # The job's data-plane credential (hrl_proto::credential), from the job's Secret.
+          env:
+            - name: HRL_JOB_KEY
+              valueFrom:
+                secretKeyRef:
+                  name: ${CREDENTIALS_SECRET}
+                  key: job-key
           ports:
             - name: grpc
               containerPort: 50061

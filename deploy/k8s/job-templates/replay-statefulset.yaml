@@ -56,6 +56,13 @@ spec:
               cpu: "${CPU_LIMIT}"
               memory: "${MEMORY_LIMIT}"
           command: [hrl-replay, --config, /etc/hrl/replay.toml, --log-format, json]
+          # The job's data-plane credential (hrl_proto::credential), from the job's Secret.
+          env:
+            - name: HRL_JOB_KEY
+              valueFrom:
+                secretKeyRef:
+                  name: ${CREDENTIALS_SECRET}
+                  key: job-key
           ports:
             - name: grpc
               containerPort: 50051

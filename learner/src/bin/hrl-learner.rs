@@ -69,17 +69,10 @@ fn watch_signals(shutdown: Shutdown) -> anyhow::Result<()> {
         .name("signals".into())
         .spawn(move || {
             runtime.block_on(async {
-                use tokio::signal::unix::{signal, SignalKind};
-                let (Ok(mut interrupt), Ok(mut terminate)) = (
-                    signal(SignalKind::interrupt()),
-                    signal(SignalKind::terminate()),
-                ) else {
+                let Ok(mut signals) = hrl_proto::signals::StopSignals::install() else {
                     return;
                 };
-                let name = tokio::select! {
-                    _ = interrupt.recv() => "SIGINT",
-                    _ = terminate.recv() => "SIGTERM",
-                };
+                let name = signals.recv().await;
                 info!(signal = name, "stopping after the current update");
                 shutdown.trigger();
             })

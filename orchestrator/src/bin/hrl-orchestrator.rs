@@ -120,16 +120,9 @@ fn main() -> anyhow::Result<()> {
 
 /// Completes on SIGINT or SIGTERM.
 async fn stop_signal() {
-    use tokio::signal::unix::{signal, SignalKind};
-    let (Ok(mut interrupt), Ok(mut terminate)) = (
-        signal(SignalKind::interrupt()),
-        signal(SignalKind::terminate()),
-    ) else {
+    let Ok(mut signals) = hrl_proto::signals::StopSignals::install() else {
         return std::future::pending().await;
     };
-    let name = tokio::select! {
-        _ = interrupt.recv() => "SIGINT",
-        _ = terminate.recv() => "SIGTERM",
-    };
+    let name = signals.recv().await;
     info!(signal = name, "shutting down");
 }

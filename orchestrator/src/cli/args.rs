@@ -106,6 +106,11 @@ pub enum Command {
         #[arg(long)]
         actors: i32,
     },
+    /// Print fresh data-plane credentials for processes started by hand (the orchestrator
+    /// makes its own per job): `HRL_JOB_KEY=...` for replay and the learner and
+    /// `HRL_JOB_TOKEN=...` for actors, as `export` lines for a shell.
+    /// Needs no orchestrator.
+    Credentials,
 }
 
 #[derive(Subcommand, Debug)]

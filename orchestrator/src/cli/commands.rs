@@ -40,6 +40,16 @@ pub fn run(cli: Cli) -> ExitCode {
     }
 }
 
+/// The `export` lines of `hrl credentials` for `key`.
+fn credentials_exports(key: &hrl_proto::credential::JobKey) -> String {
+    use hrl_proto::credential::{Role, KEY_ENV, TOKEN_ENV};
+    format!(
+        "# replay and the learner:\nexport {KEY_ENV}={}\n# actors:\nexport {TOKEN_ENV}={}\n",
+        key.to_hex(),
+        key.token(Role::Actor)
+    )
+}
+
 async fn dispatch(cli: &Cli) -> Result<u8, CliError> {
     if let Command::Up(args) = &cli.command {
         return super::up::up(args, cli.resolved_token()).await;
@@ -51,10 +61,18 @@ async fn dispatch(cli: &Cli) -> Result<u8, CliError> {
         print!("{}", experiment_plan(file, *scale)?);
         return Ok(0);
     }
+    if let Command::Credentials = &cli.command {
+        print!(
+            "{}",
+            credentials_exports(&hrl_proto::credential::JobKey::generate())
+        );
+        return Ok(0);
+    }
     let mut client = connect(&cli.resolved_address(), cli.resolved_token().as_deref()).await?;
     let terminal = std::io::stderr().is_terminal();
     match &cli.command {
         Command::Up(_)
+        | Command::Credentials
         | Command::Experiment {
             command: ExperimentCommand::Plan { .. },
         } => unreachable!("handled above"),
@@ -759,6 +777,26 @@ mod tests {
 
     const TOKEN: &str = "cli-test-token";
     const WINDOW: usize = metrics::DEFAULT_SOLVE_WINDOW;
+
+    #[test]
+    fn hrl_credentials_prints_a_key_and_the_actor_token_that_key_verifies() {
+        use hrl_proto::credential::{JobKey, Role};
+        let key = JobKey::generate();
+        let text = credentials_exports(&key);
+        let value = |name: &str| {
+            text.lines()
+                .find_map(|l| l.strip_prefix(&format!("export {name}=")))
+                .unwrap_or_else(|| panic!("no {name} in {text}"))
+                .to_string()
+        };
+        let printed = JobKey::from_hex(&value("HRL_JOB_KEY")).unwrap();
+        assert_eq!(printed, key);
+        assert_eq!(printed.verify(&value("HRL_JOB_TOKEN")), Ok(Role::Actor));
+        assert!(matches!(
+            Cli::try_parse_from(["hrl", "credentials"]).unwrap().command,
+            Command::Credentials
+        ));
+    }
 
     struct Fixture {
         service: InProcessService,

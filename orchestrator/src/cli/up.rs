@@ -194,17 +194,10 @@ fn exit_code(status: Exit) -> u8 {
 
 /// Completes on SIGINT or SIGTERM with the signal's name.
 async fn stop_signal() -> &'static str {
-    use tokio::signal::unix::{signal, SignalKind};
-    let (Ok(mut interrupt), Ok(mut terminate)) = (
-        signal(SignalKind::interrupt()),
-        signal(SignalKind::terminate()),
-    ) else {
+    let Ok(mut signals) = hrl_proto::signals::StopSignals::install() else {
         return std::future::pending().await;
     };
-    tokio::select! {
-        _ = interrupt.recv() => "SIGINT",
-        _ = terminate.recv() => "SIGTERM",
-    }
+    signals.recv().await
 }
 
 #[cfg(test)]

@@ -25,6 +25,7 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use hrl_proto::credential::{JobKey, Role, KEY_ENV, TOKEN_ENV};
 use hrl_proto::v1 as pb;
 use tracing::{info, warn};
 
@@ -92,7 +93,13 @@ impl LocalLauncher {
         Ok(())
     }
 
-    fn train_specs(&self, layout: &JobLayout, plan: &TrainPlan) -> Result<Vec<Spec>, LaunchError> {
+    fn train_specs(
+        &self,
+        layout: &JobLayout,
+        plan: &TrainPlan,
+        key: &JobKey,
+    ) -> Result<Vec<Spec>, LaunchError> {
+        let server_env = Some((KEY_ENV, key.to_hex()));
         let mut specs = vec![
             Spec {
                 name: "replay".into(),
@@ -104,6 +111,7 @@ impl LocalLauncher {
                 )?,
                 ready: "hrl-replay listening on ".into(),
                 after: None,
+                credential: server_env.clone(),
             },
             Spec {
                 name: "learner".into(),
@@ -115,10 +123,18 @@ impl LocalLauncher {
                 )?,
                 ready: "hrl-learner listening on ".into(),
                 after: Some("replay"),
+                credential: server_env,
             },
         ];
         for id in 1..=plan.actors {
-            specs.push(actor_spec(&self.bin_dir, layout, &self.shape, plan, id)?);
+            specs.push(actor_spec(
+                &self.bin_dir,
+                layout,
+                &self.shape,
+                plan,
+                id,
+                key,
+            )?);
         }
         Ok(specs)
     }
@@ -134,6 +150,8 @@ impl LocalLauncher {
             )?,
             ready: "hrl-eval evaluating ".into(),
             after: None,
+            // The evaluator reads its checkpoint and runs its own envs: no data-plane calls.
+            credential: None,
         }])
     }
 }
@@ -180,6 +198,7 @@ fn actor_spec(
     shape: &RunShape,
     plan: &TrainPlan,
     id: u32,
+    key: &JobKey,
 ) -> Result<Spec, LaunchError> {
     let name = format!("actor-{id}");
     Ok(Spec {
@@ -192,6 +211,7 @@ fn actor_spec(
         name,
         ready: "hrl-actor listening on ".into(),
         after: Some("learner"),
+        credential: Some((TOKEN_ENV, key.token(Role::Actor))),
     })
 }
 
@@ -204,6 +224,9 @@ impl Launcher for LocalLauncher {
         let layout = JobLayout::new(&dir, job);
         self.prepare(&layout)?;
         let stop = Arc::new(Mutex::new(None));
+        // This job's data-plane credentials (hrl_proto::credential): the key for replay and
+        // the learner, the actor token for the others; they live as long as the job.
+        let key = JobKey::generate();
         let (specs, kind, scale) = match &plan {
             JobPlan::Train(train) => {
                 let scale = Arc::new(Mutex::new(None));
@@ -213,8 +236,9 @@ impl Launcher for LocalLauncher {
                     bin_dir: self.bin_dir.clone(),
                     scale: scale.clone(),
                     next_actor: train.actors + 1,
+                    key: key.clone(),
                 };
-                (self.train_specs(&layout, train)?, kind, Some(scale))
+                (self.train_specs(&layout, train, &key)?, kind, Some(scale))
             }
             JobPlan::Evaluate(eval) => {
                 let kind = JobKind::Evaluate {
@@ -308,6 +332,9 @@ struct Spec {
     ready: String,
     /// The process that must be ready before this one starts.
     after: Option<&'static str>,
+    /// The job's credential for this process: (`HRL_JOB_KEY`, key) for replay and the
+    /// learner, (`HRL_JOB_TOKEN`, actor token) for actors, none for the evaluator.
+    credential: Option<(&'static str, String)>,
 }
 
 /// A started process: its child and its stdout lines.
@@ -371,6 +398,8 @@ enum JobKind {
         scale: Arc<Mutex<Option<u32>>>,
         /// The id of the next actor ScaleJob starts.
         next_actor: u32,
+        /// The job's credential key (actors added by ScaleJob get its actor token).
+        key: JobKey,
     },
     Evaluate {
         output: PathBuf,
@@ -540,6 +569,7 @@ impl Supervisor {
             bin_dir,
             scale,
             next_actor,
+            key,
         } = &mut self.kind
         else {
             return Ok(());
@@ -558,7 +588,7 @@ impl Supervisor {
         info!("{message}");
         if target > current {
             for _ in current..target {
-                let spec = actor_spec(bin_dir, &self.layout, shape, plan, *next_actor)
+                let spec = actor_spec(bin_dir, &self.layout, shape, plan, *next_actor, key)
                     .map_err(|e| format!("cannot add an actor: {e}"))?;
                 *next_actor += 1;
                 self.processes.push(Managed::new(spec));
@@ -616,8 +646,12 @@ impl Supervisor {
             .arg("--config")
             .arg(&spec.config)
             .current_dir(&self.layout.dir)
-            // The user's bearer token is the orchestrator's, not the job's.
+            // The user's bearer token is the orchestrator's, not the job's; each process gets
+            // only its own job credential.
             .env_remove(crate::config::TOKEN_ENV)
+            .env_remove(KEY_ENV)
+            .env_remove(TOKEN_ENV)
+            .envs(spec.credential.iter().map(|(name, value)| (name, value)))
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(stderr);
@@ -800,6 +834,54 @@ mod tests {
         plan
     }
 
+    /// Issue 15: each process of a job gets only its own job credential (the servers the
+    /// key, the others an actor token that key verifies), and no process gets the user's.
+    #[test]
+    fn each_process_gets_only_its_own_job_credential() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Arc::new(Store::in_memory().unwrap());
+        let launcher = LocalLauncher::new(store, LocalConfig::default(), RunShape::default());
+        let layout = JobLayout::new(dir.path(), "job-1");
+        launcher.prepare(&layout).unwrap();
+        let mut plan = finetune_plan(None);
+        plan.actors = 2;
+        let key = JobKey::generate();
+        let specs = launcher.train_specs(&layout, &plan, &key).unwrap();
+        let names: Vec<_> = specs.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["replay", "learner", "actor-1", "actor-2"]);
+        for spec in &specs {
+            let (name, value) = spec.credential.as_ref().unwrap();
+            match spec.name.as_str() {
+                "replay" | "learner" => {
+                    assert_eq!(*name, KEY_ENV);
+                    assert_eq!(JobKey::from_hex(value).unwrap(), key);
+                }
+                _ => {
+                    assert_eq!(*name, TOKEN_ENV);
+                    assert_eq!(key.verify(value), Ok(Role::Actor), "{}", spec.name);
+                }
+            }
+        }
+        let eval = launcher
+            .eval_specs(
+                &layout,
+                &EvalPlan {
+                    agent: hrl_agent::AgentKind::Dreamerv3,
+                    checkpoint: dir.path().join("step-1.ckpt"),
+                    task: crate::catalog::task("walker_speed").unwrap(),
+                    episodes: 1,
+                    seed: 3,
+                    policy: "sample",
+                    layout: None,
+                },
+            )
+            .unwrap();
+        assert_eq!(
+            eval[0].credential, None,
+            "the evaluator makes no data-plane calls"
+        );
+    }
+
     fn supervisor(dir: &Path, plan: TrainPlan) -> (Supervisor, Arc<Store>, String) {
         let store = Arc::new(Store::in_memory().unwrap());
         let spec = pb::JobSpec {
@@ -810,7 +892,16 @@ mod tests {
             .unwrap();
         let layout = JobLayout::new(dir, &job);
         std::fs::create_dir_all(layout.configs()).unwrap();
-        let actor = actor_spec(Path::new("/bin"), &layout, &RunShape::default(), &plan, 1).unwrap();
+        let key = JobKey::generate();
+        let actor = actor_spec(
+            Path::new("/bin"),
+            &layout,
+            &RunShape::default(),
+            &plan,
+            1,
+            &key,
+        )
+        .unwrap();
         let supervisor = Supervisor {
             job: job.clone(),
             store: store.clone(),
@@ -825,6 +916,7 @@ mod tests {
                 bin_dir: PathBuf::from("/bin"),
                 scale: Arc::new(Mutex::new(None)),
                 next_actor: 2,
+                key,
             },
             step: 0,
             episodes: HashMap::new(),

@@ -14,8 +14,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Parser;
 use hrl_proto::logging::LogFormat;
+use hrl_proto::signals::StopSignals;
 use hrl_replay::{ReplayServer, ServiceConfig};
-use tokio::signal::unix::{signal, SignalKind};
 use tracing::{error, info};
 
 /// How often the process looks for a poisoned table log.
@@ -51,9 +51,8 @@ fn main() -> anyhow::Result<()> {
 }
 
 async fn serve(config: ServiceConfig) -> anyhow::Result<()> {
-    let mut interrupt = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
-    let mut terminate =
-        signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+    let mut signals =
+        StopSignals::install().context("installing the SIGINT and SIGTERM handlers")?;
     let server = ReplayServer::start(config).await?;
     let mut stdout = std::io::stdout().lock();
     writeln!(stdout, "hrl-replay listening on {}", server.grpc_address())?;
@@ -69,8 +68,7 @@ async fn serve(config: ServiceConfig) -> anyhow::Result<()> {
         }
     };
     let signal_name = tokio::select! {
-        _ = interrupt.recv() => "SIGINT",
-        _ = terminate.recv() => "SIGTERM",
+        name = signals.recv() => name,
         (table, why) = poisoned => {
             error!(table, why, "a table log refuses inserts; shutting down so that a restart recovers it from disk");
             if let Err(e) = server.shutdown().await {

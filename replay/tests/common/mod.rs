@@ -77,7 +77,8 @@ pub fn free_table() -> TableConfig {
 }
 
 /// One table "train", log in `dir`, gRPC on a free loopback port, shm under a prefix no
-/// other test (or test process) uses.
+/// other test (or test process) uses. Credentials are off: these tests are about the
+/// transport; `grpc_auth.rs` tests the credential checks of every method.
 pub fn config(dir: &Path, test: &str, table: TableConfig) -> ServiceConfig {
     let mut config = ServiceConfig::default();
     config.replay.log.dir = dir.to_path_buf();
@@ -87,6 +88,7 @@ pub fn config(dir: &Path, test: &str, table: TableConfig) -> ServiceConfig {
         grpc_listen: "127.0.0.1:0".into(),
         shm_prefix: shm_prefix(test),
         drain_timeout_secs: 5.0,
+        authenticate: false,
         ..ServerConfig::default()
     };
     config

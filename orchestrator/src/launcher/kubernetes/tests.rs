@@ -412,6 +412,11 @@ fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
                 "hrl-job-1-ingress"
             ),
             (
+                format!("/api/v1/namespaces/{ns}/secrets").as_str(),
+                "Secret",
+                "hrl-job-1-credentials"
+            ),
+            (
                 format!("/api/v1/namespaces/{ns}/configmaps").as_str(),
                 "ConfigMap",
                 "hrl-job-1-config"
@@ -445,6 +450,7 @@ fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
     );
     let components = [
         "network-policy",
+        "credentials",
         "config",
         "replay",
         "replay",
@@ -457,6 +463,42 @@ fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
         assert_labels(body, &job, component);
     }
     let by_kind = |kind: &str| &posts.iter().find(|(_, b)| b["kind"] == kind).unwrap().1;
+
+    // The job's credentials: a fresh key and the actor token it makes; each pod gets only
+    // its own, by reference to the Secret (the pod specs hold no secret values).
+    let secret = &by_kind("Secret")["stringData"];
+    let key = hrl_proto::credential::JobKey::from_hex(secret["job-key"].as_str().unwrap()).unwrap();
+    assert_eq!(
+        key.verify(secret["actor-token"].as_str().unwrap()),
+        Ok(hrl_proto::credential::Role::Actor)
+    );
+    let env_of = |kind: &str| -> Vec<(String, String)> {
+        let body = by_kind(kind);
+        let text = body.to_string();
+        assert!(!text.contains(&key.to_hex()), "{kind} holds the key itself");
+        body["spec"]["template"]["spec"]["containers"][0]["env"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter_map(|e| {
+                let from = &e["valueFrom"]["secretKeyRef"];
+                from.is_object().then(|| {
+                    assert_eq!(from["name"], "hrl-job-1-credentials");
+                    (
+                        e["name"].as_str().unwrap().to_string(),
+                        from["key"].as_str().unwrap().to_string(),
+                    )
+                })
+            })
+            .collect()
+    };
+    let server = vec![("HRL_JOB_KEY".to_string(), "job-key".to_string())];
+    assert_eq!(env_of("StatefulSet"), server);
+    assert_eq!(env_of("Job"), server);
+    assert_eq!(
+        env_of("Deployment"),
+        [("HRL_JOB_TOKEN".to_string(), "actor-token".to_string())]
+    );
 
     let deployment = by_kind("Deployment");
     assert_eq!(deployment["spec"]["replicas"], 3);
@@ -613,6 +655,7 @@ fn scale_patches_replicas_and_cancel_deletes_by_the_job_label() {
                 None
             ),
             collection(format!("/api/v1/namespaces/{ns}/configmaps")),
+            collection(format!("/api/v1/namespaces/{ns}/secrets")),
             collection(format!(
                 "/apis/networking.k8s.io/v1/namespaces/{ns}/networkpolicies"
             )),
@@ -717,11 +760,17 @@ fn an_evaluate_job_runs_the_evaluator_job_and_records_the_result_lines_of_its_lo
         .iter()
         .map(|(_, b)| b["kind"].as_str().unwrap())
         .collect();
-    assert_eq!(kinds, ["NetworkPolicy", "ConfigMap", "Job"]);
-    let evaluator = &posts[2].1;
+    assert_eq!(kinds, ["NetworkPolicy", "Secret", "ConfigMap", "Job"]);
+    let evaluator = &posts[3].1;
+    let env = evaluator["spec"]["template"]["spec"]["containers"][0]["env"].to_string();
+    // The evaluator makes no data-plane calls: no credential.
+    assert!(
+        !env.contains("HRL_JOB_TOKEN") && !env.contains("HRL_JOB_KEY"),
+        "{env}"
+    );
     assert_eq!(evaluator["metadata"]["name"], "hrl-job-1-evaluator");
     assert_labels(evaluator, &job, "evaluator");
-    let eval_toml: toml::Table = posts[1].1["data"]["eval.toml"]
+    let eval_toml: toml::Table = posts[2].1["data"]["eval.toml"]
         .as_str()
         .unwrap()
         .parse()
@@ -784,6 +833,7 @@ fn every_job_template_renders_to_a_valid_object_for_a_sample_plan() {
             config: &config,
             shape: &shape,
             data_dir,
+            key: &hrl_proto::credential::JobKey::generate(),
         };
         let objects = render_job(&context, &plan).unwrap();
         assert_eq!(
@@ -880,6 +930,7 @@ fn every_job_pod_runs_least_privileged_with_resource_limits_and_sees_only_its_ow
             config: &config,
             shape: &shape,
             data_dir,
+            key: &hrl_proto::credential::JobKey::generate(),
         };
         let objects = render_job(&context, &plan).unwrap();
         let policy = objects.network_policy.spec.clone().unwrap();
@@ -1015,6 +1066,7 @@ fn every_job_pod_runs_least_privileged_with_resource_limits_and_sees_only_its_ow
         config: &config,
         shape: &shape,
         data_dir,
+        key: &hrl_proto::credential::JobKey::generate(),
     };
     let e = render_job(&context, &outside).unwrap_err();
     assert!(
