@@ -25,30 +25,23 @@
 //!
 //! No model code.
 
-pub mod admission;
-pub mod batch;
-pub mod batch_layout;
-pub mod chunk;
+// The crate's layout is its architecture: wire formats, the durable store, tables, the
+// library core (`replay`, `config`), the servers and the clients; `shm` is one transport with
+// both sides. The modules are also re-exported here under their short names.
+pub mod clients;
 pub mod config;
-pub mod envelope;
-pub mod episodes;
-pub mod grpc_client;
-pub mod grpc_server;
-pub mod log;
-pub mod rate_limiter;
-pub mod remover;
+pub mod durable;
 pub mod replay;
-pub mod sampler;
-pub mod sequences;
-pub mod server;
-pub mod service_config;
+pub mod servers;
 pub mod shm;
-pub mod shutdown;
-pub mod sink;
-pub mod source;
-pub mod stats;
-pub mod store;
-pub mod table;
+pub mod tables;
+pub mod wire;
+
+pub use clients::{grpc_client, sink, source};
+pub use durable::log;
+pub use servers::{admission, grpc_server, server, service_config, shutdown};
+pub use tables::{batch, episodes, rate_limiter, remover, sampler, sequences, stats, store, table};
+pub use wire::{batch_layout, chunk, envelope};
 
 pub use batch_layout::{
     decode_batch, decode_batch_into, encode_batch, encode_batch_into, BatchLayoutError,

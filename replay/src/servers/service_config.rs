@@ -343,7 +343,7 @@ mod tests {
 
     #[test]
     fn the_example_config_in_configs_parses() {
-        let text = include_str!("../../configs/local-walker/replay.toml");
+        let text = include_str!("../../../configs/local-walker/replay.toml");
         let config = ServiceConfig::from_toml_str(text).unwrap();
         assert_eq!(config.server.grpc_listen, "127.0.0.1:50051");
         assert_eq!(config.replay.tables["train"].samples_per_insert, 32.0);
