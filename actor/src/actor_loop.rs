@@ -6,6 +6,11 @@
 //! `<run_dir>/episodes.jsonl` (`kind = "episode"`: return, length, policy version, task
 //! parameters and the task's own metrics) and to the log.
 //!
+//! Identity: a configured `actor_id` (the local launcher numbers its actors and mints each
+//! one a token bound to its id) or, with `actor_id = 0`, an id replay assigns at first
+//! contact (Register, with the job's shared actor token: what the pods of a Kubernetes
+//! Deployment get). Env i is seeded `seed + i + 1000 x actor_id`.
+//!
 //! On start the actor asks replay for the last sequence number it holds from this
 //! `actor_id`, so a restarted actor continues after it and nothing is sent twice. On
 //! shutdown (or `max_env_steps`) it flushes: waits up to `flush_timeout_secs` until replay
@@ -23,10 +28,11 @@ use hrl_learner::{
     ConfigError, GrpcParamsSource, MetricsLog, ParamsError, ParamsSource, ShmParamsSource,
     Transport,
 };
-use hrl_proto::credential::{Credential, Role};
+use hrl_proto::credential::{Credential, Role, TOKEN_ENV};
 use hrl_replay::chunk::Task;
 use hrl_replay::{
-    ChunkSink, GrpcChunkSink, ShmChunkSink, Shutdown, SinkError, SinkOptions, SinkStats,
+    register_actor, ChunkSink, GrpcChunkSink, ShmChunkSink, Shutdown, SinkError, SinkOptions,
+    SinkStats,
 };
 use thiserror::Error;
 use tracing::{info, info_span, warn};
@@ -77,6 +83,8 @@ pub enum ActorError {
 /// What one run of the loop did.
 #[derive(Clone, Debug)]
 pub struct ActorSummary {
+    /// Configured, or assigned by replay (`actor_id = 0`).
+    pub actor_id: u64,
     pub env_steps: u64,
     pub chunks: u64,
     pub episodes: u64,
@@ -97,7 +105,10 @@ struct Episode {
 
 /// Runs the actor until `shutdown` or `max_env_steps`.
 pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, ActorError> {
-    let _span = info_span!("actor", actor_id = config.actor_id, task = %config.envs.task).entered();
+    // Who this actor is, and the credential it sends to replay and the learner: its
+    // configured id with that id's token, or (actor_id = 0) an id replay assigns.
+    let (actor_id, credential) = identity(config, shutdown)?;
+    let _span = info_span!("actor", actor_id, task = %config.envs.task).entered();
     let io = |what, path: &std::path::Path| {
         let path = path.to_path_buf();
         move |source| ActorError::Io { what, path, source }
@@ -110,7 +121,10 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
     let spec = EnvSpec {
         name: config.envs.task.clone(),
         mode: config.envs.mode.clone(),
-        seed: config.envs.seed + 1000 * config.actor_id,
+        seed: config
+            .envs
+            .seed
+            .wrapping_add(1000u64.wrapping_mul(actor_id)),
         action_repeat: config.envs.action_repeat,
         params: config.envs.params.clone(),
         layout: config.envs.layout.clone(),
@@ -140,9 +154,6 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
     }
     let mut agent = build(agent_config)?;
 
-    // The actor's job token (HRL_JOB_TOKEN, set by the orchestrator), sent with every call to
-    // replay and to the learner.
-    let credential = Credential::from_env(Role::Actor).map_err(ActorError::Credentials)?;
     let options = SinkOptions {
         // `send` gives up after this long with a full buffer and the loop asks again, so
         // that a shutdown is seen while replay holds inserts back (the train ratio).
@@ -155,7 +166,7 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
         Transport::Shm => Box::new(ShmChunkSink::new(&replay.shm_prefix, options)?),
         Transport::Grpc => Box::new(GrpcChunkSink::connect(&replay.address, options)?),
     };
-    let first_sequence = resume_sequence(sink.as_mut(), &replay.table, config.actor_id, shutdown)?;
+    let first_sequence = resume_sequence(sink.as_mut(), &replay.table, actor_id, shutdown)?;
     let mut params: Box<dyn ParamsSource> = match config.params.transport {
         Transport::Shm => Box::new(ShmParamsSource::new(&config.params.shm_service)?),
         Transport::Grpc => Box::new(GrpcParamsSource::connect(
@@ -164,9 +175,9 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
         )?),
     };
     let (n, a, p) = (envs.num_envs(), envs.action_size(), envs.proprio_size());
-    let mut writer = ChunkWriter::new(config.actor_id, n, config.chunk_steps, p, a, first_sequence);
+    let mut writer = ChunkWriter::new(actor_id, n, config.chunk_steps, p, a, first_sequence);
     info!(
-        actor_id = config.actor_id,
+        actor_id,
         task = %spec.name,
         envs = n,
         first_sequence,
@@ -280,6 +291,7 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
         warn!(error = %e, "not every chunk was acknowledged before exit");
     }
     Ok(ActorSummary {
+        actor_id,
         env_steps,
         chunks,
         episodes: finished,
@@ -311,6 +323,52 @@ fn send(
             }) => {
                 if !warned {
                     info!(unacked, %last_error, "waiting for replay to take chunks (train ratio)");
+                    warned = true;
+                }
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+}
+
+/// This actor's id and credential. A configured `actor_id` comes with that id's token
+/// (`HRL_JOB_TOKEN` as the launcher minted it, or derived from `HRL_JOB_KEY` by hand); with
+/// `actor_id = 0` replay assigns one (Register over gRPC, with the job's shared actor token),
+/// waiting for replay to come up until shutdown.
+fn identity(config: &ActorConfig, shutdown: &Shutdown) -> Result<(u64, Credential), ActorError> {
+    if config.actor_id != 0 {
+        let credential =
+            Credential::for_actor_from_env(config.actor_id).map_err(ActorError::Credentials)?;
+        if let Some(other) = credential
+            .claimed_actor_id()
+            .filter(|&other| other != config.actor_id)
+        {
+            return Err(ActorError::Credentials(format!(
+                "actor_id = {} but the token in {TOKEN_ENV} is actor {other}'s; give each actor \
+                 its own token, or set actor_id = 0 for an id assigned by replay",
+                config.actor_id
+            )));
+        }
+        return Ok((config.actor_id, credential));
+    }
+    if config.replay.transport != Transport::Grpc {
+        return Err(ActorError::Credentials(
+            "actor_id = 0 asks replay for an actor id, which takes the gRPC transport \
+             ([replay] transport = \"grpc\"); over shared memory, set actor_id (1, 2, ...)"
+                .into(),
+        ));
+    }
+    let shared = Credential::from_env(Role::Actor).map_err(ActorError::Credentials)?;
+    let mut warned = false;
+    loop {
+        match register_actor(&config.replay.address, &shared, Duration::from_secs(2)) {
+            Ok((id, credential)) => {
+                info!(actor_id = id, "replay assigned this actor its id");
+                return Ok((id, credential));
+            }
+            Err(SinkError::Timeout { last_error, .. }) if !shutdown.is_triggered() => {
+                if !warned {
+                    warn!(%last_error, "waiting for replay to answer Register");
                     warned = true;
                 }
             }

@@ -1,7 +1,8 @@
 //! The `hrl-actor` configuration.
 //!
 //! ```toml
-//! actor_id = 1                       # unique per actor of a run; keys its sequence numbers
+//! actor_id = 1                       # unique per actor of a run; keys its sequence numbers;
+//!                                    # 0: replay assigns one (gRPC transport only)
 //! run_dir = "runs/walker/actor-1"    # episodes.jsonl
 //! chunk_steps = 64                   # C
 //! max_env_steps = 0                  # env steps over all envs, then flush and exit; 0: never

@@ -8,7 +8,7 @@ fn an_action_size_that_does_not_match_the_task_is_named_with_the_fix() {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("actor.toml");
     let config = format!(
-        "run_dir = \"{}\"\n[envs]\ntask = \"walker_speed\"\n[agent]\noverrides = [\"action_size=4\"]\n",
+        "actor_id = 1\nrun_dir = \"{}\"\n[envs]\ntask = \"walker_speed\"\n[agent]\noverrides = [\"action_size=4\"]\n",
         tmp.path().join("actor").display()
     );
     std::fs::write(&path, config).unwrap();

@@ -18,6 +18,13 @@
 //!   ([`Gate::admit`]). Health needs none. A refused call never reaches the handler.
 //! - Another job's token, a token of the wrong role, or none at all is refused with
 //!   UNAUTHENTICATED / PERMISSION_DENIED, saying which.
+//! - **Actor identity** comes from the credential, never from a number the client picks: an
+//!   actor token is either the job's shared one (`hrl1.actor.<mac>`, what a Kubernetes actor
+//!   Deployment's pods all get), which may only register, watch the weights and read stats,
+//!   or one **bound to an actor id** (`hrl1.actor-<id>.<mac over the id>`,
+//!   [`JobKey::actor_token`]). The local launcher mints a bound token per actor; replay mints
+//!   one for an actor that registers with the shared token (its Register RPC assigns the id).
+//!   Replay's Insert and LastSequence take only a bound token, for its own id's chunks.
 
 use std::fmt;
 use std::sync::Arc;
@@ -57,6 +64,47 @@ impl Role {
 impl fmt::Display for Role {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
+    }
+}
+
+/// Who a verified token speaks for: a role, and for an actor token bound to an id, the id.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Identity {
+    pub role: Role,
+    /// `Some` for a token bound to one actor id ([`JobKey::actor_token`]).
+    pub actor_id: Option<u64>,
+}
+
+impl Identity {
+    fn label(&self) -> String {
+        match self.actor_id {
+            Some(id) => format!("{}-{id}", self.role.name()),
+            None => self.role.name().to_string(),
+        }
+    }
+
+    fn mac_message(&self) -> String {
+        match self.actor_id {
+            Some(id) => format!("hrl/v1/role/{}/{id}", self.role.name()),
+            None => format!("hrl/v1/role/{}", self.role.name()),
+        }
+    }
+
+    /// Reads a token's role part (`actor`, `learner`, `actor-<id>`); `None` if it is none of
+    /// these in canonical form (no sign, no leading zeros), so one identity has one spelling.
+    fn parse(label: &str) -> Option<Identity> {
+        if let Some(role) = Role::ALL.into_iter().find(|r| r.name() == label) {
+            return Some(Identity {
+                role,
+                actor_id: None,
+            });
+        }
+        let digits = label.strip_prefix("actor-")?;
+        let id: u64 = digits.parse().ok()?;
+        (id.to_string() == digits).then_some(Identity {
+            role: Role::Actor,
+            actor_id: Some(id),
+        })
     }
 }
 
@@ -106,29 +154,42 @@ impl JobKey {
         }
     }
 
-    /// The token of `role` in this job.
+    /// The token of `role` in this job (for actors: the shared one, not bound to an id).
     pub fn token(&self, role: Role) -> String {
+        self.token_for(Identity {
+            role,
+            actor_id: None,
+        })
+    }
+
+    /// The token of actor `actor_id` in this job: replay admits it to Insert and
+    /// LastSequence for that actor id only.
+    pub fn actor_token(&self, actor_id: u64) -> String {
+        self.token_for(Identity {
+            role: Role::Actor,
+            actor_id: Some(actor_id),
+        })
+    }
+
+    fn token_for(&self, identity: Identity) -> String {
         format!(
             "{TOKEN_PREFIX}{}.{}",
-            role.name(),
-            hex(&self.mac(&format!("hrl/v1/role/{}", role.name())))
+            identity.label(),
+            hex(&self.mac(&identity.mac_message()))
         )
     }
 
-    /// The role `token` was made for, if this key made it.
-    pub fn verify(&self, token: &str) -> Result<Role, Refusal> {
+    /// Who `token` speaks for, if this key made it.
+    pub fn verify(&self, token: &str) -> Result<Identity, Refusal> {
         let rest = token.strip_prefix(TOKEN_PREFIX).ok_or(Refusal::NotAToken)?;
-        let (role, mac) = rest.split_once('.').ok_or(Refusal::NotAToken)?;
-        let role = Role::ALL
-            .into_iter()
-            .find(|r| r.name() == role)
-            .ok_or(Refusal::NotAToken)?;
+        let (label, mac) = rest.split_once('.').ok_or(Refusal::NotAToken)?;
+        let identity = Identity::parse(label).ok_or(Refusal::NotAToken)?;
         let mac = unhex(mac).ok_or(Refusal::NotAToken)?;
         let mut expected = HmacSha256::new_from_slice(&self.0).expect("HMAC takes any key length");
-        expected.update(format!("hrl/v1/role/{}", role.name()).as_bytes());
+        expected.update(identity.mac_message().as_bytes());
         // verify_slice compares in constant time.
         expected.verify_slice(&mac).map_err(|_| Refusal::WrongJob)?;
-        Ok(role)
+        Ok(identity)
     }
 
     fn mac(&self, message: &str) -> [u8; 32] {
@@ -167,21 +228,27 @@ impl Gate {
         self.key.is_none()
     }
 
-    /// Ok if `request` carries a token of this job for one of `roles`.
+    /// Ok if `request` carries a token of this job for one of `roles`. With authentication
+    /// off, every caller is admitted as `roles[0]` with no actor id.
     pub fn admit<T>(
         &self,
         request: &tonic::Request<T>,
         method: &str,
         roles: &[Role],
-    ) -> Result<Role, tonic::Status> {
+    ) -> Result<Identity, tonic::Status> {
         let Some(key) = &self.key else {
-            return Ok(roles[0]);
+            return Ok(Identity {
+                role: roles[0],
+                actor_id: None,
+            });
         };
         let refusal = match presented(request.metadata()) {
             None => Refusal::Missing,
             Some(token) => match key.verify(token) {
-                Ok(role) if roles.contains(&role) => return Ok(role),
-                Ok(role) => Refusal::WrongRole { presented: role },
+                Ok(identity) if roles.contains(&identity.role) => return Ok(identity),
+                Ok(identity) => Refusal::WrongRole {
+                    presented: identity.role,
+                },
                 Err(refusal) => refusal,
             },
         };
@@ -211,6 +278,34 @@ impl Gate {
                 article(roles[0])
             )),
         })
+    }
+
+    /// [`Gate::admit`] for the calls that act as one actor (Insert, LastSequence): the actor
+    /// id the token is bound to, or `None` when authentication is off (every id allowed). The
+    /// job's shared actor token is refused here with PERMISSION_DENIED, pointing at Register.
+    pub fn admit_actor<T>(
+        &self,
+        request: &tonic::Request<T>,
+        method: &str,
+    ) -> Result<Option<u64>, tonic::Status> {
+        let identity = self.admit(request, method, &[Role::Actor])?;
+        if self.is_open() {
+            return Ok(None);
+        }
+        match identity.actor_id {
+            Some(id) => Ok(Some(id)),
+            None => Err(tonic::Status::permission_denied(format!(
+                "{} {method}: the job's shared actor token does not name an actor; call \
+                 Register with it for an actor id and that id's own token",
+                self.component
+            ))),
+        }
+    }
+
+    /// The token of actor `actor_id` under this gate's key (`None` with authentication off):
+    /// what replay's Register hands an actor it assigned an id to.
+    pub fn mint_actor_token(&self, actor_id: u64) -> Option<String> {
+        self.key.as_ref().map(|key| key.actor_token(actor_id))
     }
 }
 
@@ -256,8 +351,32 @@ impl Credential {
         })
     }
 
+    /// The token of actor `actor_id`: [`TOKEN_ENV`] if it holds a token bound to an id (the
+    /// launcher's), else one derived from [`KEY_ENV`] if set (processes started by hand with
+    /// the job key), else [`TOKEN_ENV`] as it is (the shared actor token, which replay
+    /// refuses for Insert, saying so), else none.
+    pub fn for_actor_from_env(actor_id: u64) -> Result<Credential, String> {
+        let token = std::env::var(TOKEN_ENV)
+            .ok()
+            .map(|token| Credential::token(token.trim()));
+        if let Some(bound) = token.as_ref().filter(|t| t.claimed_actor_id().is_some()) {
+            return Ok(bound.clone());
+        }
+        if let Some(key) = JobKey::from_env()? {
+            return Ok(Credential::token(&key.actor_token(actor_id)));
+        }
+        Ok(token.unwrap_or_default())
+    }
+
     pub fn is_none(&self) -> bool {
         self.0.is_none()
+    }
+
+    /// The actor id this token says it is bound to, read without checking it (only a server
+    /// with the job key can); `None` for no token or one not bound to an id.
+    pub fn claimed_actor_id(&self) -> Option<u64> {
+        let rest = self.0.as_deref()?.strip_prefix(TOKEN_PREFIX)?;
+        Identity::parse(rest.split_once('.')?.0)?.actor_id
     }
 
     /// `message` as a request that carries this credential.
@@ -320,7 +439,13 @@ mod tests {
     fn a_token_verifies_only_under_its_own_job_key_and_names_its_role() {
         let (job, other) = (JobKey::generate(), JobKey::generate());
         for role in Role::ALL {
-            assert_eq!(job.verify(&job.token(role)), Ok(role));
+            assert_eq!(
+                job.verify(&job.token(role)),
+                Ok(Identity {
+                    role,
+                    actor_id: None
+                })
+            );
             assert_eq!(other.verify(&job.token(role)), Err(Refusal::WrongJob));
         }
         let actor = job.token(Role::Actor);
@@ -354,7 +479,8 @@ mod tests {
         let actor = bearer(Role::Actor);
         assert_eq!(
             gate.admit(&request(Some(&actor)), "Insert", &[Role::Actor])
-                .unwrap(),
+                .unwrap()
+                .role,
             Role::Actor
         );
         let status = gate
@@ -401,7 +527,7 @@ mod tests {
         // What a client sends is what the gate reads.
         let sent = Credential::token(&key.token(Role::Learner)).request(());
         assert_eq!(
-            gate.admit(&sent, "Sample", &[Role::Learner]).unwrap(),
+            gate.admit(&sent, "Sample", &[Role::Learner]).unwrap().role,
             Role::Learner
         );
         assert!(Credential::none()
@@ -409,5 +535,88 @@ mod tests {
             .metadata()
             .get("authorization")
             .is_none());
+    }
+
+    #[test]
+    fn a_bound_actor_token_names_its_id_and_cannot_be_moved_to_another() {
+        let key = JobKey::generate();
+        let seven = key.actor_token(7);
+        assert!(seven.starts_with("hrl1.actor-7."), "{seven}");
+        assert_eq!(
+            key.verify(&seven),
+            Ok(Identity {
+                role: Role::Actor,
+                actor_id: Some(7)
+            })
+        );
+        assert_ne!(seven, key.actor_token(8));
+        // Rewriting the id, or dropping it to get the shared token, breaks the MAC.
+        for forged in [
+            seven.replacen("actor-7", "actor-8", 1),
+            seven.replacen("actor-7", "actor", 1),
+            key.token(Role::Actor).replacen("actor", "actor-7", 1),
+        ] {
+            assert_eq!(key.verify(&forged), Err(Refusal::WrongJob), "{forged}");
+        }
+        // One spelling per id: no leading zeros, signs or other roles with ids.
+        for junk in [
+            "actor-07",
+            "actor-+7",
+            "actor-",
+            "actor--1",
+            "learner-7",
+            "actor-18446744073709551616",
+        ] {
+            let token = seven.replacen("actor-7", junk, 1);
+            assert_eq!(key.verify(&token), Err(Refusal::NotAToken), "{junk}");
+        }
+        assert_eq!(JobKey::generate().verify(&seven), Err(Refusal::WrongJob));
+        assert_eq!(Credential::token(&seven).claimed_actor_id(), Some(7));
+        assert_eq!(
+            Credential::token(&key.token(Role::Actor)).claimed_actor_id(),
+            None
+        );
+        assert_eq!(Credential::none().claimed_actor_id(), None);
+    }
+
+    #[test]
+    fn only_a_bound_token_acts_as_an_actor_and_an_open_gate_admits_any_id() {
+        let key = JobKey::generate();
+        let gate = Gate::new(Some(key.clone()), "replay");
+        let bearer = |token: String| request(Some(&format!("Bearer {token}")));
+        assert_eq!(
+            gate.admit_actor(&bearer(key.actor_token(3)), "Insert")
+                .unwrap(),
+            Some(3)
+        );
+        let shared = gate
+            .admit_actor(&bearer(key.token(Role::Actor)), "Insert")
+            .unwrap_err();
+        assert_eq!(shared.code(), tonic::Code::PermissionDenied);
+        assert!(
+            shared
+                .message()
+                .starts_with("replay Insert: the job's shared actor token")
+                && shared.message().contains("Register"),
+            "{}",
+            shared.message()
+        );
+        let learner = gate
+            .admit_actor(&bearer(key.token(Role::Learner)), "LastSequence")
+            .unwrap_err();
+        assert_eq!(learner.code(), tonic::Code::PermissionDenied);
+        // The shared token still passes the role check of Register, Stats and WatchParams.
+        assert_eq!(
+            gate.admit(&bearer(key.token(Role::Actor)), "Register", &[Role::Actor])
+                .unwrap(),
+            Identity {
+                role: Role::Actor,
+                actor_id: None
+            }
+        );
+        assert_eq!(gate.mint_actor_token(9), Some(key.actor_token(9)));
+        let open = Gate::new(None, "replay");
+        assert_eq!(open.admit_actor(&request(None), "Insert").unwrap(), None);
+        assert_eq!(open.mint_actor_token(9), None);
     }
 }

@@ -51,13 +51,15 @@ pub use chunk::{
 };
 pub use config::{ConfigError, LogConfig, ReplayConfig, TableConfig};
 pub use episodes::{EpisodeLog, EpisodesSince, FinishedEpisode};
-pub use grpc_client::{GrpcBatchSource, GrpcChunkSink};
+pub use grpc_client::{register_actor, GrpcBatchSource, GrpcChunkSink};
 pub use log::{
     FsyncPolicy, LogError, LogOptions, RecordId, Recovery, SegmentInfo, SegmentLog, SyncTicket,
 };
 pub use rate_limiter::{RateLimiter, SampleToInsertRatio};
 pub use remover::{FifoRemover, Remover};
-pub use replay::{LogStats, Replay, ReplayError, ReplayStats};
+pub use replay::{
+    LogStats, Replay, ReplayError, ReplayStats, ACTOR_IDS_FILE, ASSIGNED_ACTOR_IDS_FROM,
+};
 pub use sampler::{Sampler, UniformSampler};
 pub use server::{ReplayServer, ServerError};
 pub use service_config::{ServerConfig, ServiceConfig};

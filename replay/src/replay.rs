@@ -13,6 +13,13 @@
 //! eviction has emptied a table's oldest log segment of live chunks, that whole segment is
 //! deleted.
 //!
+//! Actor ids: replay assigns one to an actor that registers without one (the gRPC Register
+//! call with the job's shared actor token, [`Replay::assign_actor_id`]): the next id above
+//! every id it has assigned (remembered in `<log.dir>/actor_ids`, written and fsynced before
+//! the id is handed out) and every id its tables hold chunks from, and never below
+//! [`ASSIGNED_ACTOR_IDS_FROM`] (the ids under it are the ones a launcher mints tokens for), so
+//! two actors never share an id, across replay restarts too.
+//!
 //! Bad input (undecodable bytes, a wrong shape, an unknown table) gets an error naming the
 //! problem, is counted in [`ReplayStats`], and changes nothing stored.
 //!
@@ -60,7 +67,16 @@ pub enum ReplayError {
     },
     #[error(transparent)]
     Config(#[from] ConfigError),
+    #[error("actor ids file {path}: {detail}")]
+    ActorIds { path: String, detail: String },
 }
+
+/// The first actor id replay assigns; ids below it are left to launchers that mint a token
+/// per actor (the local launcher numbers its actors 1, 2, ...).
+pub const ASSIGNED_ACTOR_IDS_FROM: u64 = 1 << 20;
+
+/// The file under `log.dir` that holds the next actor id replay will assign.
+pub const ACTOR_IDS_FILE: &str = "actor_ids";
 
 /// Size of one table's log.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -97,6 +113,8 @@ pub struct Replay {
     recovery: BTreeMap<String, Recovery>,
     unknown_table: AtomicU64,
     segment_drops: Mutex<(u64, Option<String>)>,
+    /// The next actor id [`Replay::assign_actor_id`] may hand out.
+    next_actor_id: Mutex<u64>,
 }
 
 #[derive(Debug)]
@@ -145,6 +163,39 @@ impl LoggedTable {
             finished?;
         }
     }
+}
+
+/// The next actor id recorded at `path` (0 when there is no file yet).
+fn read_actor_ids(path: &std::path::Path) -> Result<u64, ReplayError> {
+    let bad = |detail: String| ReplayError::ActorIds {
+        path: path.display().to_string(),
+        detail,
+    };
+    match std::fs::read_to_string(path) {
+        Ok(text) => text.trim().parse::<u64>().map_err(|_| {
+            bad(format!(
+                "holds {:?}, not the next actor id as a decimal number; it is written by replay \
+                 only",
+                text.chars().take(40).collect::<String>()
+            ))
+        }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(0),
+        Err(e) => Err(bad(e.to_string())),
+    }
+}
+
+/// Replaces `dir/actor_ids` with `next`, durably (write a temporary file, fsync, rename,
+/// fsync the directory).
+fn write_actor_ids(dir: &std::path::Path, next: u64) -> std::io::Result<()> {
+    use std::io::Write;
+    std::fs::create_dir_all(dir)?;
+    let temporary = dir.join(format!("{ACTOR_IDS_FILE}.tmp"));
+    let mut file = std::fs::File::create(&temporary)?;
+    writeln!(file, "{next}")?;
+    file.sync_all()?;
+    drop(file);
+    std::fs::rename(&temporary, dir.join(ACTOR_IDS_FILE))?;
+    std::fs::File::open(dir)?.sync_all()
 }
 
 /// Why a log record could not be restored, before the table name is attached.
@@ -214,13 +265,51 @@ impl Replay {
                 },
             );
         }
+        let remembered = read_actor_ids(&config.log.dir.join(ACTOR_IDS_FILE))?;
+        let held = tables
+            .values()
+            .filter_map(|t| t.table.max_actor_id())
+            .max()
+            .map_or(0, |id| id.saturating_add(1));
+        let next_actor_id = remembered.max(held).max(ASSIGNED_ACTOR_IDS_FROM);
         Ok(Replay {
             config,
             tables,
             recovery,
             unknown_table: AtomicU64::new(0),
             segment_drops: Mutex::new((0, None)),
+            next_actor_id: Mutex::new(next_actor_id),
         })
+    }
+
+    /// A fresh actor id for an actor that registers without one: above every id assigned
+    /// before (this run or an earlier one: the next id is on disk before this one is
+    /// returned) and every id the tables hold chunks from. An id above what is on disk may be
+    /// skipped after a failed write, never handed out twice.
+    pub fn assign_actor_id(&self) -> Result<u64, ReplayError> {
+        let mut next = lock(&self.next_actor_id);
+        let held = self
+            .tables
+            .values()
+            .filter_map(|t| t.table.max_actor_id())
+            .max()
+            .map_or(0, |id| id.saturating_add(1));
+        let id = (*next).max(held);
+        let following = id.checked_add(1).ok_or_else(|| ReplayError::ActorIds {
+            path: self.actor_ids_path().display().to_string(),
+            detail: "every actor id has been assigned".into(),
+        })?;
+        // Whatever happens to the write, this id is never offered again.
+        *next = following;
+        write_actor_ids(&self.config.log.dir, following).map_err(|e| ReplayError::ActorIds {
+            path: self.actor_ids_path().display().to_string(),
+            detail: format!("could not record the next actor id: {e}"),
+        })?;
+        Ok(id)
+    }
+
+    fn actor_ids_path(&self) -> std::path::PathBuf {
+        self.config.log.dir.join(ACTOR_IDS_FILE)
     }
 
     /// Inserts encoded chunk bytes without waiting for the rate limiter.

@@ -54,10 +54,12 @@ impl Proc {
             .append(true)
             .open(&log)
             .expect("log file");
-        // The job credentials an orchestrator would hand out: the key to the servers, the
-        // actor token to the others.
+        // The job credentials an orchestrator would hand out: the key to the servers, each
+        // actor a token bound to its configured actor_id (the shared actor token for
+        // actor_id = 0, which registers with replay), the shared actor token to the others.
         let (credential, value) = match binary {
             "hrl-replay" | "hrl-learner" => (credential::KEY_ENV, job_key().to_hex()),
+            "hrl-actor" => (credential::TOKEN_ENV, actor_token_for(config)),
             _ => (
                 credential::TOKEN_ENV,
                 job_key().token(credential::Role::Actor),
@@ -217,9 +219,24 @@ pub fn job_key() -> &'static credential::JobKey {
     KEY.get_or_init(credential::JobKey::generate)
 }
 
-/// What a test sends to replay: the job's actor token.
+/// What a test sends to replay: the job's shared actor token (Stats, Register).
 pub fn actor_credential() -> credential::Credential {
     credential::Credential::token(&job_key().token(credential::Role::Actor))
+}
+
+/// The token of the actor an `hrl-actor` config names (`actor_id`; 0 or unreadable: the
+/// shared actor token, with which the actor registers).
+fn actor_token_for(config: &Path) -> String {
+    let id = std::fs::read_to_string(config)
+        .ok()
+        .and_then(|text| text.parse::<toml::Table>().ok())
+        .and_then(|t| t.get("actor_id").and_then(|v| v.as_integer()))
+        .and_then(|id| u64::try_from(id).ok())
+        .unwrap_or(0);
+    match id {
+        0 => job_key().token(credential::Role::Actor),
+        id => job_key().actor_token(id),
+    }
 }
 
 /// Replay's Stats for table `table`.
@@ -248,10 +265,14 @@ pub fn last_sequence(address: &str, table: &str, actor_id: u64) -> Option<u64> {
             .await
             .expect("connect to replay");
         let reply = client
-            .last_sequence(actor_credential().request(pb::LastSequenceRequest {
-                actor_id,
-                table: table.into(),
-            }))
+            .last_sequence(
+                credential::Credential::token(&job_key().actor_token(actor_id)).request(
+                    pb::LastSequenceRequest {
+                        actor_id,
+                        table: table.into(),
+                    },
+                ),
+            )
             .await
             .expect("LastSequence")
             .into_inner();
@@ -423,10 +444,22 @@ shm_service = "{prefix}/params"
     /// Actor `id` with one walker env; `remote` uses gRPC for chunks and params (the learner
     /// at `learner_address`), otherwise iceoryx2 for both.
     pub fn actor_config(&self, id: u64, remote: bool, learner_address: &str) -> PathBuf {
+        self.actor_config_named(&format!("actor-{id}"), id, remote, learner_address)
+    }
+
+    /// [`Run::actor_config`] under its own name (file `<name>.toml`, run dir `<name>`):
+    /// for actors with `actor_id = 0`, whose id replay assigns.
+    pub fn actor_config_named(
+        &self,
+        name: &str,
+        id: u64,
+        remote: bool,
+        learner_address: &str,
+    ) -> PathBuf {
         let transport = if remote { "grpc" } else { "shm" };
         let text = format!(
             r#"actor_id = {id}
-run_dir = "{dir}/actor-{id}"
+run_dir = "{dir}/{name}"
 chunk_steps = {chunk}
 flush_timeout_secs = 5.0
 
@@ -456,7 +489,7 @@ address = "{learner_address}"
             replay = self.replay_address(),
             prefix = self.prefix,
         );
-        write_config(&self.dir, &format!("actor-{id}.toml"), &text)
+        write_config(&self.dir, &format!("{name}.toml"), &text)
     }
 
     /// The learner's last metrics record's step (0: none yet).

@@ -21,16 +21,9 @@ fn two_actors_feed_one_learner_over_shm_and_grpc_and_survive_an_actor_kill() {
     let tmp = tempfile::tempdir().unwrap();
     let run = Run::new(tmp.path(), "two_actors");
     let max_updates = 24;
-    let mut replay = Proc::spawn("hrl-replay", "replay", &run.replay_config(), tmp.path());
-    let replay_address = replay.address("hrl-replay");
+    let (mut replay, replay_address, mut learner, learner_address) =
+        replay_and_learner(&run, tmp.path(), max_updates);
     assert_eq!(replay_address, run.replay_address());
-    let mut learner = Proc::spawn(
-        "hrl-learner",
-        "learner",
-        &run.learner_config(max_updates, ""),
-        tmp.path(),
-    );
-    let learner_address = learner.address("hrl-learner");
     let mut local = Proc::spawn(
         "hrl-actor",
         "actor-1",
@@ -160,6 +153,72 @@ fn assert_acknowledged_are_stored(
         last >= acknowledged_upto && last < summary["next_sequence"],
         "actor {id}: replay's last sequence {last}, acknowledged up to {acknowledged_upto}: {summary:?}"
     );
+}
+
+/// Issue 15: actors with no configured id (the pods of a Kubernetes Deployment, which share
+/// one config and the job's shared actor token) register with replay, which gives each its
+/// own id (never two on one, as `cksum(pod name) + 1` could) and a token bound to it; their
+/// chunks land under those ids and nothing is refused as another actor's.
+#[test]
+fn actors_without_an_id_get_distinct_ones_from_replay_and_their_chunks_land_under_them() {
+    // replay's ASSIGNED_ACTOR_IDS_FROM: the ids below are left to launchers that number
+    // their actors.
+    const ASSIGNED_FROM: u64 = 1 << 20;
+    let tmp = tempfile::tempdir().unwrap();
+    let run = Run::new(tmp.path(), "registered");
+    let (mut replay, replay_address, mut learner, learner_address) =
+        replay_and_learner(&run, tmp.path(), 6);
+    let mut actors: Vec<Proc> = ["actor-a", "actor-b"]
+        .into_iter()
+        .map(|name| {
+            let config = run.actor_config_named(name, 0, true, &learner_address);
+            Proc::spawn("hrl-actor", name, &config, tmp.path())
+        })
+        .collect();
+    for actor in &mut actors {
+        actor.address("hrl-actor");
+    }
+    learner.wait_line("hrl-learner done at step", LONG);
+    assert!(learner.wait(START).success());
+    let summaries: Vec<_> = actors
+        .iter_mut()
+        .map(|actor| numbers(&local_stop(actor)))
+        .collect();
+    let ids: Vec<u64> = summaries.iter().map(|s| s["actor_id"]).collect();
+    assert_ne!(ids[0], ids[1], "two actors on one id: {ids:?}");
+    assert!(ids.iter().all(|&id| id >= ASSIGNED_FROM), "{ids:?}");
+    for (id, summary) in ids.iter().zip(&summaries) {
+        assert_eq!(summary["first_sequence"], 0, "a new actor: {summary:?}");
+        assert!(summary["acknowledged"] > 0, "{summary:?}");
+        assert_acknowledged_are_stored(&replay_address, *id, summary);
+    }
+    let stats = table_stats(&replay_address, "train");
+    for reason in ["foreign_actor", "sequence", "malformed"] {
+        assert_eq!(
+            stats.rejected.get(reason).copied().unwrap_or(0),
+            0,
+            "{reason}: {stats:?}"
+        );
+    }
+    assert!(replay.terminate(START).success(), "{}", replay.log_text());
+}
+
+/// Replay, then a learner that trains `max_updates` updates, each with its address.
+fn replay_and_learner(
+    run: &Run,
+    dir: &std::path::Path,
+    max_updates: u64,
+) -> (Proc, String, Proc, String) {
+    let mut replay = Proc::spawn("hrl-replay", "replay", &run.replay_config(), dir);
+    let replay_address = replay.address("hrl-replay");
+    let mut learner = Proc::spawn(
+        "hrl-learner",
+        "learner",
+        &run.learner_config(max_updates, ""),
+        dir,
+    );
+    let learner_address = learner.address("hrl-learner");
+    (replay, replay_address, learner, learner_address)
 }
 
 /// SIGTERM an actor and return its summary line.

@@ -3,7 +3,7 @@
 //! [`hrl_actor::actor_loop::run`].
 //!
 //! On start it prints `hrl-actor listening on <address>` (its gRPC Health endpoint), and at
-//! the end `hrl-actor done: env_steps <n> chunks <n> first_sequence <a> next_sequence <b> acknowledged <n> params_version <v> steps_per_second <r>`.
+//! the end `hrl-actor done: actor_id <id> env_steps <n> chunks <n> first_sequence <a> next_sequence <b> acknowledged <n> params_version <v> steps_per_second <r>`.
 //! SIGINT or SIGTERM stop it gracefully: replay acknowledges the buffered chunks, exit 0.
 
 use std::io::Write;
@@ -78,7 +78,8 @@ fn main() -> anyhow::Result<()> {
     let _ = runtime.block_on(server);
     info!(?summary, "actor stopped");
     println!(
-        "hrl-actor done: env_steps {} chunks {} first_sequence {} next_sequence {} acknowledged {} params_version {} steps_per_second {:.1}",
+        "hrl-actor done: actor_id {} env_steps {} chunks {} first_sequence {} next_sequence {} acknowledged {} params_version {} steps_per_second {:.1}",
+        summary.actor_id,
         summary.env_steps,
         summary.chunks,
         summary.first_sequence,

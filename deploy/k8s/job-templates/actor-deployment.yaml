@@ -51,15 +51,12 @@ spec:
             limits:
               cpu: "${CPU_LIMIT}"
               memory: "${MEMORY_LIMIT}"
-          # The pods of a Deployment share one config, but replay keys chunks by actor_id:
-          # each pod takes its own, 1 + the CRC of its pod name (a restarted container keeps
-          # it, a new pod gets a new one; its env seeds follow from it).
-          command: [/bin/sh, -c]
-          args:
-            - >-
-              id=$(printf %s "$POD_NAME" | cksum | cut -d ' ' -f 1) &&
-              sed "s/^actor_id = .*/actor_id = $((id + 1))/" /etc/hrl/actor.toml > /tmp/actor.toml &&
-              exec hrl-actor --config /tmp/actor.toml --log-format json
+          # The pods of a Deployment share one config (actor_id = 0) and the job's shared
+          # actor token: each pod registers with replay at start, which assigns it an actor
+          # id (above every id it has assigned or holds chunks from) and a token bound to
+          # it; its env seeds follow from that id. A restarted container registers again and
+          # continues as a new actor.
+          command: [hrl-actor, --config, /etc/hrl/actor.toml, --log-format, json]
           env:
             # The job's data-plane credential (hrl_proto::credential), from the job's Secret.
             - name: HRL_JOB_TOKEN
@@ -67,10 +64,6 @@ spec:
                 secretKeyRef:
                   name: ${CREDENTIALS_SECRET}
                   key: actor-token
-            - name: POD_NAME
-              valueFrom:
-                fieldRef:
-                  fieldPath: metadata.name
             - name: MUJOCO_GL
               value: egl
             # The root file system is read-only: caches that libraries write under $HOME go

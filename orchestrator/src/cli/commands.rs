@@ -44,7 +44,9 @@ pub fn run(cli: Cli) -> ExitCode {
 fn credentials_exports(key: &hrl_proto::credential::JobKey) -> String {
     use hrl_proto::credential::{Role, KEY_ENV, TOKEN_ENV};
     format!(
-        "# replay and the learner:\nexport {KEY_ENV}={}\n# actors:\nexport {TOKEN_ENV}={}\n",
+        "# replay and the learner (and actors with a configured actor_id, which derive their \
+         own token from it):\nexport {KEY_ENV}={}\n# actors with actor_id = 0 (replay assigns \
+         the id):\nexport {TOKEN_ENV}={}\n",
         key.to_hex(),
         key.token(Role::Actor)
     )
@@ -791,7 +793,12 @@ mod tests {
         };
         let printed = JobKey::from_hex(&value("HRL_JOB_KEY")).unwrap();
         assert_eq!(printed, key);
-        assert_eq!(printed.verify(&value("HRL_JOB_TOKEN")), Ok(Role::Actor));
+        assert_eq!(
+            printed
+                .verify(&value("HRL_JOB_TOKEN"))
+                .map(|i| (i.role, i.actor_id)),
+            Ok((Role::Actor, None))
+        );
         assert!(matches!(
             Cli::try_parse_from(["hrl", "credentials"]).unwrap().command,
             Command::Credentials

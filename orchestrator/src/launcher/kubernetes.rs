@@ -18,8 +18,10 @@
 //!   (checkpoints, `metrics.jsonl`) is under the job's directory on the orchestrator's data
 //!   volume (`data_claim`), and the learner mounts that directory alone (a `subPath` at the
 //!   same path as under `data_dir`), plus a FineTune's checkpoint directory read-only;
-//! - Deployment `hrl-job-N-actor` with `replicas = actors`; ScaleJob patches replicas. Each
-//!   pod takes its own `actor_id` from its pod name (see the template).
+//! - Deployment `hrl-job-N-actor` with `replicas = actors`; ScaleJob patches replicas. The
+//!   pods share one config with `actor_id = 0` and the job's shared actor token, and each
+//!   registers with replay for an id of its own and a token bound to it (never two pods on
+//!   one id, as the old `cksum(pod name) + 1` allowed).
 //!
 //! An Evaluate job becomes the NetworkPolicy, the ConfigMap (`eval.toml`) and Job
 //! `hrl-job-N-evaluator` (mounting its checkpoint's directory alone, read-only); when it
@@ -267,10 +269,10 @@ pub fn render_job(context: &RenderContext, plan: &JobPlan) -> Result<JobObjects,
                 "learner.toml".to_string(),
                 job_configs::learner_toml(layout, shape, train),
             );
-            // Actor 1's file; each pod rewrites actor_id (see actor-deployment.yaml).
+            // One file for every pod: actor_id = 0, so replay assigns each its id.
             files.insert(
                 "actor.toml".to_string(),
-                job_configs::actor_toml(layout, shape, train, 1),
+                job_configs::actor_toml(layout, shape, train, 0),
             );
             objects.replay = Some((
                 render(

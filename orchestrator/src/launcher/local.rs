@@ -25,7 +25,7 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use hrl_proto::credential::{JobKey, Role, KEY_ENV, TOKEN_ENV};
+use hrl_proto::credential::{JobKey, KEY_ENV, TOKEN_ENV};
 use hrl_proto::v1 as pb;
 use tracing::{info, warn};
 
@@ -211,7 +211,8 @@ fn actor_spec(
         name,
         ready: "hrl-actor listening on ".into(),
         after: Some("learner"),
-        credential: Some((TOKEN_ENV, key.token(Role::Actor))),
+        // A token bound to this actor's id: replay takes chunks from it for that id only.
+        credential: Some((TOKEN_ENV, key.actor_token(u64::from(id)))),
     })
 }
 
@@ -398,7 +399,7 @@ enum JobKind {
         scale: Arc<Mutex<Option<u32>>>,
         /// The id of the next actor ScaleJob starts.
         next_actor: u32,
-        /// The job's credential key (actors added by ScaleJob get its actor token).
+        /// The job's credential key (an actor added by ScaleJob gets a token bound to its id).
         key: JobKey,
     },
     Evaluate {
@@ -815,6 +816,7 @@ impl Supervisor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hrl_proto::credential::Role;
 
     fn finetune_plan(solve_return: Option<f64>) -> TrainPlan {
         let spec = pb::JobSpec {
@@ -835,7 +837,8 @@ mod tests {
     }
 
     /// Issue 15: each process of a job gets only its own job credential (the servers the
-    /// key, the others an actor token that key verifies), and no process gets the user's.
+    /// key, each actor a token that key verifies as bound to that actor's id), and no process
+    /// gets the user's.
     #[test]
     fn each_process_gets_only_its_own_job_credential() {
         let dir = tempfile::tempdir().unwrap();
@@ -856,9 +859,19 @@ mod tests {
                     assert_eq!(*name, KEY_ENV);
                     assert_eq!(JobKey::from_hex(value).unwrap(), key);
                 }
-                _ => {
+                actor => {
                     assert_eq!(*name, TOKEN_ENV);
-                    assert_eq!(key.verify(value), Ok(Role::Actor), "{}", spec.name);
+                    let id: u64 = actor.strip_prefix("actor-").unwrap().parse().unwrap();
+                    // Each actor's token is bound to its own id.
+                    assert_eq!(
+                        key.verify(value),
+                        Ok(hrl_proto::credential::Identity {
+                            role: Role::Actor,
+                            actor_id: Some(id)
+                        }),
+                        "{}",
+                        spec.name
+                    );
                 }
             }
         }

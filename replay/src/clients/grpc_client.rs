@@ -14,6 +14,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use hrl_agent::Batch;
+use hrl_proto::credential::Credential;
 use hrl_proto::v1 as pb;
 use pb::insert_ack::Outcome;
 use pb::replay_client::ReplayClient;
@@ -214,39 +215,22 @@ impl ChunkSink for GrpcChunkSink {
         actor_id: u64,
         timeout: Duration,
     ) -> Result<Option<u64>, SinkError> {
-        let started = Instant::now();
-        let mut client = ReplayClient::new(self.channel.clone());
+        let client = ReplayClient::new(self.channel.clone());
         let request = pb::LastSequenceRequest {
             actor_id,
             table: table.to_string(),
         };
-        let reconnect = self.options.reconnect_min;
-        self.runtime.get().block_on(async {
-            let mut last_error = String::from("none recorded");
-            loop {
-                let remaining = timeout.saturating_sub(started.elapsed());
-                let call = client.last_sequence(self.options.credential.request(request.clone()));
-                match tokio::time::timeout(remaining, call).await {
-                    Err(_) => break,
-                    Ok(Ok(reply)) => {
-                        let reply = reply.into_inner();
-                        return Ok(reply.known.then_some(reply.sequence));
-                    }
-                    Ok(Err(status)) if permanent(status.code()) => {
-                        return Err(SinkError::Refused(status.message().to_string()))
-                    }
-                    Ok(Err(status)) => last_error = status.message().to_string(),
-                }
-                if started.elapsed() + reconnect >= timeout {
-                    break;
-                }
-                tokio::time::sleep(reconnect).await;
-            }
-            Err(SinkError::Timeout {
-                waited: started.elapsed(),
-                last_error,
-            })
-        })
+        let credential = self.options.credential.clone();
+        let reply = self.runtime.get().block_on(retry_unary(
+            timeout,
+            self.options.reconnect_min,
+            move || {
+                let mut client = client.clone();
+                let request = credential.request(request.clone());
+                async move { client.last_sequence(request).await }
+            },
+        ))?;
+        Ok(reply.known.then_some(reply.sequence))
     }
 
     fn stats(&self) -> SinkStats {
@@ -258,7 +242,72 @@ impl ChunkSink for GrpcChunkSink {
     }
 }
 
-/// The sink's connection task: sessions, separated by backoff, until the sink is dropped.
+/// Asks the replay at `address` who this actor is (Register): with a token bound to an id,
+/// that id; with the job's shared actor token, a fresh id replay assigns. Returns the id and
+/// the credential to send from now on (the bound token; `credential` itself when replay does
+/// not authenticate). Retries until `timeout` while replay cannot be reached; a refused
+/// credential is [`SinkError::Refused`] at once.
+pub fn register_actor(
+    address: &str,
+    credential: &Credential,
+    timeout: Duration,
+) -> Result<(u64, Credential), SinkError> {
+    let runtime = ClientRuntime::new("hrl-register").map_err(SinkError::Setup)?;
+    let channel = channel(runtime.get(), address, timeout).map_err(SinkError::Setup)?;
+    let client = ReplayClient::new(channel);
+    let sent = credential.clone();
+    let reply = runtime.get().block_on(retry_unary(
+        timeout,
+        Duration::from_millis(200),
+        move || {
+            let mut client = client.clone();
+            let request = sent.request(pb::RegisterRequest {});
+            async move { client.register(request).await }
+        },
+    ))?;
+    let bound = if reply.token.is_empty() {
+        credential.clone()
+    } else {
+        Credential::token(&reply.token)
+    };
+    Ok((reply.actor_id, bound))
+}
+
+/// Makes one unary call until it is answered: a status that asking again will not change
+/// ([`permanent`]) is [`SinkError::Refused`] at once; any other failure is retried every
+/// `reconnect` until `timeout`, then [`SinkError::Timeout`] with the last problem.
+async fn retry_unary<T, F, Fut>(
+    timeout: Duration,
+    reconnect: Duration,
+    mut call: F,
+) -> Result<T, SinkError>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>,
+{
+    let started = Instant::now();
+    let mut last_error = String::from("none recorded");
+    loop {
+        let remaining = timeout.saturating_sub(started.elapsed());
+        match tokio::time::timeout(remaining, call()).await {
+            Err(_) => break,
+            Ok(Ok(reply)) => return Ok(reply.into_inner()),
+            Ok(Err(status)) if permanent(status.code()) => {
+                return Err(SinkError::Refused(status.message().to_string()))
+            }
+            Ok(Err(status)) => last_error = status.message().to_string(),
+        }
+        if started.elapsed() + reconnect >= timeout {
+            break;
+        }
+        tokio::time::sleep(reconnect).await;
+    }
+    Err(SinkError::Timeout {
+        waited: started.elapsed(),
+        last_error,
+    })
+}
+
 /// Answers that will not change by asking again: an unknown table, or a credential replay
 /// does not accept.
 fn permanent(code: Code) -> bool {
@@ -268,6 +317,7 @@ fn permanent(code: Code) -> bool {
     )
 }
 
+/// The sink's connection task: sessions, separated by backoff, until the sink is dropped.
 async fn run_sink(shared: Arc<SinkShared>, channel: Channel, options: SinkOptions) {
     let mut backoff = Backoff::new(options.reconnect_min, options.reconnect_max);
     loop {

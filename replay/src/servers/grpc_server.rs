@@ -1,4 +1,4 @@
-//! The gRPC front end: `hrl.v1.Replay` (Insert, Sample, Stats, LastSequence) and
+//! The gRPC front end: `hrl.v1.Replay` (Insert, Sample, Stats, LastSequence, Episodes, Register) and
 //! `hrl.v1.Health`, over [`Replay`].
 //!
 //! Why this exists: actors and learners on other hosts reach replay over the network with the
@@ -22,7 +22,10 @@
 //!   nobody trained on. A batch that could never fit the rate limiter's tolerance or one
 //!   gRPC message is refused before anything is sampled.
 //! - **Credentials** ([`Gate`], `[server] authenticate`): every method but Health first checks
-//!   the caller's job token: Insert and LastSequence take an actor's, Sample and Episodes the
+//!   the caller's job token: Insert and LastSequence take an actor token bound to an actor id,
+//!   and only for that id (a chunk whose header names another actor is REJECTED and counted
+//!   `foreign_actor`); Register takes any actor token and answers with the id and its bound
+//!   token (assigning a fresh id to the job's shared token); Sample and Episodes take the
 //!   learner's, Stats either. A refused call changes nothing.
 //! - **Bounds** ([`Limits`], from `[server]`): at most `max_insert_streams` Insert and
 //!   `max_sample_streams` Sample streams at once (one more gets RESOURCE_EXHAUSTED, and every
@@ -124,7 +127,7 @@ impl pb::replay_server::Replay for ReplayGrpc {
         &self,
         request: Request<Streaming<pb::InsertRequest>>,
     ) -> Result<Response<Self::InsertStream>, Status> {
-        self.gate.admit(&request, "Insert", &[Role::Actor])?;
+        let bound = self.gate.admit_actor(&request, "Insert")?;
         let stream = Limits::stream(
             &self.limits.insert_streams,
             self.limits.max_insert_streams,
@@ -138,7 +141,7 @@ impl pb::replay_server::Replay for ReplayGrpc {
         let read_ahead = self.limits.read_ahead.clone();
         tokio::spawn(
             async move {
-                insert_stream(replay, shutdown, incoming, acks, read_ahead).await;
+                insert_stream(replay, shutdown, incoming, acks, read_ahead, bound).await;
                 drop(stream);
             }
             .instrument(span),
@@ -239,8 +242,15 @@ impl pb::replay_server::Replay for ReplayGrpc {
         &self,
         request: Request<pb::LastSequenceRequest>,
     ) -> Result<Response<pb::LastSequenceResponse>, Status> {
-        self.gate.admit(&request, "LastSequence", &[Role::Actor])?;
+        let bound = self.gate.admit_actor(&request, "LastSequence")?;
         let request = request.into_inner();
+        if let Some(id) = bound.filter(|&id| id != request.actor_id) {
+            return Err(Status::permission_denied(format!(
+                "replay LastSequence: asked for actor {}, but the credential is actor {id}'s; an \
+                 actor asks only for its own sequence numbers",
+                request.actor_id
+            )));
+        }
         tracing::Span::current()
             .record("table", request.table.as_str())
             .record("actor_id", request.actor_id);
@@ -289,6 +299,35 @@ impl pb::replay_server::Replay for ReplayGrpc {
             Err(e) => Err(Status::internal(e.to_string())),
         }
     }
+
+    #[tracing::instrument(skip_all, fields(actor_id))]
+    async fn register(
+        &self,
+        request: Request<pb::RegisterRequest>,
+    ) -> Result<Response<pb::RegisterResponse>, Status> {
+        let identity = self.gate.admit(&request, "Register", &[Role::Actor])?;
+        let actor_id = match identity.actor_id {
+            // A bound token already names its actor: the same answer every time.
+            Some(id) => id,
+            None => {
+                let replay = self.replay.clone();
+                tokio::task::spawn_blocking(move || replay.assign_actor_id())
+                    .await
+                    .map_err(|e| Status::internal(format!("register task failed: {e}")))?
+                    .map_err(|e| Status::unavailable(format!("replay Register: {e}")))?
+            }
+        };
+        tracing::Span::current().record("actor_id", actor_id);
+        tracing::info!(
+            actor_id,
+            assigned = identity.actor_id.is_none(),
+            "actor registered"
+        );
+        Ok(Response::new(pb::RegisterResponse {
+            actor_id,
+            token: self.gate.mint_actor_token(actor_id).unwrap_or_default(),
+        }))
+    }
 }
 
 /// The most episodes one Episodes answer carries.
@@ -305,6 +344,7 @@ async fn insert_stream(
     mut incoming: Streaming<pb::InsertRequest>,
     acks: mpsc::Sender<Result<pb::InsertAck, Status>>,
     read_ahead: Arc<Semaphore>,
+    bound: Option<u64>,
 ) {
     let (read, mut requests) =
         mpsc::channel::<(pb::InsertRequest, OwnedSemaphorePermit)>(INSERT_READ_AHEAD);
@@ -373,6 +413,7 @@ async fn insert_stream(
             hung_up.clone(),
             acks.clone(),
             request,
+            bound,
         )
         .await
         else {
@@ -403,9 +444,28 @@ async fn insert_one(
     hung_up: Arc<AtomicBool>,
     acks: mpsc::Sender<Result<pb::InsertAck, Status>>,
     request: pb::InsertRequest,
+    bound: Option<u64>,
 ) -> Option<pb::InsertAck> {
     let id = ChunkId::peek(&request.chunk);
     let (actor_id, sequence) = id.map_or((0, 0), |id| (id.actor_id, id.sequence));
+    // An actor sends only its own chunks: the header's id must be the credential's. (Bytes
+    // too damaged to name an actor go on to be refused as malformed.)
+    if let Some(own) = bound.filter(|&own| id.is_some() && own != actor_id) {
+        if let Ok(table) = replay.table(&request.table) {
+            table.count_foreign_actor();
+        }
+        let error = format!(
+            "chunk of actor {actor_id} sent with actor {own}'s credential; an actor sends only its \
+             own chunks (the chunk header's actor_id must be the id its token is bound to)"
+        );
+        warn!(table = %request.table, actor_id, sequence, %error, "chunk rejected");
+        return Some(pb::InsertAck {
+            actor_id,
+            sequence,
+            outcome: Outcome::Rejected as i32,
+            error,
+        });
+    }
     let span = info_span!("insert", table = %request.table, actor_id, sequence);
     let table = request.table.clone();
     let waiting = replay.clone();
@@ -559,6 +619,7 @@ pub fn stats_to_proto(replay: &Replay, stats: &ReplayStats) -> pb::StatsResponse
                     ("rate_limited".to_string(), t.rejected.rate_limited),
                     ("abandoned".to_string(), t.rejected.abandoned),
                     ("sequence".to_string(), t.rejected.sequence),
+                    ("foreign_actor".to_string(), t.rejected.foreign_actor),
                 ]
                 .into_iter()
                 .collect(),

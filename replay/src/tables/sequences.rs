@@ -122,6 +122,11 @@ impl SequenceSet {
             .and_then(|r| r.values().next_back().copied())
     }
 
+    /// The highest actor id anything was accepted from, if any.
+    pub fn max_actor_id(&self) -> Option<u64> {
+        self.by_actor.keys().max().copied()
+    }
+
     /// Number of stored ranges (a measure of fragmentation; used in tests).
     #[cfg(test)]
     fn ranges(&self, actor_id: u64) -> usize {

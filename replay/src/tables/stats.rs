@@ -21,6 +21,9 @@ pub struct Rejections {
     pub rate_limited: u64,
     /// Sequence numbers that go backwards, jump or wrap ([`crate::sequences::SequenceRefusal`]).
     pub sequence: u64,
+    /// Chunks whose header names another actor id than the one the sender's credential is
+    /// bound to.
+    pub foreign_actor: u64,
     /// Chunks dropped unstored because their sender hung up before they were admitted (none
     /// was acknowledged; a restarted sender continues from replay's last sequence).
     pub abandoned: u64,

@@ -305,6 +305,12 @@ impl Table {
         self.lock().counters.rejected.malformed += 1;
     }
 
+    /// Counts a chunk refused because its header names another actor than the sender's
+    /// credential.
+    pub(crate) fn count_foreign_actor(&self) {
+        self.lock().counters.rejected.foreign_actor += 1;
+    }
+
     /// Counts a chunk dropped unstored because its sender hung up before it was admitted.
     pub(crate) fn count_abandoned(&self) {
         self.lock().counters.rejected.abandoned += 1;
@@ -442,6 +448,11 @@ impl Table {
 
     pub fn max_sequence(&self, actor_id: u64) -> Option<u64> {
         self.lock().sequences.max(actor_id)
+    }
+
+    /// The highest actor id this table holds (or held) chunks from.
+    pub fn max_actor_id(&self) -> Option<u64> {
+        self.lock().sequences.max_actor_id()
     }
 
     /// Stored chunks (used by replay to decide which log segments are no longer needed).

@@ -468,9 +468,14 @@ fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
     // its own, by reference to the Secret (the pod specs hold no secret values).
     let secret = &by_kind("Secret")["stringData"];
     let key = hrl_proto::credential::JobKey::from_hex(secret["job-key"].as_str().unwrap()).unwrap();
+    // The actors' token is the job's shared one, bound to no actor id: each pod registers
+    // with replay for an id and a token of its own.
     assert_eq!(
         key.verify(secret["actor-token"].as_str().unwrap()),
-        Ok(hrl_proto::credential::Role::Actor)
+        Ok(hrl_proto::credential::Identity {
+            role: hrl_proto::credential::Role::Actor,
+            actor_id: None
+        })
     );
     let env_of = |kind: &str| -> Vec<(String, String)> {
         let body = by_kind(kind);
@@ -505,6 +510,18 @@ fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
     let actor = &deployment["spec"]["template"]["spec"]["containers"][0];
     assert_eq!(actor["image"], "registry.example/hrl:7");
     assert_labels(&deployment["spec"]["template"], &job, "actor");
+    // Every pod runs the one config as it is; no pod picks its own actor id.
+    assert_eq!(
+        actor["command"],
+        json!([
+            "hrl-actor",
+            "--config",
+            "/etc/hrl/actor.toml",
+            "--log-format",
+            "json"
+        ])
+    );
+    assert!(!actor.to_string().contains("cksum"), "{actor}");
 
     let statefulset = by_kind("StatefulSet");
     let claim = &statefulset["spec"]["volumeClaimTemplates"][0];
@@ -563,6 +580,11 @@ fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
         Some("hrl-job-1-learner:50061")
     );
     assert_eq!(actor_toml["run_dir"].as_str(), Some(ACTOR_RUN_DIR));
+    assert_eq!(
+        actor_toml["actor_id"].as_integer(),
+        Some(0),
+        "replay assigns each pod its id"
+    );
     let learner_toml: toml::Table = files["learner.toml"].as_str().unwrap().parse().unwrap();
     assert_eq!(
         learner_toml["replay"]["address"].as_str(),
