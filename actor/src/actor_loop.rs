@@ -159,6 +159,7 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
         // that a shutdown is seen while replay holds inserts back (the train ratio).
         full_timeout: Duration::from_secs(1),
         credential: credential.clone(),
+        tls: config.replay.tls.clone(),
         ..SinkOptions::default()
     };
     let replay = &config.replay;
@@ -172,6 +173,7 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
         Transport::Grpc => Box::new(GrpcParamsSource::connect(
             &config.params.address,
             credential,
+            config.params.tls.as_ref(),
         )?),
     };
     let (n, a, p) = (envs.num_envs(), envs.action_size(), envs.proprio_size());
@@ -361,7 +363,8 @@ fn identity(config: &ActorConfig, shutdown: &Shutdown) -> Result<(u64, Credentia
     let shared = Credential::from_env(Role::Actor).map_err(ActorError::Credentials)?;
     let mut warned = false;
     loop {
-        match register_actor(&config.replay.address, &shared, Duration::from_secs(2)) {
+        let tls = config.replay.tls.as_ref();
+        match register_actor(&config.replay.address, &shared, tls, Duration::from_secs(2)) {
             Ok((id, credential)) => {
                 info!(actor_id = id, "replay assigned this actor its id");
                 return Ok((id, credential));

@@ -28,6 +28,8 @@
 //! transport = "shm"                  # "shm": the learner's iceoryx2 service; "grpc": WatchParams
 //! shm_service = "hrl/params"
 //! address = "127.0.0.1:50061"        # the learner's gRPC address
+//! # tls = { ca = "tls/ca.pem" }      # optional: TLS to a learner with [params.tls]
+//! # ([replay.tls] likewise for a replay with [server.tls])
 //! ```
 
 use std::collections::BTreeMap;
@@ -74,6 +76,9 @@ pub struct ParamsSubscription {
     pub shm_service: String,
     /// The learner's gRPC address (`transport = "grpc"`).
     pub address: String,
+    /// TLS to the learner (`[params.tls] ca = "ca.pem"`, `hrl_proto::tls`), for a learner
+    /// whose `[params.tls]` is set; unset: plain HTTP/2.
+    pub tls: Option<hrl_proto::tls::ClientTls>,
 }
 
 impl Default for ParamsSubscription {
@@ -82,6 +87,7 @@ impl Default for ParamsSubscription {
             transport: Transport::Shm,
             shm_service: "hrl/params".into(),
             address: "127.0.0.1:50061".into(),
+            tls: None,
         }
     }
 }

@@ -19,11 +19,17 @@
 //! table = "train"
 //! batch_size = 16
 //! seq_len = 64
+//! # [replay.tls]                   # optional: TLS to a replay with [server.tls]
+//! # ca = "tls/ca.pem"              # the CA that signed replay's certificate
+//! # domain = "replay"              # the name it carries, if not the address's host
 //!
 //! [params]
 //! publish_every = 10               # updates between parameter versions
 //! grpc_listen = "127.0.0.1:0"      # Params.WatchParams and Health; port 0 picks one
 //! shm_service = "hrl/run/params"   # iceoryx2 publish-subscribe service; "" turns it off
+//! # [params.tls]                   # optional: TLS for WatchParams (PEM files)
+//! # cert = "tls/cert.pem"
+//! # key = "tls/key.pem"
 //!
 //! [checkpoint]
 //! every_minutes = 10.0
@@ -112,6 +118,9 @@ pub struct ReplaySection {
     /// Sequences per batch and steps per sequence (learner only).
     pub batch_size: usize,
     pub seq_len: usize,
+    /// TLS to replay's gRPC (`[replay.tls] ca = "ca.pem"`, optional `domain`;
+    /// `hrl_proto::tls`), for a replay whose `[server.tls]` is set; unset: plain HTTP/2.
+    pub tls: Option<hrl_proto::tls::ClientTls>,
 }
 
 impl Default for ReplaySection {
@@ -123,6 +132,7 @@ impl Default for ReplaySection {
             table: "train".into(),
             batch_size: 16,
             seq_len: 64,
+            tls: None,
         }
     }
 }
@@ -146,6 +156,9 @@ pub struct ParamsSection {
     /// The job key, when the embedding program has it (tests); never in the TOML file.
     #[serde(skip)]
     pub job_key: Option<hrl_proto::credential::JobKey>,
+    /// TLS for the gRPC server (`[params.tls] cert = "...", key = "..."`, PEM files;
+    /// `hrl_proto::tls`); unset: plain HTTP/2. Actors then need the CA (`[params.tls] ca`).
+    pub tls: Option<hrl_proto::tls::ServerTls>,
 }
 
 impl Default for ParamsSection {
@@ -156,6 +169,7 @@ impl Default for ParamsSection {
             shm_service: "hrl/params".into(),
             authenticate: true,
             job_key: None,
+            tls: None,
         }
     }
 }

@@ -171,8 +171,18 @@ impl Learner {
             shutdown.clone(),
         ));
         let stopping = shutdown.clone();
+        let mut builder = tonic::transport::Server::builder();
+        if let Some(tls) = &config.params.tls {
+            let tls = tls
+                .config()
+                .and_then(|tls| builder.tls_config(tls).map_err(|e| e.to_string()));
+            builder = tls.map_err(|detail| LearnerError::Server {
+                address: listen.clone(),
+                detail: format!("[params.tls]: {detail}"),
+            })?;
+        }
         let server = runtime.spawn(
-            tonic::transport::Server::builder()
+            builder
                 .trace_fn(|request| info_span!("grpc", method = %request.uri().path()))
                 .add_service(params_service)
                 .add_service(health_service)
@@ -238,6 +248,7 @@ impl Learner {
         let replay = &self.config.replay;
         let options = SourceOptions {
             credential: self.credential.clone(),
+            tls: replay.tls.clone(),
             ..SourceOptions::new(replay.table.clone()).shape(replay.batch_size, replay.seq_len)
         };
         let source: Box<dyn BatchSource> = match replay.transport {

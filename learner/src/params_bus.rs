@@ -312,14 +312,25 @@ pub struct GrpcParamsSource {
 
 impl GrpcParamsSource {
     /// `address`: `host:port` of the learner's gRPC server; `credential`: the actor's job
-    /// token, sent with every WatchParams call.
-    pub fn connect(address: &str, credential: Credential) -> Result<GrpcParamsSource, ParamsError> {
-        let uri = format!("http://{address}");
-        let endpoint =
-            tonic::transport::Endpoint::from_shared(uri).map_err(|e| ParamsError::Grpc {
-                address: address.to_string(),
-                detail: e.to_string(),
-            })?;
+    /// token, sent with every WatchParams call; `tls`: the CA to trust, for a learner whose
+    /// `[params.tls]` is set.
+    pub fn connect(
+        address: &str,
+        credential: Credential,
+        tls: Option<&hrl_proto::tls::ClientTls>,
+    ) -> Result<GrpcParamsSource, ParamsError> {
+        let grpc_error = |detail: String| ParamsError::Grpc {
+            address: address.to_string(),
+            detail,
+        };
+        let (uri, host) = hrl_proto::tls::client_uri(address, tls.is_some());
+        let mut endpoint =
+            tonic::transport::Endpoint::from_shared(uri).map_err(|e| grpc_error(e.to_string()))?;
+        if let Some(tls) = tls {
+            endpoint = endpoint
+                .tls_config(tls.config(&host).map_err(grpc_error)?)
+                .map_err(|e| grpc_error(format!("TLS: {e}")))?;
+        }
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()

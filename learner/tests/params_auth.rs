@@ -23,9 +23,18 @@ fn first_answer(mut source: GrpcParamsSource) -> Result<ParamsUpdate, ParamsErro
     panic!("neither an update nor a refusal within 30 s");
 }
 
-#[test]
-fn watch_params_serves_this_jobs_tokens_only_and_a_refused_actor_is_told_why() {
-    let key = JobKey::generate();
+/// A params server on a loopback port that has published `version` (learner step `step`),
+/// checking tokens of `key`, behind TLS when `tls` is set; with its address and a handle
+/// that stops it.
+struct Served {
+    runtime: tokio::runtime::Runtime,
+    address: String,
+    shutdown: Shutdown,
+    server: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+    _publisher: ParamsPublisher,
+}
+
+fn serve(key: &JobKey, version: u64, step: u64, tls: Option<&hrl_proto::tls::ServerTls>) -> Served {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -34,8 +43,8 @@ fn watch_params_serves_this_jobs_tokens_only_and_a_refused_actor_is_told_why() {
     let mut publisher = ParamsPublisher::new("", 16).unwrap();
     publisher
         .publish(ParamsUpdate {
-            version: 1,
-            learner_step: 7,
+            version,
+            learner_step: step,
             blob: Arc::new(b"weights".to_vec()),
         })
         .unwrap();
@@ -48,16 +57,41 @@ fn watch_params_serves_this_jobs_tokens_only_and_a_refused_actor_is_told_why() {
         .unwrap();
     let address = listener.local_addr().unwrap().to_string();
     let stopping = shutdown.clone();
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = tls {
+        builder = builder.tls_config(tls.config().unwrap()).unwrap();
+    }
     let server = runtime.spawn(
-        tonic::transport::Server::builder()
+        builder
             .add_service(service)
             .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async move {
                 stopping.wait().await
             }),
     );
+    Served {
+        runtime,
+        address,
+        shutdown,
+        server,
+        _publisher: publisher,
+    }
+}
+
+impl Served {
+    fn stop(self) {
+        self.shutdown.trigger();
+        self.runtime.block_on(self.server).unwrap().unwrap();
+    }
+}
+
+#[test]
+fn watch_params_serves_this_jobs_tokens_only_and_a_refused_actor_is_told_why() {
+    let key = JobKey::generate();
+    let served = serve(&key, 1, 7, None);
+    let address = served.address.clone();
 
     let actor = Credential::token(&key.token(Role::Actor));
-    let update = first_answer(GrpcParamsSource::connect(&address, actor).unwrap()).unwrap();
+    let update = first_answer(GrpcParamsSource::connect(&address, actor, None).unwrap()).unwrap();
     assert_eq!((update.version, update.learner_step), (1, 7));
     assert_eq!(update.blob.as_slice(), b"weights");
 
@@ -69,7 +103,7 @@ fn watch_params_serves_this_jobs_tokens_only_and_a_refused_actor_is_told_why() {
             "not made for this job",
         ),
     ] {
-        let source = GrpcParamsSource::connect(&address, credential).unwrap();
+        let source = GrpcParamsSource::connect(&address, credential, None).unwrap();
         match first_answer(source) {
             Err(ParamsError::Refused { detail, .. }) => {
                 assert!(detail.contains(says), "{who}: {detail}")
@@ -80,6 +114,35 @@ fn watch_params_serves_this_jobs_tokens_only_and_a_refused_actor_is_told_why() {
             ),
         }
     }
-    shutdown.trigger();
-    runtime.block_on(server).unwrap().unwrap();
+    served.stop();
+}
+
+/// With TLS on the params server (`[params.tls]`), an actor that trusts the job's CA gets the
+/// weights and one speaking plain HTTP/2 gets nothing.
+#[test]
+fn watch_params_over_tls_reaches_actors_with_the_jobs_ca_only() {
+    use hrl_proto::tls::JobCertificates;
+    let certs = tempfile::tempdir().unwrap();
+    let (server_tls, client_tls) = JobCertificates::generate(&["127.0.0.1".to_string()])
+        .unwrap()
+        .write(certs.path())
+        .unwrap();
+    let key = JobKey::generate();
+    let served = serve(&key, 3, 9, Some(&server_tls));
+    let address = served.address.clone();
+    let actor = || Credential::token(&key.actor_token(1));
+    let update =
+        first_answer(GrpcParamsSource::connect(&address, actor(), Some(&client_tls)).unwrap())
+            .unwrap();
+    assert_eq!((update.version, update.learner_step), (3, 9));
+    let mut plain = GrpcParamsSource::connect(&address, actor(), None).unwrap();
+    let started = Instant::now();
+    while started.elapsed() < Duration::from_secs(3) {
+        assert!(
+            plain.poll().unwrap().is_none(),
+            "plain HTTP/2 got the weights"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    served.stop();
 }

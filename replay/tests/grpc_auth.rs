@@ -431,7 +431,7 @@ fn replay_assigns_fresh_actor_ids_that_survive_a_restart_and_never_repeat() {
     let shared = Credential::token(&key.token(Role::Actor));
     let register = |address: String, credential: Credential| {
         std::thread::spawn(move || {
-            hrl_replay::register_actor(&address, &credential, Duration::from_secs(10))
+            hrl_replay::register_actor(&address, &credential, None, Duration::from_secs(10))
         })
         .join()
         .unwrap()

@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use hrl_agent::Batch;
 use hrl_proto::credential::Credential;
+use hrl_proto::tls::ClientTls;
 use hrl_proto::v1 as pb;
 use pb::insert_ack::Outcome;
 use pb::replay_client::ReplayClient;
@@ -60,19 +61,23 @@ impl Drop for ClientRuntime {
     }
 }
 
-/// A lazily connecting channel to `address` ("host:port" or "http://host:port").
+/// A lazily connecting channel to `address` ("host:port" or "http://host:port"), over TLS
+/// when `tls` is set (the address's host is the name the certificate must carry).
 fn channel(
     runtime: &tokio::runtime::Runtime,
     address: &str,
     connect_timeout: Duration,
+    tls: Option<&ClientTls>,
 ) -> Result<Channel, String> {
-    let uri = if address.contains("://") {
-        address.to_string()
-    } else {
-        format!("http://{address}")
-    };
-    let endpoint = Endpoint::from_shared(uri.clone())
-        .map_err(|e| format!("'{address}' is not a replay address (host:port): {e}"))?
+    let (uri, host) = hrl_proto::tls::client_uri(address, tls.is_some());
+    let mut endpoint = Endpoint::from_shared(uri.clone())
+        .map_err(|e| format!("'{address}' is not a replay address (host:port): {e}"))?;
+    if let Some(tls) = tls {
+        endpoint = endpoint
+            .tls_config(tls.config(&host)?)
+            .map_err(|e| format!("TLS to replay at {address}: {e}"))?;
+    }
+    let endpoint = endpoint
         .connect_timeout(connect_timeout)
         .tcp_nodelay(true)
         .initial_stream_window_size(HTTP2_STREAM_WINDOW)
@@ -120,8 +125,13 @@ impl GrpcChunkSink {
             ));
         }
         let runtime = ClientRuntime::new("hrl-chunk-sink").map_err(SinkError::Setup)?;
-        let channel =
-            channel(runtime.get(), address, options.ack_timeout).map_err(SinkError::Setup)?;
+        let channel = channel(
+            runtime.get(),
+            address,
+            options.ack_timeout,
+            options.tls.as_ref(),
+        )
+        .map_err(SinkError::Setup)?;
         let shared = Arc::new(SinkShared {
             state: Mutex::new(Unacked::default()),
             room: Condvar::new(),
@@ -250,10 +260,11 @@ impl ChunkSink for GrpcChunkSink {
 pub fn register_actor(
     address: &str,
     credential: &Credential,
+    tls: Option<&ClientTls>,
     timeout: Duration,
 ) -> Result<(u64, Credential), SinkError> {
     let runtime = ClientRuntime::new("hrl-register").map_err(SinkError::Setup)?;
-    let channel = channel(runtime.get(), address, timeout).map_err(SinkError::Setup)?;
+    let channel = channel(runtime.get(), address, timeout, tls).map_err(SinkError::Setup)?;
     let client = ReplayClient::new(channel);
     let sent = credential.clone();
     let reply = runtime.get().block_on(retry_unary(
@@ -485,8 +496,13 @@ impl GrpcBatchSource {
             return Err(SourceError::Setup("prefetch must be at least 1".into()));
         }
         let runtime = ClientRuntime::new("hrl-batch-source").map_err(SourceError::Setup)?;
-        let channel = channel(runtime.get(), address, options.liveness_timeout)
-            .map_err(SourceError::Setup)?;
+        let channel = channel(
+            runtime.get(),
+            address,
+            options.liveness_timeout,
+            options.tls.as_ref(),
+        )
+        .map_err(SourceError::Setup)?;
         let (sender, batches) = mpsc::channel(options.prefetch);
         let last_error = Arc::new(Mutex::new(None));
         let stop = Shutdown::new();

@@ -42,6 +42,8 @@ pub struct SinkOptions {
     pub max_message_bytes: usize,
     /// gRPC: the actor's job token, sent with every call (`hrl_proto::credential`).
     pub credential: hrl_proto::credential::Credential,
+    /// gRPC: TLS to replay (`hrl_proto::tls`); `None`: plain HTTP/2.
+    pub tls: Option<hrl_proto::tls::ClientTls>,
     /// shm: bytes each loaned request slice starts with; a larger chunk grows the pool.
     pub chunk_bytes_hint: usize,
 }
@@ -57,6 +59,7 @@ impl Default for SinkOptions {
             reconnect_max: Duration::from_secs(2),
             max_message_bytes: 64 << 20,
             credential: hrl_proto::credential::Credential::none(),
+            tls: None,
             chunk_bytes_hint: 1 << 20,
         }
     }

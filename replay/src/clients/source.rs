@@ -67,6 +67,8 @@ pub struct SourceOptions {
     pub max_message_bytes: usize,
     /// gRPC: the learner's job token, sent with every call (`hrl_proto::credential`).
     pub credential: hrl_proto::credential::Credential,
+    /// gRPC: TLS to replay (`hrl_proto::tls`); `None`: plain HTTP/2.
+    pub tls: Option<hrl_proto::tls::ClientTls>,
 }
 
 impl SourceOptions {
@@ -82,6 +84,7 @@ impl SourceOptions {
             reconnect_max: Duration::from_secs(2),
             max_message_bytes: 64 << 20,
             credential: hrl_proto::credential::Credential::none(),
+            tls: None,
         }
     }
 

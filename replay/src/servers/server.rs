@@ -53,6 +53,8 @@ pub enum ServerError {
     Internal(String),
     #[error("{0}")]
     Credentials(String),
+    #[error("[server.tls]: {0}")]
+    Tls(String),
 }
 
 /// A running replay service (see the module doc).
@@ -70,8 +72,11 @@ impl ReplayServer {
     /// the front ends. Call within a tokio runtime (multi-threaded).
     pub async fn start(config: ServiceConfig) -> Result<ReplayServer, ServerError> {
         let ServiceConfig { replay, server } = config;
-        // Refuse before recovering the log, which can take a while.
+        // Refuse before recovering the log, which can take a while (and creates it).
         server.gate().map_err(ServerError::Credentials)?;
+        if let Some(tls) = &server.tls {
+            tls.config().map_err(ServerError::Tls)?;
+        }
         let replay = tokio::task::spawn_blocking(move || Replay::open(replay))
             .await
             .map_err(|e| ServerError::Internal(format!("opening replay panicked: {e}")))??;
@@ -92,6 +97,14 @@ impl ReplayServer {
                 "[server] authenticate = false: every gRPC caller is admitted without a credential"
             );
         }
+        // Read the certificate before anything is bound or opened, so a bad file changes
+        // nothing.
+        let tls = server
+            .tls
+            .as_ref()
+            .map(|tls| tls.config())
+            .transpose()
+            .map_err(ServerError::Tls)?;
         let listener = TcpListener::bind(&server.grpc_listen)
             .await
             .map_err(|source| ServerError::Bind {
@@ -130,8 +143,15 @@ impl ReplayServer {
         let health_service =
             pb::health_server::HealthServer::new(HealthGrpc::new(shutdown.clone()));
         let stopping = shutdown.clone();
+        let mut builder = tonic::transport::Server::builder();
+        if let Some(tls) = tls {
+            builder = builder
+                .tls_config(tls)
+                .map_err(|e| ServerError::Tls(e.to_string()))?;
+            info!("gRPC front end uses TLS");
+        }
         let grpc = tokio::spawn(
-            tonic::transport::Server::builder()
+            builder
                 // Chunks are ~800 kB and batches ~13 MB: HTTP/2's default 1 MB stream window
                 // would make every chunk wait for a window update.
                 .initial_stream_window_size(HTTP2_STREAM_WINDOW)

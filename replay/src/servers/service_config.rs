@@ -18,6 +18,11 @@
 //! max_sample_streams = 16            # gRPC Sample streams open at once; past it RESOURCE_EXHAUSTED
 //! max_read_ahead_bytes = 268435456   # chunk bytes read off all Insert streams, not yet stored
 //! max_blocking_threads = 128         # tokio's blocking pool (the binary's runtime)
+//! authenticate = true                # job tokens on every call but Health (HRL_JOB_KEY)
+//!
+//! [server.tls]                       # optional: TLS for the gRPC front end (PEM files);
+//! cert = "tls/cert.pem"              # clients then set [replay.tls] ca
+//! key = "tls/key.pem"
 //!
 //! [log]
 //! dir = "replay-log"
@@ -74,6 +79,9 @@ pub struct ServerConfig {
     /// the TOML file.
     #[serde(skip)]
     pub job_key: Option<hrl_proto::credential::JobKey>,
+    /// TLS for the gRPC front end (`[server.tls] cert = "...", key = "..."`, PEM files;
+    /// `hrl_proto::tls`); unset: plain HTTP/2. Clients then need the CA (`tls_ca`).
+    pub tls: Option<hrl_proto::tls::ServerTls>,
 }
 
 /// Blocking threads kept for calls other than the streams' (Stats, LastSequence).
@@ -95,6 +103,7 @@ impl Default for ServerConfig {
             max_blocking_threads: 128,
             authenticate: true,
             job_key: None,
+            tls: None,
         }
     }
 }
