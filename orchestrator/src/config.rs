@@ -23,6 +23,7 @@
 //! replay_storage = "20Gi"           # each job's replay log volume (a volumeClaimTemplate)
 //! backoff_limit = 3                 # pod retries of a learner or evaluator Job before it fails
 //! poll_secs = 5.0                   # how often a job's Kubernetes Job status is read
+//! tls = true                        # gRPC between a job's pods behind a fresh per-job CA
 //!
 //! [kubernetes.resources.learner]    # requests and limits of each component's pods (also
 //! cpu_request = "2"                 # replay, actor, evaluator); a component given here
@@ -164,6 +165,11 @@ pub struct KubernetesConfig {
     pub poll_secs: f64,
     /// CPU and memory requests and limits of each component's pods.
     pub resources: ComponentResources,
+    /// TLS between a job's pods: the launcher makes a fresh CA and a certificate for the
+    /// job's replay and learner Services (in the job's Secret), replay and the learner serve
+    /// gRPC behind it, and the learner and actors trust only that CA. False: plain HTTP/2
+    /// (the job token and the NetworkPolicy are then the only boundaries).
+    pub tls: bool,
 }
 
 /// CPU and memory of one component's pods (Kubernetes quantities: `"2"`, `"500m"`, `"4Gi"`).
@@ -219,6 +225,7 @@ impl Default for KubernetesConfig {
             replay_storage: "20Gi".into(),
             backoff_limit: 3,
             poll_secs: 5.0,
+            tls: true,
             resources: ComponentResources::default(),
         }
     }

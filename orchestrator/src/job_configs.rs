@@ -48,6 +48,9 @@ pub struct ClusterWiring {
     pub replay_log_dir: PathBuf,
     pub actor_run_dir: PathBuf,
     pub eval_output: PathBuf,
+    /// Where each pod finds the job's TLS files (`ca.pem`, and on replay and the learner
+    /// `cert.pem`, `key.pem`); `None`: plain HTTP/2.
+    pub tls_dir: Option<PathBuf>,
 }
 
 impl JobLayout {
@@ -107,10 +110,31 @@ fn replay_link(layout: &JobLayout) -> String {
             quoted(&format!("{}/replay", layout.shm_prefix))
         ),
         Some(cluster) => format!(
-            "transport = \"grpc\"\naddress = {}\n",
-            quoted(&cluster.replay_address)
+            "transport = \"grpc\"\naddress = {}\n{}",
+            quoted(&cluster.replay_address),
+            client_tls_line(cluster)
         ),
     }
+}
+
+/// `tls = { ca = ... }` for a client section when the job's pods use TLS, else nothing.
+fn client_tls_line(cluster: &ClusterWiring) -> String {
+    cluster.tls_dir.as_ref().map_or(String::new(), |dir| {
+        format!("tls = {{ ca = {} }}\n", path(&dir.join("ca.pem")))
+    })
+}
+
+/// `tls = { cert = ..., key = ... }` for a server section when the job's pods use TLS.
+fn server_tls_line(cluster: Option<&ClusterWiring>) -> String {
+    cluster
+        .and_then(|c| c.tls_dir.as_ref())
+        .map_or(String::new(), |dir| {
+            format!(
+                "tls = {{ cert = {}, key = {} }}\n",
+                path(&dir.join("cert.pem")),
+                path(&dir.join("key.pem"))
+            )
+        })
 }
 
 fn agent_section(plan: &TrainPlan) -> String {
@@ -128,7 +152,7 @@ pub fn replay_toml(layout: &JobLayout, shape: &RunShape, plan: &TrainPlan) -> St
         r#"[server]
 grpc_listen = {listen}
 {shm_enabled}shm_prefix = {prefix}
-
+{tls}
 [log]
 dir = {log}
 
@@ -149,6 +173,7 @@ proprio_size = {proprio_size}
             ""
         },
         prefix = quoted(&format!("{}/replay", layout.shm_prefix)),
+        tls = server_tls_line(cluster),
         log = path(&cluster.map_or_else(
             || layout.dir.join("replay-log"),
             |c| c.replay_log_dir.clone()
@@ -187,7 +212,7 @@ seq_len = {t}
 publish_every = {publish_every}
 grpc_listen = {listen}
 shm_service = {params}
-
+{tls}
 [checkpoint]
 every_minutes = {every:?}
 "#,
@@ -207,6 +232,7 @@ every_minutes = {every:?}
             || format!("{}/params", layout.shm_prefix),
             |_| String::new()
         )),
+        tls = server_tls_line(cluster),
         every = shape.checkpoint_every_minutes,
     )
 }
@@ -251,8 +277,9 @@ action_repeat = {repeat}
                 quoted(&format!("{}/params", layout.shm_prefix))
             ),
             Some(c) => format!(
-                "transport = \"grpc\"\naddress = {}\n",
-                quoted(&c.params_address)
+                "transport = \"grpc\"\naddress = {}\n{}",
+                quoted(&c.params_address),
+                client_tls_line(c)
             ),
         },
     )

@@ -298,6 +298,16 @@ pub struct Health {
     stopping: Arc<AtomicBool>,
 }
 
+impl Health {
+    /// A Health service that answers SERVING (for tests of other servers' plumbing).
+    #[cfg(test)]
+    pub(crate) fn serving() -> Health {
+        Health {
+            stopping: Arc::new(AtomicBool::new(false)),
+        }
+    }
+}
+
 #[tonic::async_trait]
 impl pb::health_server::Health for Health {
     async fn check(

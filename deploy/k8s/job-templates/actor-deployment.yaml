@@ -78,7 +78,19 @@ spec:
               readOnly: true
             - name: run
               mountPath: /var/lib/hrl-actor
+            # The job's CA only (never the servers' key): the actor trusts replay's and the
+            # learner's certificates by it when `[kubernetes] tls` is on (the default).
+            - name: tls
+              mountPath: /etc/hrl-tls
+              readOnly: true
       volumes:
+        - name: tls
+          secret:
+            secretName: ${CREDENTIALS_SECRET}
+            defaultMode: 288   # 0440: owner and the pod's fsGroup read
+            items:
+              - key: tls-ca.pem
+                path: ca.pem
         - name: config
           configMap:
             name: ${CONFIG_MAP}

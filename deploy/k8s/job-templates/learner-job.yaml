@@ -75,7 +75,23 @@ spec:
             - name: data
               mountPath: "${RUN_DIR}"
               subPath: "${RUN_SUBPATH}"
+            # The job's TLS certificate, key and CA (from its Secret; used when the config's
+            # [server.tls] / [params.tls] names them, `[kubernetes] tls`, on by default).
+            - name: tls
+              mountPath: /etc/hrl-tls
+              readOnly: true
       volumes:
+        - name: tls
+          secret:
+            secretName: ${CREDENTIALS_SECRET}
+            defaultMode: 288   # 0440: owner and the pod's fsGroup read
+            items:
+              - key: tls-ca.pem
+                path: ca.pem
+              - key: tls-cert.pem
+                path: cert.pem
+              - key: tls-key.pem
+                path: key.pem
         - name: config
           configMap:
             name: ${CONFIG_MAP}

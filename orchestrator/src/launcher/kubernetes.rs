@@ -93,6 +93,8 @@ const REPLAY_PORT: u16 = 50051;
 const LEARNER_PORT: u16 = 50061;
 const REPLAY_LOG_DIR: &str = "/var/lib/hrl-replay";
 const ACTOR_RUN_DIR: &str = "/var/lib/hrl-actor";
+/// Where replay's, the learner's and the actors' pods mount the job's TLS files.
+const TLS_DIR: &str = "/etc/hrl-tls";
 const EVAL_OUTPUT: &str = "/var/lib/hrl-eval/evaluation.jsonl";
 
 /// `hrl-eval` prints each episode's result on stdout after this prefix.
@@ -190,7 +192,7 @@ pub struct RenderContext<'a> {
 }
 
 /// The in-cluster wiring of `job`'s pods.
-pub fn cluster_wiring(job: &str) -> ClusterWiring {
+pub fn cluster_wiring(job: &str, tls: bool) -> ClusterWiring {
     ClusterWiring {
         replay_address: format!("{}:{REPLAY_PORT}", object_name(job, "replay")),
         params_address: format!("{}:{LEARNER_PORT}", object_name(job, "learner")),
@@ -199,6 +201,7 @@ pub fn cluster_wiring(job: &str) -> ClusterWiring {
         replay_log_dir: PathBuf::from(REPLAY_LOG_DIR),
         actor_run_dir: PathBuf::from(ACTOR_RUN_DIR),
         eval_output: PathBuf::from(EVAL_OUTPUT),
+        tls_dir: tls.then(|| PathBuf::from(TLS_DIR)),
     }
 }
 
@@ -236,6 +239,25 @@ pub fn render_job(context: &RenderContext, plan: &JobPlan) -> Result<JobObjects,
         v
     };
     let r = &config.resources;
+    // A fresh CA and one certificate for the job's two servers, under every name a pod may
+    // dial them by; made even with `tls = false`, so the pods' Secret mounts always resolve.
+    let names: Vec<String> = ["replay", "learner"]
+        .into_iter()
+        .flat_map(|component| {
+            let service = object_name(job, component);
+            [
+                format!("{service}.{}.svc.cluster.local", config.namespace),
+                format!("{service}.{}.svc", config.namespace),
+                service,
+            ]
+        })
+        .collect();
+    let certificates = hrl_proto::tls::JobCertificates::generate(&names).map_err(|reason| {
+        LaunchError::Template {
+            template: "credentials Secret",
+            reason,
+        }
+    })?;
     let mut files = BTreeMap::new();
     let mut objects = JobObjects {
         network_policy: render("network-policy.yaml", NETWORK_POLICY, &values)?,
@@ -250,6 +272,9 @@ pub fn render_job(context: &RenderContext, plan: &JobPlan) -> Result<JobObjects,
             string_data: Some(BTreeMap::from([
                 ("job-key".to_string(), context.key.to_hex()),
                 ("actor-token".to_string(), context.key.token(Role::Actor)),
+                ("tls-ca.pem".to_string(), certificates.ca_pem),
+                ("tls-cert.pem".to_string(), certificates.cert_pem),
+                ("tls-key.pem".to_string(), certificates.key_pem),
             ])),
             ..Secret::default()
         },
@@ -487,7 +512,7 @@ impl Launcher for KubernetesLauncher {
             .get_job(job)?
             .map(|j| PathBuf::from(j.work_dir))
             .unwrap_or_default();
-        let layout = JobLayout::in_cluster(&dir, job, cluster_wiring(job));
+        let layout = JobLayout::in_cluster(&dir, job, cluster_wiring(job, self.config.tls));
         let key = JobKey::generate();
         let context = RenderContext {
             job,

@@ -595,6 +595,53 @@ fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
         Some("0.0.0.0:50061")
     );
     assert_eq!(learner_toml["params"]["shm_service"].as_str(), Some(""));
+
+    // TLS between the pods, on by default: a fresh CA and server certificate in the Secret,
+    // the servers serve behind it, the clients trust that CA; the actors' pods get the CA
+    // file alone, never the servers' key.
+    let secret = &by_kind("Secret")["stringData"];
+    for (item, begins) in [
+        ("tls-ca.pem", "-----BEGIN CERTIFICATE-----"),
+        ("tls-cert.pem", "-----BEGIN CERTIFICATE-----"),
+        ("tls-key.pem", "-----BEGIN PRIVATE KEY-----"),
+    ] {
+        assert!(secret[item].as_str().unwrap().starts_with(begins), "{item}");
+    }
+    let replay_toml: toml::Table = files["replay.toml"].as_str().unwrap().parse().unwrap();
+    let pem = |name: &str| toml::Value::from(format!("/etc/hrl-tls/{name}"));
+    assert_eq!(replay_toml["server"]["tls"]["cert"], pem("cert.pem"));
+    assert_eq!(replay_toml["server"]["tls"]["key"], pem("key.pem"));
+    assert_eq!(learner_toml["params"]["tls"]["cert"], pem("cert.pem"));
+    assert_eq!(learner_toml["replay"]["tls"]["ca"], pem("ca.pem"));
+    assert_eq!(actor_toml["replay"]["tls"]["ca"], pem("ca.pem"));
+    assert_eq!(actor_toml["params"]["tls"]["ca"], pem("ca.pem"));
+    let tls_items = |kind: &str| -> Vec<String> {
+        let volumes = by_kind(kind)["spec"]["template"]["spec"]["volumes"]
+            .as_array()
+            .unwrap()
+            .clone();
+        let tls = volumes
+            .iter()
+            .find(|v| v["name"] == "tls")
+            .expect("a tls volume");
+        assert_eq!(tls["secret"]["secretName"], "hrl-job-1-credentials");
+        tls["secret"]["items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|i| i["path"].as_str().unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(tls_items("StatefulSet"), ["ca.pem", "cert.pem", "key.pem"]);
+    assert_eq!(tls_items("Job"), ["ca.pem", "cert.pem", "key.pem"]);
+    assert_eq!(tls_items("Deployment"), ["ca.pem"]);
+    let key_pem = secret["tls-key.pem"].as_str().unwrap();
+    for kind in ["StatefulSet", "Job", "Deployment", "ConfigMap"] {
+        assert!(
+            !by_kind(kind).to_string().contains(&key_pem[30..90]),
+            "{kind} holds the TLS key itself"
+        );
+    }
     let run_dir = data.path().join("jobs/job-1/learner");
     assert_eq!(
         learner_toml["run_dir"].as_str(),
@@ -841,14 +888,108 @@ fn an_evaluate_job_runs_the_evaluator_job_and_records_the_result_lines_of_its_lo
     assert!(mock.requests().iter().any(|r| r.path == log_get));
 }
 
+/// The job's TLS certificate is signed by the job's CA for the names the pods dial (a live
+/// handshake on loopback, by the replay Service's name), and `[kubernetes] tls = false`
+/// leaves every config on plain HTTP/2.
+#[test]
+fn the_jobs_certificate_serves_under_its_service_names_and_tls_can_be_turned_off() {
+    let data_dir = Path::new("/var/lib/hrl");
+    let shape = RunShape::default();
+    let job = "job-21";
+    let render = |config: &KubernetesConfig| {
+        let layout = JobLayout::in_cluster(
+            &data_dir.join("jobs").join(job),
+            job,
+            cluster_wiring(job, config.tls),
+        );
+        let context = RenderContext {
+            job,
+            layout: &layout,
+            config,
+            shape: &shape,
+            data_dir,
+            key: &hrl_proto::credential::JobKey::generate(),
+        };
+        render_job(&context, &train_plan(1)).unwrap()
+    };
+    let objects = render(&KubernetesConfig::default());
+    let secret = objects.secret.string_data.unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, item: &str| {
+        let path = dir.path().join(name);
+        std::fs::write(&path, &secret[item]).unwrap();
+        path
+    };
+    let server = hrl_proto::tls::ServerTls {
+        cert: write("cert.pem", "tls-cert.pem"),
+        key: write("key.pem", "tls-key.pem"),
+    };
+    let ca = write("ca.pem", "tls-ca.pem");
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let listener = runtime
+        .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
+        .unwrap();
+    let port = listener.local_addr().unwrap().port();
+    runtime.spawn(
+        tonic::transport::Server::builder()
+            .tls_config(server.config().unwrap())
+            .unwrap()
+            .add_service(hrl_proto::v1::health_server::HealthServer::new(
+                crate::service::Health::serving(),
+            ))
+            .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
+    );
+    let check = |domain: &str| {
+        let tls = hrl_proto::tls::ClientTls {
+            ca: ca.clone(),
+            domain: Some(domain.to_string()),
+        };
+        runtime.block_on(async {
+            let channel =
+                tonic::transport::Endpoint::from_shared(format!("https://127.0.0.1:{port}"))
+                    .unwrap()
+                    .tls_config(tls.config(domain).unwrap())
+                    .unwrap()
+                    .connect()
+                    .await
+                    .map_err(|e| format!("{e:?}"))?;
+            hrl_proto::v1::health_client::HealthClient::new(channel)
+                .check(hrl_proto::v1::HealthCheckRequest {})
+                .await
+                .map(drop)
+                .map_err(|e| e.to_string())
+        })
+    };
+    for name in [
+        "hrl-job-21-replay",
+        "hrl-job-21-learner",
+        "hrl-job-21-replay.hrl.svc",
+        "hrl-job-21-learner.hrl.svc.cluster.local",
+    ] {
+        check(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+    }
+    assert!(check("hrl-job-22-replay").is_err(), "another job's name");
+
+    let plain = render(&KubernetesConfig {
+        tls: false,
+        ..KubernetesConfig::default()
+    });
+    for (file, text) in plain.config_map.data.unwrap() {
+        assert!(!text.contains("tls"), "{file}: {text}");
+    }
+}
+
 #[test]
 fn every_job_template_renders_to_a_valid_object_for_a_sample_plan() {
     let data_dir = Path::new("/var/lib/hrl");
     let config = KubernetesConfig::default();
     let shape = RunShape::default();
     for (plan, job) in [(train_plan(2), "job-12"), (eval_plan(data_dir), "job-13")] {
-        let layout =
-            JobLayout::in_cluster(&data_dir.join("jobs").join(job), job, cluster_wiring(job));
+        let layout = JobLayout::in_cluster(
+            &data_dir.join("jobs").join(job),
+            job,
+            cluster_wiring(job, true),
+        );
         let context = RenderContext {
             job,
             layout: &layout,
@@ -944,8 +1085,11 @@ fn every_job_pod_runs_least_privileged_with_resource_limits_and_sees_only_its_ow
     };
     let mut seen = Vec::new();
     for (plan, job) in [(finetune, "job-12"), (eval_plan(data_dir), "job-13")] {
-        let layout =
-            JobLayout::in_cluster(&data_dir.join("jobs").join(job), job, cluster_wiring(job));
+        let layout = JobLayout::in_cluster(
+            &data_dir.join("jobs").join(job),
+            job,
+            cluster_wiring(job, true),
+        );
         let context = RenderContext {
             job,
             layout: &layout,
@@ -1080,7 +1224,7 @@ fn every_job_pod_runs_least_privileged_with_resource_limits_and_sees_only_its_ow
     let layout = JobLayout::in_cluster(
         &data_dir.join("jobs/job-14"),
         "job-14",
-        cluster_wiring("job-14"),
+        cluster_wiring("job-14", true),
     );
     let context = RenderContext {
         job: "job-14",
