@@ -118,6 +118,17 @@ impl Learner {
             move |source| LearnerError::Io { what, path, source }
         };
         let (gate, credential) = credentials(&config.params)?;
+        // A TLS file that cannot be used stops the learner before it creates anything.
+        let tls = config
+            .params
+            .tls
+            .as_ref()
+            .map(|tls| tls.config())
+            .transpose()
+            .map_err(|detail| LearnerError::Server {
+                address: config.params.grpc_listen.clone(),
+                detail: format!("[params.tls]: {detail}"),
+            })?;
         std::fs::create_dir_all(&config.run_dir).map_err(io("creating", &config.run_dir))?;
         if config.torch_threads > 0 {
             tch::set_num_threads(config.torch_threads as i32);
@@ -172,13 +183,10 @@ impl Learner {
         ));
         let stopping = shutdown.clone();
         let mut builder = tonic::transport::Server::builder();
-        if let Some(tls) = &config.params.tls {
-            let tls = tls
-                .config()
-                .and_then(|tls| builder.tls_config(tls).map_err(|e| e.to_string()));
-            builder = tls.map_err(|detail| LearnerError::Server {
+        if let Some(tls) = tls {
+            builder = builder.tls_config(tls).map_err(|e| LearnerError::Server {
                 address: listen.clone(),
-                detail: format!("[params.tls]: {detail}"),
+                detail: format!("[params.tls]: {e}"),
             })?;
         }
         let server = runtime.spawn(

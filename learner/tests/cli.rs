@@ -82,3 +82,19 @@ fn a_learner_that_authenticates_needs_the_job_key_and_names_where_it_comes_from(
         "{err}"
     );
 }
+
+/// `[params.tls]` naming a file that is not a certificate stops the learner at once, naming
+/// the setting and the file, before it creates its run dir.
+#[test]
+fn a_tls_file_that_is_not_pem_is_named_and_nothing_is_created() {
+    let key = hrl_proto::credential::JobKey::generate().to_hex();
+    let config = "run_dir = \"RUN\"\n[agent]\noverrides = [\"action_size=6\"]\n[params]\n\
+                  shm_service = \"\"\ntls = { cert = \"/dev/null\", key = \"/nonexistent.pem\" }";
+    let (ok, err, tmp) = run_with_key(config, Some(&key));
+    assert!(!ok);
+    assert!(
+        err.contains("[params.tls]") && err.contains("/dev/null") && err.contains("not a PEM file"),
+        "{err}"
+    );
+    assert!(!tmp.path().join("run").exists(), "nothing created");
+}

@@ -239,13 +239,35 @@ fn actor_token_for(config: &Path) -> String {
     }
 }
 
+/// A gRPC client of the replay at `address`, over TLS trusting `tls` when set.
+async fn replay_client(
+    address: &str,
+    tls: Option<&hrl_proto::tls::ClientTls>,
+) -> pb::replay_client::ReplayClient<tonic::transport::Channel> {
+    let (uri, host) = hrl_proto::tls::client_uri(address, tls.is_some());
+    let mut endpoint = tonic::transport::Endpoint::from_shared(uri).expect("replay address");
+    if let Some(tls) = tls {
+        endpoint = endpoint
+            .tls_config(tls.config(&host).expect("TLS settings"))
+            .expect("TLS settings");
+    }
+    pb::replay_client::ReplayClient::new(endpoint.connect().await.expect("connect to replay"))
+}
+
 /// Replay's Stats for table `table`.
 pub fn table_stats(address: &str, table: &str) -> pb::TableStats {
+    table_stats_over(address, None, table)
+}
+
+/// [`table_stats`] of a replay behind TLS (`tls`: the CA to trust).
+pub fn table_stats_over(
+    address: &str,
+    tls: Option<&hrl_proto::tls::ClientTls>,
+    table: &str,
+) -> pb::TableStats {
     runtime().block_on(async {
-        let mut client = pb::replay_client::ReplayClient::connect(format!("http://{address}"))
+        let stats = replay_client(address, tls)
             .await
-            .expect("connect to replay");
-        let stats = client
             .stats(actor_credential().request(pb::StatsRequest {}))
             .await
             .expect("Stats")
@@ -260,18 +282,25 @@ pub fn table_stats(address: &str, table: &str) -> pb::TableStats {
 
 /// The highest sequence replay holds from `actor_id` in `table`.
 pub fn last_sequence(address: &str, table: &str, actor_id: u64) -> Option<u64> {
+    last_sequence_over(address, None, table, actor_id)
+}
+
+/// [`last_sequence`] of a replay behind TLS (`tls`: the CA to trust).
+pub fn last_sequence_over(
+    address: &str,
+    tls: Option<&hrl_proto::tls::ClientTls>,
+    table: &str,
+    actor_id: u64,
+) -> Option<u64> {
     runtime().block_on(async {
-        let mut client = pb::replay_client::ReplayClient::connect(format!("http://{address}"))
+        let request = pb::LastSequenceRequest {
+            actor_id,
+            table: table.into(),
+        };
+        let reply = replay_client(address, tls)
             .await
-            .expect("connect to replay");
-        let reply = client
             .last_sequence(
-                credential::Credential::token(&job_key().actor_token(actor_id)).request(
-                    pb::LastSequenceRequest {
-                        actor_id,
-                        table: table.into(),
-                    },
-                ),
+                credential::Credential::token(&job_key().actor_token(actor_id)).request(request),
             )
             .await
             .expect("LastSequence")

@@ -6,7 +6,10 @@
 
 use std::time::Duration;
 
-use hrl_e2e::{eventually, jsonl, last_sequence, numbers, table_stats, Proc, Run};
+use hrl_e2e::{
+    eventually, jsonl, last_sequence, last_sequence_over, numbers, table_stats, table_stats_over,
+    Proc, Run,
+};
 
 const START: Duration = Duration::from_secs(180);
 const LONG: Duration = Duration::from_secs(400);
@@ -71,7 +74,7 @@ fn two_actors_feed_one_learner_over_shm_and_grpc_and_survive_an_actor_kill() {
     );
     let stats = table_stats(&replay_address, "train");
     for (id, summary) in [(1, &local_summary), (2, &remote_summary)] {
-        assert_acknowledged_are_stored(&replay_address, id, summary);
+        assert_acknowledged_are_stored(&replay_address, None, id, summary);
     }
     let acknowledged =
         local_summary["acknowledged"] + killed_at + 1 + remote_summary["acknowledged"];
@@ -143,10 +146,12 @@ fn two_actors_feed_one_learner_over_shm_and_grpc_and_survive_an_actor_kill() {
 /// acknowledged one, and none it never buffered.
 fn assert_acknowledged_are_stored(
     replay: &str,
+    tls: Option<&hrl_proto::tls::ClientTls>,
     id: u64,
     summary: &std::collections::BTreeMap<String, u64>,
 ) {
-    let last = last_sequence(replay, "train", id).expect("replay holds chunks of the actor");
+    let last =
+        last_sequence_over(replay, tls, "train", id).expect("replay holds chunks of the actor");
     let first = summary["first_sequence"];
     let acknowledged_upto = (first + summary["acknowledged"]).saturating_sub(1);
     assert!(
@@ -158,7 +163,9 @@ fn assert_acknowledged_are_stored(
 /// Issue 15: actors with no configured id (the pods of a Kubernetes Deployment, which share
 /// one config and the job's shared actor token) register with replay, which gives each its
 /// own id (never two on one, as `cksum(pod name) + 1` could) and a token bound to it; their
-/// chunks land under those ids and nothing is refused as another actor's.
+/// chunks land under those ids and nothing is refused as another actor's. As on Kubernetes,
+/// every gRPC call is behind TLS with a job CA: replay's front end and the learner's
+/// WatchParams serve with its certificate, and the actors trust only that CA.
 #[test]
 fn actors_without_an_id_get_distinct_ones_from_replay_and_their_chunks_land_under_them() {
     // replay's ASSIGNED_ACTOR_IDS_FROM: the ids below are left to launchers that number
@@ -166,12 +173,55 @@ fn actors_without_an_id_get_distinct_ones_from_replay_and_their_chunks_land_unde
     const ASSIGNED_FROM: u64 = 1 << 20;
     let tmp = tempfile::tempdir().unwrap();
     let run = Run::new(tmp.path(), "registered");
-    let (mut replay, replay_address, mut learner, learner_address) =
-        replay_and_learner(&run, tmp.path(), 6);
+    let (server_tls, client_tls) =
+        hrl_proto::tls::JobCertificates::generate(&["127.0.0.1".to_string()])
+            .unwrap()
+            .write(&tmp.path().join("tls"))
+            .unwrap();
+    let server_line = format!(
+        "tls = {{ cert = {:?}, key = {:?} }}\n",
+        server_tls.cert.display().to_string(),
+        server_tls.key.display().to_string()
+    );
+    let client_line = format!(
+        "tls = {{ ca = {:?} }}\n",
+        client_tls.ca.display().to_string()
+    );
+    let edit = |path: &std::path::Path, edits: &[(&str, String)]| {
+        let mut text = std::fs::read_to_string(path).unwrap();
+        for (section, line) in edits {
+            assert!(text.contains(section), "{section} in {}", path.display());
+            text = text.replacen(section, &format!("{section}{line}"), 1);
+        }
+        std::fs::write(path, text).unwrap();
+    };
+    edit(&run.replay_config(), &[("[server]\n", server_line.clone())]);
+    edit(&run.learner_config(6, ""), &[("[params]\n", server_line)]);
+    let mut replay = Proc::spawn(
+        "hrl-replay",
+        "replay",
+        &tmp.path().join("replay.toml"),
+        tmp.path(),
+    );
+    let replay_address = replay.address("hrl-replay");
+    let mut learner = Proc::spawn(
+        "hrl-learner",
+        "learner",
+        &tmp.path().join("learner.toml"),
+        tmp.path(),
+    );
+    let learner_address = learner.address("hrl-learner");
     let mut actors: Vec<Proc> = ["actor-a", "actor-b"]
         .into_iter()
         .map(|name| {
             let config = run.actor_config_named(name, 0, true, &learner_address);
+            edit(
+                &config,
+                &[
+                    ("[replay]\n", client_line.clone()),
+                    ("[params]\n", client_line.clone()),
+                ],
+            );
             Proc::spawn("hrl-actor", name, &config, tmp.path())
         })
         .collect();
@@ -190,9 +240,9 @@ fn actors_without_an_id_get_distinct_ones_from_replay_and_their_chunks_land_unde
     for (id, summary) in ids.iter().zip(&summaries) {
         assert_eq!(summary["first_sequence"], 0, "a new actor: {summary:?}");
         assert!(summary["acknowledged"] > 0, "{summary:?}");
-        assert_acknowledged_are_stored(&replay_address, *id, summary);
+        assert_acknowledged_are_stored(&replay_address, Some(&client_tls), *id, summary);
     }
-    let stats = table_stats(&replay_address, "train");
+    let stats = table_stats_over(&replay_address, Some(&client_tls), "train");
     for reason in ["foreign_actor", "sequence", "malformed"] {
         assert_eq!(
             stats.rejected.get(reason).copied().unwrap_or(0),
@@ -313,7 +363,7 @@ fn replay_and_learner_recover_from_kill_9() {
     let (mut acknowledged, mut buffered) = (0, 0);
     for (id, summary) in [(1, &summaries[0]), (2, &summaries[1])] {
         assert_eq!(summary["first_sequence"], 0);
-        assert_acknowledged_are_stored(&replay_address, id, summary);
+        assert_acknowledged_are_stored(&replay_address, None, id, summary);
         assert!(
             summary["params_version"] > version_at_kill,
             "actor {id} took params from the restarted learner: {summary:?}"
