@@ -165,6 +165,15 @@ impl LoggedTable {
     }
 }
 
+/// One above the highest actor id any table holds chunks from (0 when none holds any).
+fn above_held_actor_ids(tables: &BTreeMap<String, LoggedTable>) -> u64 {
+    tables
+        .values()
+        .filter_map(|t| t.table.max_actor_id())
+        .max()
+        .map_or(0, |id| id.saturating_add(1))
+}
+
 /// The next actor id recorded at `path` (0 when there is no file yet).
 fn read_actor_ids(path: &std::path::Path) -> Result<u64, ReplayError> {
     let bad = |detail: String| ReplayError::ActorIds {
@@ -266,12 +275,9 @@ impl Replay {
             );
         }
         let remembered = read_actor_ids(&config.log.dir.join(ACTOR_IDS_FILE))?;
-        let held = tables
-            .values()
-            .filter_map(|t| t.table.max_actor_id())
-            .max()
-            .map_or(0, |id| id.saturating_add(1));
-        let next_actor_id = remembered.max(held).max(ASSIGNED_ACTOR_IDS_FROM);
+        let next_actor_id = remembered
+            .max(above_held_actor_ids(&tables))
+            .max(ASSIGNED_ACTOR_IDS_FROM);
         Ok(Replay {
             config,
             tables,
@@ -288,13 +294,7 @@ impl Replay {
     /// skipped after a failed write, never handed out twice.
     pub fn assign_actor_id(&self) -> Result<u64, ReplayError> {
         let mut next = lock(&self.next_actor_id);
-        let held = self
-            .tables
-            .values()
-            .filter_map(|t| t.table.max_actor_id())
-            .max()
-            .map_or(0, |id| id.saturating_add(1));
-        let id = (*next).max(held);
+        let id = (*next).max(above_held_actor_ids(&self.tables));
         let following = id.checked_add(1).ok_or_else(|| ReplayError::ActorIds {
             path: self.actor_ids_path().display().to_string(),
             detail: "every actor id has been assigned".into(),
