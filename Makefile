@@ -3,7 +3,7 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 PY := .venv/bin/python
 
-.PHONY: help setup test test-rust test-envs task-pictures bench-envvec bench-vs demo learning-curves
+.PHONY: help setup test test-rust test-envs task-pictures bench-envvec bench-vs demo learning-curves fuzz fault-suite
 
 help:
 	@echo "make setup          idempotent: Debian packages, venv (~/.cache/hrl), build env"
@@ -13,6 +13,8 @@ help:
 	@echo "make bench-vs BASE=REV  agent update time, this checkout vs REV, built side by side, interleaved"
 	@echo "make demo           train Director and DreamerV3 briefly, evaluate on the speed grid, table + plots"
 	@echo "make learning-curves  3 seeds x 2 agents on the random-target point reach: docs/learning/ (resumable)"
+	@echo "make fault-suite    as root: SIGKILL loop (HRL_FAULT_KILLS, HRL_FAULT_SEED), network cut, disk full, failed fsync, bad inputs"
+	@echo "make fuzz           cargo fuzz on replay's chunk and batch decoders, FUZZ_SECONDS (300) per target"
 
 setup:
 	@bash scripts/setup.sh
@@ -44,3 +46,20 @@ demo: setup
 
 learning-curves: setup
 	bash scripts/learning_curves.sh
+
+# Not part of `make test`: libFuzzer on replay's decoders of untrusted bytes (fuzz/), built
+# with the nightly toolchain in its own target dir; corpus in ~/.cache/hrl/fuzz-corpus/.
+FUZZ_SECONDS ?= 300
+fuzz: setup
+	bash scripts/fuzz.sh $(FUZZ_SECONDS)
+
+# Not part of `make test` (minutes, and root: network namespaces, tc, mount, losetup): the
+# kill loop, network, disk-full and fsync-failure tests write their tables to
+# docs/fault-suite/*.md; the bad-input suite (also in `make test`) prints its table.
+fault-suite: setup
+	cargo build --workspace --bins
+	mkdir -p docs/fault-suite
+	HRL_FAULT_REPORT_DIR=$(CURDIR)/docs/fault-suite cargo nextest run -p hrl-e2e \
+	  --test fault_suite --test network_faults --test storage_faults \
+	  --run-ignored ignored-only --no-capture
+	cargo nextest run -p hrl-replay --test bad_inputs --no-capture

@@ -278,9 +278,15 @@ pub fn run(config: &ActorConfig, shutdown: &Shutdown) -> Result<ActorSummary, Ac
         env_steps += n as u64;
         if env_steps % (100 * n as u64) == 0 {
             let rate = env_steps as f64 / started.elapsed().as_secs_f64().max(1e-9);
+            let sink_stats = sink.stats();
+            // Every chunk below `acknowledged_below` has been answered by replay (the fault
+            // suite reads this from an actor it then kills with SIGKILL).
+            let acknowledged_below = sink_stats.oldest_unacked.unwrap_or(first_sequence + chunks);
             info!(
                 env_steps,
                 chunks,
+                acknowledged = sink_stats.acknowledged(),
+                acknowledged_below,
                 episodes = finished,
                 steps_per_second = rate,
                 params_version = version,

@@ -107,7 +107,9 @@ fn grpc_insert_acks_stored_then_duplicate_for_the_same_sequence_and_health_serve
 
 /// Issue 15: a forged `sequence = u64::MAX` under a real actor's id used to make every later
 /// chunk of that actor a DUPLICATE (after its `LastSequence + 1` wrapped to 0). Now a number
-/// that jumps, goes back or would wrap is refused by name, and the real actor goes on.
+/// that jumps, goes back (more than 1024 below the highest, never stored) or would wrap is
+/// refused by name, a re-sent chunk may fill a gap just below the highest, and the real actor
+/// goes on.
 #[test]
 fn forged_sequence_numbers_that_jump_go_back_or_wrap_are_refused_and_the_real_actor_goes_on() {
     let dir = tempfile::tempdir().unwrap();
@@ -145,7 +147,12 @@ fn forged_sequence_numbers_that_jump_go_back_or_wrap_are_refused_and_the_real_ac
                     request("train", chunk(7, u64::MAX).encode()),
                     request("train", chunk(7, 1 + 1025).encode()),
                     request("train", chunk(7, 3).encode()),
+                    // A re-sent chunk fills the gap it left (lost in flight, or refused).
                     request("train", chunk(7, 2).encode()),
+                    request("train", chunk(7, 3 + 1024).encode()),
+                    request("train", chunk(7, 3 + 2048).encode()),
+                    // Never stored, and more than 1024 below the highest: going backwards.
+                    request("train", chunk(7, 1026).encode()),
                 ],
             )
             .await,
@@ -159,7 +166,10 @@ fn forged_sequence_numbers_that_jump_go_back_or_wrap_are_refused_and_the_real_ac
                 (u64::MAX, Outcome::Rejected),
                 (1026, Outcome::Rejected),
                 (3, Outcome::Stored),
-                (2, Outcome::Rejected),
+                (2, Outcome::Stored),
+                (1027, Outcome::Stored),
+                (2051, Outcome::Stored),
+                (1026, Outcome::Rejected),
             ],
             "{acks:?}"
         );
@@ -168,18 +178,22 @@ fn forged_sequence_numbers_that_jump_go_back_or_wrap_are_refused_and_the_real_ac
             "{}",
             acks[2].2
         );
-        assert!(acks[5].2.contains("must increase"), "{}", acks[5].2);
-        assert_eq!(last_sequence(address, 7).await, Some(3));
+        assert!(
+            acks[8].2.contains("more than 1024 below") && acks[8].2.contains("must increase"),
+            "{}",
+            acks[8].2
+        );
+        assert_eq!(last_sequence(address, 7).await, Some(2051));
         let (stats, _) = table_stats(address).await;
         assert_eq!(stats.rejected["sequence"], 4);
         assert_eq!(
             (stats.chunks, stats.log_records),
-            (3, 3),
+            (6, 6),
             "refused chunks change nothing"
         );
         // The real actor continues after what replay holds.
         let next =
-            outcomes(insert_all(address, vec![request("train", chunk(7, 4).encode())]).await);
+            outcomes(insert_all(address, vec![request("train", chunk(7, 2052).encode())]).await);
         assert_eq!(next[0].1, Outcome::Stored);
     });
     stop(&runtime, server);

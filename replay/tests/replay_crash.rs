@@ -275,3 +275,48 @@ fn sigterm_flushes_and_exits_zero_and_a_torn_tail_is_cut_and_reported_on_restart
         .unwrap_or_else(|| panic!("no torn-tail report in {stderr:#?}"));
     assert!(report.contains("truncated_bytes=508"), "{report}");
 }
+
+/// A chunk sent over shm just after replay was killed goes nowhere (the dead server's queue),
+/// while the next one, sent once a new replay serves the same service, is stored by it. The
+/// actor must still get the lost one stored: before, its reconnection asked replay for the
+/// highest stored sequence number and dropped every buffered chunk at or below it as "already
+/// stored", so the lost chunk was counted as acknowledged and never sent again (the
+/// intermittent loss in `tests/tests/data_plane.rs`'s kill -9 test, issue 15).
+#[test]
+fn a_chunk_lost_with_a_killed_replay_is_sent_again_though_later_ones_reached_the_new_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = shm_prefix("lost_in_flight");
+    let config = write_config(dir.path(), "127.0.0.1:0", &prefix, 1e12);
+    let replay = Process::start(&config);
+    let address = replay.address.clone();
+    let socket: std::net::SocketAddr = address.parse().unwrap();
+    let runtime = runtime();
+    // Long enough that the restart below happens before the lost chunk's ack is overdue.
+    let options = SinkOptions {
+        ack_timeout: Duration::from_secs(4),
+        ..sink_options()
+    };
+    let mut sink = ShmChunkSink::new(&prefix, options).unwrap();
+    for s in 0..4 {
+        sink.send("train", chunk(3, s).encode()).unwrap();
+    }
+    sink.flush(Duration::from_secs(30)).unwrap();
+    replay.kill_9();
+    sink.send("train", chunk(3, 4).encode()).unwrap();
+
+    let config = write_config(dir.path(), &address, &prefix, 1e12);
+    let replay = Process::start(&config);
+    for s in 5..8 {
+        sink.send("train", chunk(3, s).encode()).unwrap();
+    }
+    sink.flush(Duration::from_secs(60)).unwrap();
+    let stats = sink.stats();
+    assert_eq!((stats.acknowledged(), stats.rejected), (8, 0), "{stats:?}");
+    let (table, _) = runtime.block_on(table_stats(socket));
+    assert_eq!(
+        table.chunks, 8,
+        "every acknowledged chunk is stored: {table:?}; sink {stats:?}"
+    );
+    let (status, stderr) = replay.terminate();
+    assert!(status.success(), "exit {status:?}; stderr: {stderr:#?}");
+}

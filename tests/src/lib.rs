@@ -15,6 +15,8 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+pub mod host;
+
 use hrl_proto::credential;
 use hrl_proto::v1 as pb;
 
@@ -48,6 +50,18 @@ impl Proc {
     /// Starts `binary --config <config>` in `dir` (its working directory, where relative
     /// paths in its config resolve).
     pub fn spawn(binary: &str, name: &str, config: &Path, dir: &Path) -> Proc {
+        Proc::spawn_under(&[], binary, name, config, dir)
+    }
+
+    /// [`Proc::spawn`] under a wrapper command that execs its arguments in place (e.g.
+    /// `ip netns exec <ns>`: the child's pid stays the binary's, so signals reach it).
+    pub fn spawn_under(
+        wrapper: &[&str],
+        binary: &str,
+        name: &str,
+        config: &Path,
+        dir: &Path,
+    ) -> Proc {
         let log = dir.join(format!("{name}.log"));
         let stderr = std::fs::OpenOptions::new()
             .create(true)
@@ -65,7 +79,15 @@ impl Proc {
                 job_key().token(credential::Role::Actor),
             ),
         };
-        let mut child = Command::new(bin(binary))
+        let mut command = match wrapper.split_first() {
+            Some((program, args)) => {
+                let mut command = Command::new(program);
+                command.args(args).arg(bin(binary));
+                command
+            }
+            None => Command::new(bin(binary)),
+        };
+        let mut child = command
             .arg("--config")
             .arg(config)
             .current_dir(dir)
@@ -545,5 +567,56 @@ address = "{learner_address}"
             .collect();
         steps.sort();
         steps
+    }
+}
+
+/// `name=<number>` in a tracing line (ANSI colour codes stripped).
+pub fn field(line: &str, name: &str) -> Option<u64> {
+    let mut plain = String::with_capacity(line.len());
+    let mut chars = line.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for c in chars.by_ref() {
+                if c == 'm' {
+                    break;
+                }
+            }
+        } else {
+            plain.push(c);
+        }
+    }
+    let key = format!("{name}=");
+    let at = plain
+        .match_indices(&key)
+        .find(|(i, _)| {
+            *i == 0
+                || !plain.as_bytes()[i - 1].is_ascii_alphanumeric()
+                    && plain.as_bytes()[i - 1] != b'_'
+        })?
+        .0;
+    plain[at + key.len()..]
+        .chars()
+        .take_while(char::is_ascii_digit)
+        .collect::<String>()
+        .parse()
+        .ok()
+}
+
+/// The last line of `log` containing `what`, and its field `name`.
+pub fn last_field(log: &str, what: &str, name: &str) -> Option<u64> {
+    log.lines()
+        .rev()
+        .filter(|l| l.contains(what))
+        .find_map(|l| field(l, name))
+}
+
+/// Prints a fault-suite report and, with `HRL_FAULT_REPORT_DIR=<dir>` (as `make fault-suite`
+/// sets it), writes it to `<dir>/<name>.md`.
+pub fn report(name: &str, text: &str) {
+    println!("{text}");
+    if let Ok(dir) = std::env::var("HRL_FAULT_REPORT_DIR") {
+        let path = Path::new(&dir).join(format!("{name}.md"));
+        std::fs::write(&path, text)
+            .unwrap_or_else(|e| panic!("cannot write the report {}: {e}", path.display()));
     }
 }

@@ -23,7 +23,7 @@ use tokio::sync::{mpsc, Notify};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::{Channel, Endpoint};
 use tonic::Code;
-use tracing::{debug, info, warn};
+use tracing::{debug, warn};
 
 use crate::batch_layout::decode_batch;
 use crate::chunk::ChunkId;
@@ -188,6 +188,16 @@ impl Drop for GrpcChunkSink {
 impl ChunkSink for GrpcChunkSink {
     fn send(&mut self, table: &str, chunk: Vec<u8>) -> Result<(), SinkError> {
         let id = ChunkId::peek(&chunk).ok_or(SinkError::NotAChunk { len: chunk.len() })?;
+        // A message tonic would refuse to encode (or replay to decode) fails its stream every
+        // time it is sent, and would be re-sent forever; refuse it here, by name. The
+        // InsertRequest adds the table name and a few bytes of framing to the chunk.
+        let max = self.options.max_message_bytes;
+        if chunk.len() + table.len() + 16 > max {
+            return Err(SinkError::TooLarge {
+                len: chunk.len(),
+                max,
+            });
+        }
         let started = Instant::now();
         let max = self.options.max_unacked;
         let (mut state, room) =
@@ -367,8 +377,8 @@ fn ended(why: impl Into<String>, was_connected: bool) -> SessionEnd {
     }
 }
 
-/// One connection: drop what replay already holds, then stream chunks and match acks until
-/// something fails. Never returns normally.
+/// One connection: stream every unacknowledged chunk and match acks until something fails.
+/// Never returns normally.
 async fn session(
     shared: &SinkShared,
     channel: Channel,
@@ -378,48 +388,9 @@ async fn session(
     let mut client = ReplayClient::new(channel)
         .max_decoding_message_size(options.max_message_bytes)
         .max_encoding_message_size(options.max_message_bytes);
-    let actors = shared.lock().actors(None);
-    for (table, actor_id) in actors {
-        let request = pb::LastSequenceRequest {
-            actor_id,
-            table: table.clone(),
-        };
-        let reply = match tokio::time::timeout(
-            options.ack_timeout,
-            client.last_sequence(options.credential.request(request)),
-        )
-        .await
-        {
-            Err(_) => {
-                return ended(
-                    format!(
-                        "LastSequence got no answer within {:?}",
-                        options.ack_timeout
-                    ),
-                    false,
-                )
-            }
-            // Unknown table: its chunks will be rejected with the reason; nothing to drop.
-            Ok(Err(status)) if status.code() == Code::NotFound => continue,
-            Ok(Err(status)) => {
-                return ended(format!("LastSequence failed: {}", status.message()), false)
-            }
-            Ok(Ok(reply)) => reply.into_inner(),
-        };
-        if reply.known {
-            let dropped = shared.lock().drop_stored(&table, actor_id, reply.sequence);
-            if dropped > 0 {
-                info!(
-                    table,
-                    actor_id,
-                    last = reply.sequence,
-                    dropped,
-                    "replay already holds buffered chunks; dropped them"
-                );
-                shared.room.notify_all();
-            }
-        }
-    }
+    // Nothing buffered is dropped on the strength of LastSequence (a chunk lost in flight may
+    // be missing below the highest stored): every chunk is re-sent, and replay answers
+    // DUPLICATE for those it has.
     let (requests, outgoing) = mpsc::channel(options.max_in_flight);
     let mut acks = match client
         .insert(options.credential.request(ReceiverStream::new(outgoing)))

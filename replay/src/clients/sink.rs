@@ -74,8 +74,6 @@ pub struct SinkStats {
     pub stored: u64,
     /// Acknowledged as already stored (a re-send after a lost acknowledgement).
     pub duplicates: u64,
-    /// Dropped from the buffer because LastSequence showed replay already had them.
-    pub already_stored: u64,
     /// Refused by replay (see [`ChunkSink::take_rejections`]).
     pub rejected: u64,
     /// Transmissions of a chunk beyond its first.
@@ -84,6 +82,11 @@ pub struct SinkStats {
     pub disconnects: u64,
     /// Chunks waiting for an acknowledgement now.
     pub unacked: usize,
+    /// The sequence number of the oldest chunk waiting for an acknowledgement (`None`: none
+    /// waits). Every chunk this sink was given before it has been answered, so an actor that
+    /// numbers its chunks in order knows replay holds all of its chunks below this number
+    /// (less any rejected ones, which `rejected` counts).
+    pub oldest_unacked: Option<u64>,
     /// Whether the sink currently has a working connection.
     pub connected: bool,
     /// The last connection problem, if there was one (for logs and error messages).
@@ -91,9 +94,13 @@ pub struct SinkStats {
 }
 
 impl SinkStats {
-    /// Chunks replay is known to hold: stored, duplicate or already stored.
+    /// Chunks replay is known to hold: stored or duplicate. Each is acknowledged by its own
+    /// answer: after a reconnection a sink re-sends every chunk it holds (replay answers
+    /// DUPLICATE for those it has) rather than dropping those at or below replay's
+    /// LastSequence, below which a chunk lost in flight may be missing (issue 15; the test is
+    /// `replay/tests/replay_crash.rs`'s `a_chunk_lost_with_a_killed_replay_...`).
     pub fn acknowledged(&self) -> u64 {
-        self.stored + self.duplicates + self.already_stored
+        self.stored + self.duplicates
     }
 }
 
@@ -137,6 +144,12 @@ pub enum SinkError {
         waited: Duration,
         last_error: String,
     },
+    #[error(
+        "a chunk of {len} bytes does not fit in one gRPC message (max_message_bytes = {max}); \
+         it was not buffered: send shorter chunks (fewer chunk_steps) or raise max_message_bytes \
+         here and on replay"
+    )]
+    TooLarge { len: usize, max: usize },
     #[error("replay refused the request: {0}")]
     Refused(String),
     #[error("cannot set up the replay client: {0}")]
@@ -212,7 +225,7 @@ impl Unacked {
             },
         );
         self.stats.sent += 1;
-        self.stats.unacked = self.entries.len();
+        self.refresh();
         ticket
     }
 
@@ -271,7 +284,12 @@ impl Unacked {
                 });
             }
         }
+        self.refresh();
+    }
+
+    fn refresh(&mut self) {
         self.stats.unacked = self.entries.len();
+        self.stats.oldest_unacked = self.entries.values().next().map(|e| e.id.sequence);
     }
 
     /// The connection (to `table`'s service, or every connection) was lost: every chunk in
@@ -294,19 +312,6 @@ impl Unacked {
             .filter(|e| table.is_none_or(|t| e.table == t))
             .map(|e| (e.table.clone(), e.id.actor_id))
             .collect()
-    }
-
-    /// Drops buffered chunks of `actor_id` in `table` up to sequence `last` (replay holds
-    /// them); returns how many.
-    pub fn drop_stored(&mut self, table: &str, actor_id: u64, last: u64) -> usize {
-        let before = self.entries.len();
-        self.entries.retain(|_, e| {
-            e.in_flight || !(e.table == table && e.id.actor_id == actor_id && e.id.sequence <= last)
-        });
-        let dropped = before - self.entries.len();
-        self.stats.already_stored += dropped as u64;
-        self.stats.unacked = self.entries.len();
-        dropped
     }
 
     pub fn last_error(&self) -> String {
@@ -390,25 +395,14 @@ mod tests {
             (stats.sent, stats.stored, stats.resent, stats.disconnects),
             (3, 1, 1, 1)
         );
-        assert_eq!(stats.unacked, 2);
-    }
-
-    #[test]
-    fn drop_stored_removes_only_that_actors_chunks_up_to_the_sequence() {
-        let mut buffer = Unacked::default();
-        for s in 0..4 {
-            buffer.push("train", id(1, s), vec![]);
-        }
-        buffer.push("train", id(2, 0), vec![]);
-        buffer.push("eval", id(1, 0), vec![]);
-        assert_eq!(buffer.drop_stored("train", 1, 1), 2);
-        assert_eq!(buffer.len(), 4);
-        let (_, next) = buffer.take_next(None).unwrap();
-        assert_eq!((next.id.actor_id, next.id.sequence), (1, 2));
-        assert_eq!(buffer.stats.already_stored, 2);
+        assert_eq!((stats.unacked, stats.oldest_unacked), (2, Some(1)));
+        buffer.resolve(again, Answer::Stored);
+        assert_eq!(buffer.stats.oldest_unacked, Some(2));
+        let (last, _) = buffer.take_next(None).unwrap();
+        buffer.resolve(last, Answer::Stored);
         assert_eq!(
-            buffer.actors(Some("train")),
-            BTreeSet::from([("train".to_string(), 1), ("train".to_string(), 2)])
+            (buffer.stats.unacked, buffer.stats.oldest_unacked),
+            (0, None)
         );
     }
 

@@ -47,7 +47,7 @@ use pb::insert_ack::Outcome;
 use tokio::sync::{mpsc, OwnedSemaphorePermit, Semaphore};
 use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::Stream;
-use tonic::{Request, Response, Status, Streaming};
+use tonic::{Code, Request, Response, Status, Streaming};
 use tracing::{debug, info_span, warn, Instrument};
 
 use crate::admission::{insert_when_admitted, sample_when_admitted};
@@ -346,8 +346,11 @@ async fn insert_stream(
     read_ahead: Arc<Semaphore>,
     bound: Option<u64>,
 ) {
-    let (read, mut requests) =
-        mpsc::channel::<(pb::InsertRequest, OwnedSemaphorePermit)>(INSERT_READ_AHEAD);
+    // An `Err` is a request the stream could not deliver (too large, not protobuf): the chunks
+    // before it are stored and acknowledged in order, then the sender gets the error.
+    let (read, mut requests) = mpsc::channel::<
+        Result<(pb::InsertRequest, OwnedSemaphorePermit), Status>,
+    >(INSERT_READ_AHEAD);
     let reading = shutdown.clone();
     // Set when the client's stream fails (not on a clean end of stream: then every chunk it
     // sent is still stored and acknowledged, unless the client is gone before its ack, which
@@ -374,11 +377,18 @@ async fn insert_stream(
                             Err(_) => break,
                         },
                     };
-                    if read.send((request, permit)).await.is_err() {
+                    if read.send(Ok((request, permit))).await.is_err() {
                         break;
                     }
                 }
                 Ok(None) => break,
+                // The sender is still there but sent something that is not an InsertRequest
+                // within the limits (tonic's decoder refused it): tell it why, in order.
+                Err(status) if undeliverable(&status) => {
+                    warn!(%status, "insert stream carried a request that cannot be read");
+                    let _ = read.send(Err(status)).await;
+                    break;
+                }
                 Err(status) => {
                     debug!(%status, "insert stream ended by the client");
                     reader_hung_up.store(true, Ordering::SeqCst);
@@ -396,13 +406,17 @@ async fn insert_stream(
             biased;
             _ = shutdown.wait() => break,
             request = requests.recv() => match request {
-                Some(request) => request,
+                Some(Ok(request)) => request,
+                Some(Err(status)) => {
+                    let _ = acks.send(Err(status)).await;
+                    break;
+                }
                 None => break,
             },
         };
         if hung_up.load(Ordering::SeqCst) || acks.is_closed() {
             abandon(&replay, &request);
-            while let Ok((request, _)) = requests.try_recv() {
+            while let Ok(Ok((request, _))) = requests.try_recv() {
                 abandon(&replay, &request);
             }
             break;
@@ -424,6 +438,15 @@ async fn insert_stream(
             break;
         }
     }
+}
+
+/// Whether a failed read of an Insert stream is the request's fault (too large, or bytes that
+/// are not an InsertRequest) rather than the sender hanging up.
+fn undeliverable(status: &Status) -> bool {
+    matches!(
+        status.code(),
+        Code::OutOfRange | Code::ResourceExhausted | Code::Internal | Code::InvalidArgument
+    ) && !status.message().contains("h2 protocol error")
 }
 
 /// Counts a chunk of a hung-up stream that is dropped unstored.

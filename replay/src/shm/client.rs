@@ -15,7 +15,7 @@ use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::request_response::PortFactory as RequestResponseFactory;
-use tracing::{debug, info, warn};
+use tracing::{debug, warn};
 
 use super::{
     insert_service_name, sample_service_name, status, BatchReply, Idle, InsertHeader, InsertReply,
@@ -137,8 +137,8 @@ impl ShmChunkSink {
         }
     }
 
-    /// Opens the table's service, checks a replay serves it, and drops buffered chunks replay
-    /// already holds (LastSequence per actor).
+    /// Opens the table's service and checks a replay serves it; every buffered chunk is then
+    /// sent again (replay answers DUPLICATE for those it holds).
     fn connect(&mut self, table: &str) -> Result<(), String> {
         // A replay killed with -9 leaves its port registered; removing dead nodes lets this
         // client see at once whether a live replay serves the service.
@@ -182,22 +182,9 @@ impl ShmChunkSink {
                 .min(service_limit.saturating_sub(1))
                 .max(1),
         };
-        for (_, actor_id) in self.buffer.actors(Some(table)) {
-            if let Some(last) =
-                query_last_sequence(&connection, actor_id, self.options.ack_timeout)?
-            {
-                let dropped = self.buffer.drop_stored(table, actor_id, last);
-                if dropped > 0 {
-                    info!(
-                        table,
-                        actor_id,
-                        last,
-                        dropped,
-                        "replay already holds buffered chunks; dropped them"
-                    );
-                }
-            }
-        }
+        // Nothing buffered is dropped as "already stored" on the strength of LastSequence:
+        // a chunk sent just as the previous replay died may be missing below later ones that
+        // reached this one. Every chunk is re-sent; replay answers DUPLICATE for those it has.
         connection.in_flight.clear();
         let link = self.links.get_mut(table).expect("link exists");
         link.connection = Some(connection);

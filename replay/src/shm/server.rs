@@ -13,7 +13,7 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use hrl_agent::Batch;
 use iceoryx2::active_request::ActiveRequest;
@@ -238,7 +238,7 @@ fn run_inserts(
             .map_err(|e| setup_error(service)(e.to_string()))?;
         Ok((node, server))
     };
-    let (_node, server) = match setup() {
+    let (node, server) = match setup() {
         Ok(ports) => {
             let _ = ready.send(Ok(()));
             ports
@@ -249,6 +249,7 @@ fn run_inserts(
         }
     };
     info!(service, "shm insert service ready");
+    let mut reaper = Reaper::new(&node);
     let mut held = Held::new();
     let mut idle = Idle::default();
     loop {
@@ -274,7 +275,20 @@ fn run_inserts(
             continue;
         };
         idle.reset();
-        answer_insert(replay, table, &server, &request, &mut held, stop);
+        reaper.tick();
+        if !request.is_connected() {
+            abandon(replay, table, &request);
+            continue;
+        }
+        answer_insert(
+            replay,
+            table,
+            &server,
+            &request,
+            &mut held,
+            stop,
+            &mut reaper,
+        );
         held.heartbeat_if_due(None, |r| {
             reply(r, status::WAITING, None, "");
         });
@@ -289,6 +303,7 @@ fn answer_insert(
     request: &InsertRequestIn,
     held: &mut Held<InsertRequestIn>,
     stop: &Stop,
+    reaper: &mut Reaper,
 ) {
     // One copy out of the shared segment before anything reads it: the sender still maps
     // that memory, and bytes it rewrote between the decode and the log append would leave a
@@ -320,8 +335,13 @@ fn answer_insert(
         held.heartbeat_if_due(Some(request), |r| {
             reply(r, status::WAITING, None, "");
         });
-        !stop.now()
+        reaper.tick();
+        !stop.now() && request.is_connected()
     });
+    if matches!(result, Ok(None)) && !stop.now() {
+        abandon(replay, table, request);
+        return;
+    }
     let (status, message) = match result {
         Ok(Some(InsertOutcome::Inserted { .. })) => (status::STORED, String::new()),
         Ok(Some(InsertOutcome::Duplicate)) => (status::DUPLICATE, String::new()),
@@ -337,6 +357,47 @@ fn answer_insert(
         warn!(%message, rejected = status == status::REJECTED, "shm chunk not stored");
     }
     reply(request, status, id, &message);
+}
+
+/// Drops a request whose sender is gone (its process died: once dead nodes are cleaned up,
+/// its requests are no longer connected) without storing it. Before, the chunks a killed
+/// actor had queued here were stored after it was restarted (waiting for the rate limiter
+/// while no learner sampled), past the LastSequence the restarted actor had resumed after,
+/// so its own next chunks were answered DUPLICATE with another life's data stored under
+/// their numbers (found by the fault suite, `tests/tests/fault_suite.rs`).
+fn abandon(replay: &Replay, table: &str, request: &InsertRequestIn) {
+    let id = ChunkId::peek(request.payload());
+    debug!(
+        table,
+        ?id,
+        "the sender of a queued shm chunk is gone; dropped unstored"
+    );
+    if let Ok(table) = replay.table(table) {
+        table.count_abandoned();
+    }
+}
+
+/// Cleans up dead iceoryx2 nodes (processes killed without closing their ports) at most
+/// once a second, so that their queued requests show as disconnected.
+struct Reaper<'a> {
+    node: &'a Node<ipc::Service>,
+    last: Instant,
+}
+
+impl<'a> Reaper<'a> {
+    fn new(node: &'a Node<ipc::Service>) -> Reaper<'a> {
+        Reaper {
+            node,
+            last: Instant::now(),
+        }
+    }
+
+    fn tick(&mut self) {
+        if self.last.elapsed() >= Duration::from_secs(1) {
+            self.node.try_cleanup_dead_nodes();
+            self.last = Instant::now();
+        }
+    }
 }
 
 fn reply(request: &InsertRequestIn, status: u32, id: Option<ChunkId>, message: &str) {

@@ -6,26 +6,32 @@
 //! Evicted chunks stay in the set: a retry of an old chunk is still a duplicate.
 //!
 //! An insert must also move its actor forward ([`SequenceSet::check_next`]): a sequence number
-//! below the actor's highest that is not stored, more than [`MAX_SEQUENCE_STEP`] past it (a
-//! jump), or past `u64::MAX` (a wrap) is refused. An honest actor numbers its chunks 0, 1, 2, ...
-//! and re-sends only what was not acknowledged, in order; a gap appears only where a chunk was
-//! rejected. Without the rule a forged `sequence = u64::MAX` under a real actor's id would make
-//! that actor's next chunks look like duplicates (issue 15).
+//! more than [`MAX_SEQUENCE_STEP`] past the actor's highest (a jump), past `u64::MAX` (a wrap),
+//! or more than [`MAX_SEQUENCE_STEP`] below it and never stored is refused. An honest actor
+//! numbers its chunks 0, 1, 2, ... and re-sends what was not acknowledged. Gaps below the
+//! highest appear where a chunk was rejected, and where a chunk was lost in flight while a
+//! later one got through: an shm chunk sent just as replay was killed goes nowhere, while the
+//! next one reaches the restarted replay on the same service. The lost one is re-sent and must
+//! be able to fill its gap, so a number within [`MAX_SEQUENCE_STEP`] below the highest is
+//! taken. Without the rule a forged `sequence = u64::MAX` under a real actor's id would make
+//! that actor's next chunks look like duplicates (issue 15); since then an actor's credential
+//! names its id, so only the actor itself can number its chunks.
 //!
 //! Sequence numbers of one actor are mostly contiguous, so each actor's set is stored as
 //! disjoint inclusive ranges; memory grows with the number of gaps, not of chunks.
 
 use std::collections::{BTreeMap, HashMap};
 
-/// How far past an actor's highest stored sequence number its next chunk may be: room for
-/// chunks rejected on the way (a malformed or wrongly shaped chunk leaves a gap), not for a
-/// client that makes its numbers up.
+/// How far past an actor's highest stored sequence number its next chunk may be, and how far
+/// below it a never-stored chunk may fill a gap: room for chunks rejected or lost in flight on
+/// the way (a window of at most a few in-flight chunks), not for a client that makes its
+/// numbers up.
 pub const MAX_SEQUENCE_STEP: u64 = 1024;
 
 /// Why a chunk's sequence number does not follow its actor's (see the module doc).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum SequenceRefusal {
-    /// Below the highest stored number and not stored itself.
+    /// More than [`MAX_SEQUENCE_STEP`] below the highest stored number, and not stored itself.
     Backwards { highest: u64 },
     /// More than [`MAX_SEQUENCE_STEP`] past the highest stored number (or past 0 for an
     /// actor with nothing stored).
@@ -39,8 +45,9 @@ impl std::fmt::Display for SequenceRefusal {
         match self {
             SequenceRefusal::Backwards { highest } => write!(
                 f,
-                "it is below this actor's highest stored sequence number {highest} and was never \
-                 stored; an actor's sequence numbers must increase"
+                "it is more than {MAX_SEQUENCE_STEP} below this actor's highest stored sequence \
+                 number {highest} and was never stored; an actor's sequence numbers must increase \
+                 (only a re-sent chunk within {MAX_SEQUENCE_STEP} below the highest fills a gap)"
             ),
             SequenceRefusal::Jump {
                 highest: Some(highest),
@@ -82,7 +89,10 @@ impl SequenceSet {
             None if sequence <= MAX_SEQUENCE_STEP => Ok(()),
             None => Err(SequenceRefusal::Jump { highest: None }),
             Some(u64::MAX) => Err(SequenceRefusal::Wrapped),
-            Some(highest) if sequence < highest => Err(SequenceRefusal::Backwards { highest }),
+            Some(highest) if sequence < highest && highest - sequence > MAX_SEQUENCE_STEP => {
+                Err(SequenceRefusal::Backwards { highest })
+            }
+            Some(highest) if sequence < highest => Ok(()),
             Some(highest) if sequence - highest > MAX_SEQUENCE_STEP => Err(SequenceRefusal::Jump {
                 highest: Some(highest),
             }),
@@ -185,9 +195,19 @@ mod tests {
             set.check_next(1, u64::MAX),
             Err(SequenceRefusal::Jump { highest: Some(4) })
         );
+        // A gap below the highest (a chunk rejected, or lost in flight while a later one got
+        // through) may be filled by a re-send, within the window.
+        assert_eq!(set.check_next(1, 3), Ok(()));
+        set.insert(1, 3);
+        set.insert(1, 2000);
+        assert_eq!(set.check_next(1, 2000 - MAX_SEQUENCE_STEP), Ok(()));
         assert_eq!(
-            set.check_next(1, 3),
-            Err(SequenceRefusal::Backwards { highest: 4 })
+            set.check_next(1, 1999 - MAX_SEQUENCE_STEP),
+            Err(SequenceRefusal::Backwards { highest: 2000 })
+        );
+        assert_eq!(
+            set.check_next(1, 5),
+            Err(SequenceRefusal::Backwards { highest: 2000 })
         );
         assert_eq!(set.check_next(2, 0), Ok(()), "actors are separate");
         // A set read back from an old log may hold u64::MAX: nothing may follow it.
