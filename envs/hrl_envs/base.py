@@ -54,7 +54,7 @@ class Env(ABC):
         # One generator per env for everything the task samples (targets,
         # start heading); the physics' own initial-state noise gets a seed
         # drawn from it once.
-        self._rng = np.random.RandomState(seed)
+        self._rng = np.random.RandomState(specs.generator_seed(seed))
         self._started = False
         self._done = False
         self._closed = False

@@ -327,6 +327,21 @@ def check_seed(seed) -> int:
     return int(seed)
 
 
+def generator_seed(seed: int):
+    """What seeds an env's ``np.random.RandomState``: the seed itself below 2**32 (the
+    Mersenne Twister's own seed range; every result so far used such seeds), else its
+    little-endian 32-bit words (``init_by_array``), so that any seed a job may have (up to
+    2**63 - 1, plus env and actor offsets) gives its own stream instead of numpy's
+    "Seed must be between 0 and 2**32 - 1" in the actor."""
+    if seed < 2**32:
+        return seed
+    words = []
+    while seed:
+        words.append(seed & 0xFFFFFFFF)
+        seed >>= 32
+    return words
+
+
 def episode_length(spec: TaskSpec, mode: str, action_repeat: int) -> int:
     """Agent steps per episode: ceil(env steps / action_repeat)."""
     n = spec.episode_env_steps[mode]

@@ -118,6 +118,26 @@ def test_bad_action_repeat_and_seed():
         hrl_envs.make("walker_speed", seed=-3)
 
 
+def test_seeds_of_any_size_give_their_own_reproducible_stream():
+    # A job seed may be up to 2**63 - 1 (plus env offsets); numpy's RandomState takes seeds
+    # below 2**32 only, and the actor used to fail at env creation above that.
+    assert specs.generator_seed(7) == 7
+    assert specs.generator_seed(2**32 - 1) == 2**32 - 1
+    assert specs.generator_seed(2**32) == [0, 1]
+    assert specs.generator_seed(2**63 + 1003) == [1003, 2**31]
+
+    def first(seed):
+        env = hrl_envs.make("point_box5", mode="train", seed=seed)
+        obs = env.reset()
+        return obs["image"].tobytes(), tuple(sorted(obs["task"].items()))
+
+    big = 2**63 - 1 + 1000
+    assert first(big) == first(big)
+    assert first(big) != first(big + 1)
+    assert first(2**32) != first(0)  # not the low word's stream
+    assert first(2**32 + 5) != first(5)
+
+
 def test_episode_length_rounds_up():
     spec = specs.get_spec("walker_speed")
     assert specs.episode_length(spec, "train", 1) == 1000
