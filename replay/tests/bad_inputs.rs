@@ -651,3 +651,52 @@ fn the_grpc_sink_refuses_a_chunk_larger_than_a_message_and_buffers_nothing() {
     drop(sink);
     stop(&runtime, server);
 }
+
+/// A replay whose message limit is below the sink's: the chunk it cannot read is answered
+/// OUT_OF_RANGE (after the acks of the chunks before it). The sink takes that as replay's
+/// final answer for that chunk, a rejection the actor reports, and goes on with the chunks
+/// after it. Before, it re-sent the chunk on a new stream forever, and nothing after it was
+/// ever stored.
+#[test]
+fn a_chunk_over_replays_message_limit_is_rejected_once_and_the_next_ones_are_stored() {
+    use hrl_replay::{ChunkSink, GrpcChunkSink, SinkOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let runtime = runtime();
+    let mut config = config(dir.path(), "bad_inputs_limit", free_table());
+    config.server.max_message_bytes = 1 << 20;
+    let server = start(&runtime, config);
+    let address = server.grpc_address().to_string();
+    let options = SinkOptions {
+        max_message_bytes: 4 << 20,
+        ..SinkOptions::default()
+    };
+    let mut sink = GrpcChunkSink::connect(&address, options).unwrap();
+    let big = chunk_shaped(5, 1, 100, PROPRIO, ACTION).encode();
+    assert!(big.len() > 1 << 20 && big.len() < 4 << 20, "{}", big.len());
+    sink.send("train", chunk(5, 0).encode()).unwrap();
+    sink.send("train", big).unwrap();
+    sink.send("train", chunk(5, 2).encode()).unwrap();
+    sink.flush(std::time::Duration::from_secs(30)).unwrap();
+    let rejections = sink.take_rejections();
+    assert_eq!(rejections.len(), 1, "{rejections:?}");
+    assert_eq!(rejections[0].sequence, 1, "{rejections:?}");
+    assert!(
+        rejections[0].reason.contains("message limit"),
+        "{rejections:?}"
+    );
+    let stats = sink.stats();
+    assert_eq!((stats.stored, stats.rejected, stats.unacked), (2, 1, 0), "{stats:?}");
+    drop(sink);
+    let held = runtime.block_on(async {
+        let mut client = hrl_proto::v1::replay_client::ReplayClient::connect(format!("http://{address}"))
+            .await
+            .unwrap();
+        client
+            .stats(hrl_proto::v1::StatsRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+    });
+    assert_eq!(held.tables[0].chunks, 2, "{held:?}");
+    stop(&runtime, server);
+}

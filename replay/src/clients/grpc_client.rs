@@ -430,6 +430,21 @@ async fn session(
                 let ack = match ack {
                     Ok(Some(ack)) => ack,
                     Ok(None) => return ended("replay ended the insert stream", true),
+                    Err(status) if status.code() == Code::OutOfRange => {
+                        // Replay could not read the next request: larger than its message
+                        // limit (answered after the acks of the requests before it, so it is
+                        // the oldest in flight). Sent again it fails again: replay's final
+                        // answer for it, a rejection. The others are re-sent on a new stream.
+                        if let Some(ticket) = in_flight.pop_front() {
+                            let reason = format!(
+                                "larger than replay's message limit (server.max_message_bytes): {}",
+                                status.message()
+                            );
+                            shared.lock().resolve(ticket, Answer::Rejected(reason));
+                            shared.room.notify_all();
+                        }
+                        return ended(format!("insert stream failed: {}", status.message()), true);
+                    }
                     Err(status) => return ended(format!("insert stream failed: {}", status.message()), true),
                 };
                 let Some(ticket) = in_flight.pop_front() else {
