@@ -11,7 +11,8 @@
 //! on 127.0.0.1, never against a real cluster here.
 //!
 //! Done: Train, FineTune and Evaluate jobs with both launchers, ScaleJob, the `hrl` CLI
-//! ([`cli`]). Not yet: re-adopting a restarted orchestrator's jobs.
+//! ([`cli`]), and resuming on start the jobs a killed orchestrator left unfinished
+//! ([`resume`]).
 
 pub mod auth;
 pub mod catalog;
@@ -22,6 +23,7 @@ pub mod evaluation;
 pub mod job_configs;
 pub mod launcher;
 pub mod layout;
+pub mod resume;
 pub mod service;
 pub mod store;
 pub mod validate;

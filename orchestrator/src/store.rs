@@ -355,24 +355,27 @@ impl Store {
         Ok(true)
     }
 
-    /// Marks every PENDING or RUNNING job FAILED with `reason`; returns their names.
-    pub fn fail_unfinished(&self, reason: &str) -> Result<Vec<String>> {
-        let unfinished = self.list_jobs(pb::JobState::Running)?;
-        let pending = self.list_jobs(pb::JobState::Pending)?;
-        let mut failed = Vec::new();
-        for job in unfinished.into_iter().chain(pending) {
-            if self.set_state(&job.id, pb::JobState::Failed, reason)? {
-                let id = parse_job_name(&job.id).unwrap_or_default();
-                self.lock()
-                    .execute(
-                        "UPDATE processes SET running = 0, pid = 0 WHERE job_id = ?1",
-                        [id],
-                    )
-                    .map_err(sql("clearing processes"))?;
-                failed.push(job.id);
-            }
-        }
-        Ok(failed)
+    /// Every PENDING or RUNNING job, oldest first: what a previous orchestrator run left
+    /// unfinished, when a new one starts (see `resume.rs`).
+    pub fn unfinished_jobs(&self) -> Result<Vec<pb::Job>> {
+        let mut jobs = self.list_jobs(pb::JobState::Running)?;
+        jobs.extend(self.list_jobs(pb::JobState::Pending)?);
+        jobs.sort_by_key(|job| parse_job_name(&job.id).unwrap_or_default());
+        Ok(jobs)
+    }
+
+    /// Marks every process of `job` as not running (pid 0): its processes are gone.
+    pub fn clear_processes(&self, job: &str) -> Result<()> {
+        let Some(id) = parse_job_name(job) else {
+            return Ok(());
+        };
+        self.lock()
+            .execute(
+                "UPDATE processes SET running = 0, pid = 0 WHERE job_id = ?1",
+                [id],
+            )
+            .map_err(sql("clearing processes"))?;
+        Ok(())
     }
 
     pub fn add_event(&self, job: &str, kind: &str, message: &str) -> Result<()> {
@@ -869,27 +872,36 @@ mod tests {
     }
 
     #[test]
-    fn unfinished_jobs_fail_with_the_reason_on_restart() {
+    fn unfinished_jobs_are_the_pending_and_running_ones_oldest_first() {
         let store = Store::in_memory().unwrap();
-        let running = store
-            .insert_job(&train_spec(), |id| id.to_string())
-            .unwrap();
-        let done = store
-            .insert_job(&train_spec(), |id| id.to_string())
-            .unwrap();
-        store
-            .set_state(&running, pb::JobState::Running, "")
-            .unwrap();
+        let insert = || {
+            store
+                .insert_job(&train_spec(), |id| id.to_string())
+                .unwrap()
+        };
+        let (running, done, pending, also_running) = (insert(), insert(), insert(), insert());
+        for job in [&running, &also_running] {
+            store.set_state(job, pb::JobState::Running, "").unwrap();
+        }
         store.set_state(&done, pb::JobState::Succeeded, "").unwrap();
-        let failed = store.fail_unfinished("orchestrator restarted").unwrap();
-        assert_eq!(failed, [running.clone()]);
-        let back = store.get_job(&running).unwrap().unwrap();
-        assert_eq!(back.state, pb::JobState::Failed as i32);
-        assert_eq!(back.reason, "orchestrator restarted");
-        assert_eq!(
-            store.get_job(&done).unwrap().unwrap().state,
-            pb::JobState::Succeeded as i32
-        );
+        let row = pb::JobProcess {
+            name: "learner".into(),
+            pid: 4242,
+            restarts: 0,
+            running: true,
+        };
+        store.set_process(&running, &row).unwrap();
+        let ids: Vec<String> = store
+            .unfinished_jobs()
+            .unwrap()
+            .into_iter()
+            .map(|j| j.id)
+            .collect();
+        assert_eq!(ids, [running.clone(), pending, also_running]);
+        store.clear_processes(&running).unwrap();
+        let processes = store.get_job(&running).unwrap().unwrap().processes;
+        assert_eq!(processes.len(), 1);
+        assert_eq!((processes[0].pid, processes[0].running), (0, false));
     }
 
     #[test]

@@ -93,6 +93,11 @@ async fn until(
 
 /// The real orchestrator with a small data-plane shape (tiny jobs start training quickly).
 fn start_orchestrator(dir: &std::path::Path) -> Proc {
+    start_orchestrator_named(dir, "orchestrator")
+}
+
+/// [`start_orchestrator`] logging to `<name>.log` (a second one on the same directory).
+fn start_orchestrator_named(dir: &std::path::Path, name: &str) -> Proc {
     let config = write_config(
         dir,
         "orchestrator.toml",
@@ -117,7 +122,7 @@ publish_every = 5
 "#
         ),
     );
-    Proc::spawn("hrl-orchestrator", "orchestrator", &config, dir)
+    Proc::spawn("hrl-orchestrator", name, &config, dir)
 }
 
 fn runtime() -> tokio::runtime::Runtime {
@@ -563,6 +568,91 @@ fn train_scale_cancel_and_evaluate_through_the_grpc_api() {
         "{}",
         orchestrator.log_text()
     );
+}
+
+/// The orchestrator killed with SIGKILL while a job trains. Its job's processes get SIGTERM
+/// (`PR_SET_PDEATHSIG`) and stop gracefully, the learner writing a checkpoint. A new
+/// orchestrator on the same data directory resumes the job (before, it marked it FAILED):
+/// the learner resumes from that checkpoint, the actor continues right after replay's last
+/// sequence of it, and the job ends SUCCEEDED with one metric row per update.
+#[test]
+fn a_killed_orchestrators_job_resumes_from_its_checkpoint_under_the_next_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut orchestrator = start_orchestrator(tmp.path());
+    let address = orchestrator.address("hrl-orchestrator");
+    let steps = 30;
+    let midway = runtime().block_on(async {
+        let mut jobs = client(&connect(&address).await, TOKEN);
+        let job = jobs
+            .submit_job(train("walker_speed", steps))
+            .await
+            .unwrap()
+            .into_inner();
+        until(&mut jobs, &job.id, "the learner reaches update 3", |j| {
+            j.step >= 3
+        })
+        .await
+    });
+    assert!(midway.step < steps, "finished before the kill: {midway:?}");
+    let pids: Vec<i64> = midway
+        .processes
+        .iter()
+        .filter(|p| p.running && p.pid > 0)
+        .map(|p| p.pid)
+        .collect();
+    assert_eq!(pids.len(), 3, "{midway:?}");
+    orchestrator.kill9();
+    // Reparented when their orchestrator died: a zombie no one has reaped yet has stopped.
+    let running = |pid: i64| {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .ok()
+            .and_then(|stat| {
+                let state = stat.rsplit_once(") ")?.1.chars().next()?;
+                Some(state != 'Z' && state != 'X')
+            })
+            .unwrap_or(false)
+    };
+    hrl_e2e::eventually("the job's processes stop with their orchestrator", LONG, || {
+        pids.iter().all(|&pid| !running(pid))
+    });
+    let work_dir = std::path::Path::new(&midway.work_dir);
+    let logs = work_dir.join("logs");
+    let learner_log = std::fs::read_to_string(logs.join("learner.log")).unwrap();
+    let saved = hrl_e2e::last_field(&learner_log, "checkpoint written", "step")
+        .unwrap_or_else(|| panic!("no checkpoint line in the learner's log:\n{learner_log}"));
+    let actor_log = std::fs::read_to_string(logs.join("actor-1.log")).unwrap();
+    // What the first life had been told is stored (a lower bound: its last progress line).
+    let acknowledged_below =
+        hrl_e2e::last_field(&actor_log, "progress", "acknowledged_below").unwrap_or(0);
+
+    let mut orchestrator = start_orchestrator_named(tmp.path(), "orchestrator-2");
+    let address = orchestrator.address("hrl-orchestrator");
+    let done = runtime().block_on(async {
+        let mut jobs = client(&connect(&address).await, TOKEN);
+        finished(&mut jobs, &midway.id).await
+    });
+    assert_eq!(state(&done), pb::JobState::Succeeded, "{done:?}");
+    assert_eq!(done.step, steps);
+    assert_eq!(done.metric_rows, steps, "{done:?}");
+    let learner_log = std::fs::read_to_string(logs.join("learner.log")).unwrap();
+    let resumed = hrl_e2e::last_field(&learner_log, "resumed from checkpoint", "step");
+    assert_eq!(resumed, Some(saved), "{learner_log}");
+    // The resumed actor continues after replay's last sequence of it: past every chunk the
+    // first life was told is stored, so none of them is overwritten.
+    let actor_log = std::fs::read_to_string(logs.join("actor-1.log")).unwrap();
+    let firsts: Vec<u64> = actor_log
+        .lines()
+        .filter(|l| l.contains("acting"))
+        .filter_map(|l| hrl_e2e::field(l, "first_sequence"))
+        .collect();
+    assert_eq!(firsts.len(), 2, "{actor_log}");
+    assert_eq!(firsts[0], 0, "{actor_log}");
+    assert!(
+        firsts[1] > 0 && firsts[1] >= acknowledged_below,
+        "resumed at {} though {acknowledged_below} were acknowledged: {actor_log}",
+        firsts[1]
+    );
+    assert!(orchestrator.terminate(LONG).success());
 }
 
 /// The tensors of a checkpoint whose names start with one of `prefixes`, as raw bytes.

@@ -2,9 +2,11 @@
 //! and wiring here; the service, store and launcher are in the library.
 //!
 //! On start it locks its data directory (a second orchestrator on it exits with an error
-//! naming the first one's pid) and resolves it to an absolute path, then marks jobs that a previous run left PENDING or RUNNING as FAILED (their
-//! processes died with it and are not adopted), then prints `hrl-orchestrator listening on
-//! <address>` (the real port when the config says port 0). SIGINT or SIGTERM stop it
+//! naming the first one's pid) and resolves it to an absolute path, then resumes the jobs
+//! that a previous run left PENDING or RUNNING (`resume.rs`: started again from their
+//! checkpoints and replay logs, or adopted on Kubernetes; FAILED with the reason where their
+//! spec no longer passes admission), then prints `hrl-orchestrator listening on <address>`
+//! (the real port when the config says port 0). SIGINT or SIGTERM stop it
 //! gracefully: the server stops accepting calls, every running job's processes get SIGTERM
 //! (with `launcher = "kubernetes"`: its objects are deleted) and the jobs are marked FAILED
 //! with the reason, exit 0.
@@ -18,6 +20,7 @@ use anyhow::Context;
 use clap::Parser;
 use hrl_orchestrator::config::LauncherKind;
 use hrl_orchestrator::data_dir::DataDir;
+use hrl_orchestrator::resume::resume_unfinished;
 use hrl_orchestrator::validate::Admission;
 use hrl_orchestrator::{
     JobService, KubernetesLauncher, Launcher, LocalLauncher, OrchestratorConfig, Store,
@@ -25,8 +28,6 @@ use hrl_orchestrator::{
 use hrl_proto::logging::LogFormat;
 use tracing::info;
 
-/// What a job left unfinished by a previous orchestrator run is marked FAILED with.
-const RESTART_REASON: &str = "orchestrator restarted; processes were not adopted";
 const SHUTDOWN_REASON: &str = "orchestrator stopped while the job ran";
 
 /// Orchestrator for hrl: serves JobService and runs the jobs' processes.
@@ -58,10 +59,6 @@ fn main() -> anyhow::Result<()> {
     let store = Arc::new(
         Store::open(&store_path).with_context(|| format!("opening {}", store_path.display()))?,
     );
-    let failed = store.fail_unfinished(RESTART_REASON)?;
-    if !failed.is_empty() {
-        info!(?failed, "marked jobs of the previous run failed");
-    }
     let (launcher, cancel_wait): (Arc<dyn Launcher>, Duration) = match config.launcher {
         LauncherKind::Local => (
             Arc::new(LocalLauncher::new(
@@ -93,6 +90,10 @@ fn main() -> anyhow::Result<()> {
     };
     let admission = Admission::server(&config.data_dir, cuda_devices)
         .with_context(|| format!("resolving {}", config.data_dir.display()))?;
+    let resumed = resume_unfinished(&store, launcher.as_ref(), &admission)?;
+    if !resumed.resumed.is_empty() || !resumed.failed.is_empty() {
+        info!(resumed = ?resumed.resumed, failed = ?resumed.failed, "jobs the previous run left unfinished");
+    }
     let service = JobService::new(store, launcher.clone(), jobs_dir, cancel_wait, admission);
 
     let runtime = tokio::runtime::Builder::new_multi_thread()

@@ -108,9 +108,22 @@ pub enum Command {
     },
     /// Print fresh data-plane credentials for processes started by hand (the orchestrator
     /// makes its own per job): `HRL_JOB_KEY=...` for replay and the learner and
-    /// `HRL_JOB_TOKEN=...` for actors, as `export` lines for a shell.
-    /// Needs no orchestrator.
-    Credentials,
+    /// `HRL_JOB_TOKEN=...` for actors, as `export` lines for a shell. With `--tls-dir`, also
+    /// write a fresh CA and a server certificate for `--tls-name` (ca.pem, cert.pem, key.pem)
+    /// and print the config lines that use them. Needs no orchestrator.
+    Credentials(CredentialsArgs),
+}
+
+#[derive(clap::Args, Debug, Clone, PartialEq)]
+pub struct CredentialsArgs {
+    /// Write ca.pem, cert.pem and key.pem (0600) here: a CA made for this call only (its key
+    /// is not kept) and a server certificate signed by it, for replay and the learner.
+    #[arg(long)]
+    pub tls_dir: Option<std::path::PathBuf>,
+    /// A name the servers are dialled by (DNS name or IP address; repeat for more). Default:
+    /// localhost and 127.0.0.1.
+    #[arg(long = "tls-name", requires = "tls_dir")]
+    pub tls_names: Vec<String>,
 }
 
 #[derive(Subcommand, Debug)]

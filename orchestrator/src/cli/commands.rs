@@ -52,6 +52,33 @@ fn credentials_exports(key: &hrl_proto::credential::JobKey) -> String {
     )
 }
 
+/// `hrl credentials --tls-dir`: writes a fresh CA and a server certificate for `names`
+/// (default localhost and 127.0.0.1) into `dir`; returns the config lines that use them.
+fn write_certificates(dir: &std::path::Path, names: &[String]) -> Result<String, CliError> {
+    let names: Vec<String> = if names.is_empty() {
+        vec!["localhost".into(), "127.0.0.1".into()]
+    } else {
+        names.to_vec()
+    };
+    let certificates =
+        hrl_proto::tls::JobCertificates::generate(&names).map_err(CliError::Invalid)?;
+    let (server, client) = certificates.write(dir).map_err(|source| CliError::Io {
+        what: "cannot write the TLS certificates to",
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    Ok(format!(
+        "# TLS for {names}: replay's [server.tls] and the learner's [params.tls]\n\
+         #   tls = {{ cert = \"{cert}\", key = \"{key}\" }}\n\
+         # the clients' [replay.tls] (learner, actors) and the actors' [params.tls]\n\
+         #   tls = {{ ca = \"{ca}\" }}\n",
+        names = names.join(", "),
+        cert = server.cert.display(),
+        key = server.key.display(),
+        ca = client.ca.display(),
+    ))
+}
+
 async fn dispatch(cli: &Cli) -> Result<u8, CliError> {
     if let Command::Up(args) = &cli.command {
         return super::up::up(args, cli.resolved_token()).await;
@@ -63,18 +90,21 @@ async fn dispatch(cli: &Cli) -> Result<u8, CliError> {
         print!("{}", experiment_plan(file, *scale)?);
         return Ok(0);
     }
-    if let Command::Credentials = &cli.command {
+    if let Command::Credentials(args) = &cli.command {
         print!(
             "{}",
             credentials_exports(&hrl_proto::credential::JobKey::generate())
         );
+        if let Some(dir) = &args.tls_dir {
+            print!("{}", write_certificates(dir, &args.tls_names)?);
+        }
         return Ok(0);
     }
     let mut client = connect(&cli.resolved_address(), cli.resolved_token().as_deref()).await?;
     let terminal = std::io::stderr().is_terminal();
     match &cli.command {
         Command::Up(_)
-        | Command::Credentials
+        | Command::Credentials(_)
         | Command::Experiment {
             command: ExperimentCommand::Plan { .. },
         } => unreachable!("handled above"),
@@ -801,8 +831,54 @@ mod tests {
         );
         assert!(matches!(
             Cli::try_parse_from(["hrl", "credentials"]).unwrap().command,
-            Command::Credentials
+            Command::Credentials(crate::cli::args::CredentialsArgs { tls_dir: None, .. })
         ));
+        // --tls-name without --tls-dir writes nothing: refused.
+        assert!(Cli::try_parse_from(["hrl", "credentials", "--tls-name", "replay"]).is_err());
+    }
+
+    #[test]
+    fn hrl_credentials_with_a_tls_dir_writes_a_ca_and_a_server_certificate_the_configs_can_load() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let tls = dir.path().join("tls");
+        let cli = Cli::try_parse_from([
+            "hrl",
+            "credentials",
+            "--tls-dir",
+            tls.to_str().unwrap(),
+            "--tls-name",
+            "replay.local",
+            "--tls-name",
+            "10.0.0.7",
+        ])
+        .unwrap();
+        let Command::Credentials(args) = &cli.command else {
+            panic!("{:?}", cli.command)
+        };
+        assert_eq!(args.tls_names, ["replay.local", "10.0.0.7"]);
+        let text = write_certificates(args.tls_dir.as_ref().unwrap(), &args.tls_names).unwrap();
+        let (cert, key, ca) = (tls.join("cert.pem"), tls.join("key.pem"), tls.join("ca.pem"));
+        for path in [&cert, &key, &ca] {
+            assert!(text.contains(&path.display().to_string()), "{text}");
+        }
+        assert!(text.contains("replay.local, 10.0.0.7"), "{text}");
+        let mode = std::fs::metadata(&key).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600);
+        // The files are what the servers' and clients' TLS settings read.
+        hrl_proto::tls::ServerTls { cert, key }.config().unwrap();
+        hrl_proto::tls::ClientTls { ca, domain: None }
+            .config("replay.local")
+            .unwrap();
+        // A directory that cannot be made: a clear error naming it.
+        let file = dir.path().join("a-file");
+        std::fs::write(&file, "x").unwrap();
+        let err = write_certificates(&file.join("tls"), &[]).unwrap_err();
+        assert!(
+            err.to_string().contains("cannot write the TLS certificates to")
+                && err.to_string().contains("a-file"),
+            "{err}"
+        );
     }
 
     struct Fixture {

@@ -441,6 +441,60 @@ pub struct KubernetesLauncher {
 }
 
 impl KubernetesLauncher {
+    /// Renders `job`'s objects and starts its supervisor, which creates them (`adopt`: takes
+    /// over those that already exist).
+    fn start_job(&self, job: &str, plan: JobPlan, adopt: bool) -> Result<(), LaunchError> {
+        let dir = self
+            .store
+            .get_job(job)?
+            .map(|j| PathBuf::from(j.work_dir))
+            .unwrap_or_default();
+        let layout = JobLayout::in_cluster(&dir, job, cluster_wiring(job, self.config.tls));
+        let key = JobKey::generate();
+        let context = RenderContext {
+            job,
+            layout: &layout,
+            config: &self.config,
+            shape: &self.shape,
+            data_dir: &self.data_dir,
+            key: &key,
+        };
+        let objects = render_job(&context, &plan)?;
+        if let JobPlan::Train(_) = plan {
+            // The learner's run dir on the shared data volume (the pods run as another user).
+            let run_dir = layout.learner_run_dir();
+            std::fs::create_dir_all(&run_dir).map_err(|source| LaunchError::Io {
+                path: run_dir.clone(),
+                source,
+            })?;
+        }
+        let control = Arc::new(Control::default());
+        let supervisor = Supervisor {
+            job: job.to_string(),
+            store: self.store.clone(),
+            client: self.client.clone(),
+            namespace: self.config.namespace.clone(),
+            poll: Duration::from_secs_f64(self.config.poll_secs),
+            control: control.clone(),
+            metrics: matches!(plan, JobPlan::Train(_)).then(|| MetricsTail::new(layout.metrics())),
+            objects,
+            adopt,
+        };
+        let span = tracing::info_span!("job", job = %job);
+        let task = self.runtime().spawn(supervisor.run().instrument(span));
+        let mut jobs = self.jobs.lock().unwrap_or_else(|e| e.into_inner());
+        jobs.retain(|_, handle| !handle.task.is_finished());
+        jobs.insert(
+            job.to_string(),
+            JobHandle {
+                control,
+                scalable: matches!(plan, JobPlan::Train(_)),
+                task,
+            },
+        );
+        Ok(())
+    }
+
     /// Connects to `config.api_url`, else the in-cluster service account, else the local
     /// kubeconfig. Call it outside any async runtime (it runs its own).
     pub fn new(
@@ -507,54 +561,14 @@ impl Drop for KubernetesLauncher {
 
 impl Launcher for KubernetesLauncher {
     fn launch(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError> {
-        let dir = self
-            .store
-            .get_job(job)?
-            .map(|j| PathBuf::from(j.work_dir))
-            .unwrap_or_default();
-        let layout = JobLayout::in_cluster(&dir, job, cluster_wiring(job, self.config.tls));
-        let key = JobKey::generate();
-        let context = RenderContext {
-            job,
-            layout: &layout,
-            config: &self.config,
-            shape: &self.shape,
-            data_dir: &self.data_dir,
-            key: &key,
-        };
-        let objects = render_job(&context, &plan)?;
-        if let JobPlan::Train(_) = plan {
-            // The learner's run dir on the shared data volume (the pods run as another user).
-            let run_dir = layout.learner_run_dir();
-            std::fs::create_dir_all(&run_dir).map_err(|source| LaunchError::Io {
-                path: run_dir.clone(),
-                source,
-            })?;
-        }
-        let control = Arc::new(Control::default());
-        let supervisor = Supervisor {
-            job: job.to_string(),
-            store: self.store.clone(),
-            client: self.client.clone(),
-            namespace: self.config.namespace.clone(),
-            poll: Duration::from_secs_f64(self.config.poll_secs),
-            control: control.clone(),
-            metrics: matches!(plan, JobPlan::Train(_)).then(|| MetricsTail::new(layout.metrics())),
-            objects,
-        };
-        let span = tracing::info_span!("job", job = %job);
-        let task = self.runtime().spawn(supervisor.run().instrument(span));
-        let mut jobs = self.jobs.lock().unwrap_or_else(|e| e.into_inner());
-        jobs.retain(|_, handle| !handle.task.is_finished());
-        jobs.insert(
-            job.to_string(),
-            JobHandle {
-                control,
-                scalable: matches!(plan, JobPlan::Train(_)),
-                task,
-            },
-        );
-        Ok(())
+        self.start_job(job, plan, false)
+    }
+
+    /// The job's pods ran on while no orchestrator watched them: its objects are rendered
+    /// as for a launch, and each one that already exists is adopted as it is (the existing
+    /// Secret's credentials are the ones its pods use); missing ones are created.
+    fn resume(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError> {
+        self.start_job(job, plan, true)
     }
 
     fn cancel(&self, job: &str) -> bool {
@@ -615,6 +629,8 @@ struct Supervisor {
     control: Arc<Control>,
     metrics: Option<MetricsTail>,
     objects: JobObjects,
+    /// Resumed after an orchestrator restart: an object that already exists is adopted.
+    adopt: bool,
 }
 
 impl Supervisor {
@@ -683,14 +699,25 @@ impl Supervisor {
     {
         let name = kube::ResourceExt::name_any(object);
         let kind = <K as k8s_openapi::Resource>::KIND;
-        self.api::<K>()
-            .create(&PostParams::default(), object)
-            .await
-            .map_err(|e| format!("cannot create {kind} {name}: {e}"))?;
-        info!(kind, %name, "created");
-        self.record(|store, job| {
-            store.add_event(job, "object_created", &format!("{kind} {name} created"))
-        });
+        match self.api::<K>().create(&PostParams::default(), object).await {
+            Ok(_) => {
+                info!(kind, %name, "created");
+                self.record(|store, job| {
+                    store.add_event(job, "object_created", &format!("{kind} {name} created"))
+                });
+            }
+            Err(kube::Error::Api(e)) if self.adopt && e.code == 409 => {
+                info!(kind, %name, "adopted");
+                self.record(|store, job| {
+                    store.add_event(
+                        job,
+                        "object_adopted",
+                        &format!("{kind} {name} adopted (it ran on while no orchestrator did)"),
+                    )
+                });
+            }
+            Err(e) => return Err(format!("cannot create {kind} {name}: {e}")),
+        }
         if !["Service", "ConfigMap", "NetworkPolicy", "Secret"].contains(&kind) {
             let row = pb::JobProcess {
                 name: process.to_string(),

@@ -12,8 +12,12 @@
 //! `evaluation.jsonl` becomes the job's evaluation rows and the job succeeds.
 //!
 //! Children get SIGTERM when their supervisor thread ends (`PR_SET_PDEATHSIG`), so an
-//! orchestrator that dies leaves no process of a job behind; on restart it marks such jobs
-//! FAILED instead of adopting them.
+//! orchestrator that dies leaves no process of a job behind: they stop gracefully (replay
+//! drains and syncs its log, the learner writes a checkpoint). A new orchestrator on the
+//! data directory resumes such a job ([`Launcher::resume`]): once the old processes have
+//! exited, it starts them again with the job's configs, so training goes on from the
+//! newest checkpoint with replay's log as it was. Actors that ScaleJob had added are not
+//! started again: a resumed job has the actor count of its spec.
 
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader, Write};
@@ -84,6 +88,73 @@ impl LocalLauncher {
             jobs: Mutex::new(HashMap::new()),
             shutting_down: AtomicBool::new(false),
         }
+    }
+
+    /// Starts a supervisor for `job`; it first waits for the processes `previous` (pids of
+    /// an earlier orchestrator run's processes of this job) to exit.
+    fn start_job(&self, job: &str, plan: JobPlan, previous: Vec<i64>) -> Result<(), LaunchError> {
+        let record = self.store.get_job(job)?;
+        let dir = record
+            .map(|j| PathBuf::from(j.work_dir))
+            .unwrap_or_default();
+        let layout = JobLayout::new(&dir, job);
+        self.prepare(&layout)?;
+        let stop = Arc::new(Mutex::new(None));
+        // This job's data-plane credentials (hrl_proto::credential): the key for replay and
+        // the learner, the actor token for the others; they live as long as the job.
+        let key = JobKey::generate();
+        let (specs, kind, scale) = match &plan {
+            JobPlan::Train(train) => {
+                let scale = Arc::new(Mutex::new(None));
+                let kind = JobKind::Train {
+                    plan: train.clone(),
+                    shape: self.shape.clone(),
+                    bin_dir: self.bin_dir.clone(),
+                    scale: scale.clone(),
+                    next_actor: train.actors + 1,
+                    key: key.clone(),
+                };
+                (self.train_specs(&layout, train, &key)?, kind, Some(scale))
+            }
+            JobPlan::Evaluate(eval) => {
+                let kind = JobKind::Evaluate {
+                    output: layout.evaluation(),
+                };
+                (self.eval_specs(&layout, eval)?, kind, None)
+            }
+        };
+        let supervisor = Supervisor {
+            job: job.to_string(),
+            store: self.store.clone(),
+            config: self.config.clone(),
+            layout,
+            processes: specs.into_iter().map(Managed::new).collect(),
+            stop: stop.clone(),
+            metrics: None,
+            kind,
+            step: 0,
+            episodes: HashMap::new(),
+            solved: false,
+            previous,
+        };
+        let thread = std::thread::Builder::new()
+            .name(format!("supervise {job}"))
+            .spawn(move || supervisor.run())
+            .map_err(|source| LaunchError::Io {
+                path: dir.clone(),
+                source,
+            })?;
+        let mut jobs = self.jobs.lock().unwrap_or_else(|e| e.into_inner());
+        jobs.retain(|_, handle| !handle.thread.is_finished());
+        jobs.insert(
+            job.to_string(),
+            JobHandle {
+                stop,
+                scale,
+                thread,
+            },
+        );
+        Ok(())
     }
 
     fn prepare(&self, layout: &JobLayout) -> Result<(), LaunchError> {
@@ -218,67 +289,25 @@ fn actor_spec(
 
 impl Launcher for LocalLauncher {
     fn launch(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError> {
-        let record = self.store.get_job(job)?;
-        let dir = record
-            .map(|j| PathBuf::from(j.work_dir))
+        self.start_job(job, plan, Vec::new())
+    }
+
+    /// The previous run's processes of the job (the pids the store last recorded as
+    /// running) got SIGTERM when it died and may still be draining; the supervisor waits
+    /// for them to exit before it starts the job's processes again (see [`wait_for_exit`]).
+    fn resume(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError> {
+        let previous = self
+            .store
+            .get_job(job)?
+            .map(|j| {
+                j.processes
+                    .iter()
+                    .filter(|p| p.running && p.pid > 0)
+                    .map(|p| p.pid)
+                    .collect()
+            })
             .unwrap_or_default();
-        let layout = JobLayout::new(&dir, job);
-        self.prepare(&layout)?;
-        let stop = Arc::new(Mutex::new(None));
-        // This job's data-plane credentials (hrl_proto::credential): the key for replay and
-        // the learner, the actor token for the others; they live as long as the job.
-        let key = JobKey::generate();
-        let (specs, kind, scale) = match &plan {
-            JobPlan::Train(train) => {
-                let scale = Arc::new(Mutex::new(None));
-                let kind = JobKind::Train {
-                    plan: train.clone(),
-                    shape: self.shape.clone(),
-                    bin_dir: self.bin_dir.clone(),
-                    scale: scale.clone(),
-                    next_actor: train.actors + 1,
-                    key: key.clone(),
-                };
-                (self.train_specs(&layout, train, &key)?, kind, Some(scale))
-            }
-            JobPlan::Evaluate(eval) => {
-                let kind = JobKind::Evaluate {
-                    output: layout.evaluation(),
-                };
-                (self.eval_specs(&layout, eval)?, kind, None)
-            }
-        };
-        let supervisor = Supervisor {
-            job: job.to_string(),
-            store: self.store.clone(),
-            config: self.config.clone(),
-            layout,
-            processes: specs.into_iter().map(Managed::new).collect(),
-            stop: stop.clone(),
-            metrics: None,
-            kind,
-            step: 0,
-            episodes: HashMap::new(),
-            solved: false,
-        };
-        let thread = std::thread::Builder::new()
-            .name(format!("supervise {job}"))
-            .spawn(move || supervisor.run())
-            .map_err(|source| LaunchError::Io {
-                path: dir.clone(),
-                source,
-            })?;
-        let mut jobs = self.jobs.lock().unwrap_or_else(|e| e.into_inner());
-        jobs.retain(|_, handle| !handle.thread.is_finished());
-        jobs.insert(
-            job.to_string(),
-            JobHandle {
-                stop,
-                scale,
-                thread,
-            },
-        );
-        Ok(())
+        self.start_job(job, plan, previous)
     }
 
     fn cancel(&self, job: &str) -> bool {
@@ -387,6 +416,8 @@ struct Supervisor {
     /// FineTune with a solve criterion: each actor's `episodes.jsonl`, until it is met.
     episodes: HashMap<String, MetricsTail>,
     solved: bool,
+    /// Resumed: pids of the previous orchestrator run's processes of this job, to wait for.
+    previous: Vec<i64>,
 }
 
 /// What kind of job a supervisor runs, and what it needs for that.
@@ -420,6 +451,18 @@ impl JobKind {
 impl Supervisor {
     fn run(mut self) {
         let _span = tracing::info_span!("job", job = %self.job).entered();
+        if !self.previous.is_empty() {
+            let limit = Duration::from_secs_f64(self.config.stop_timeout_secs * 2.0 + 10.0);
+            let left = wait_for_exit(&self.previous, &self.layout.dir, limit);
+            let message = match left.as_slice() {
+                [] => format!("the previous run's processes {:?} have exited", self.previous),
+                left => format!(
+                    "processes {left:?} of the previous run still run after {limit:?}; starting anyway"
+                ),
+            };
+            info!(%message, "resuming");
+            self.record(|store, job| store.add_event(job, "resumed", &message));
+        }
         self.metrics = Some(MetricsTail::new(self.layout.metrics()));
         let outcome = self.supervise();
         self.stop_all();
@@ -934,6 +977,7 @@ mod tests {
             step: 0,
             episodes: HashMap::new(),
             solved: false,
+            previous: Vec::new(),
         };
         (supervisor, store, job)
     }
@@ -1001,5 +1045,26 @@ mod tests {
         supervisor.step = 5;
         supervisor.watch_solve();
         assert_eq!(store.get_job(&job).unwrap().unwrap().solved_step, 0);
+    }
+}
+
+/// Waits until none of `pids` is a live process working in `dir` (a pid reused by another
+/// program, or a zombie, does not count), at most `limit`; returns those still running.
+fn wait_for_exit(pids: &[i64], dir: &Path, limit: Duration) -> Vec<i64> {
+    let deadline = Instant::now() + limit;
+    let dir = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    loop {
+        let left: Vec<i64> = pids
+            .iter()
+            .copied()
+            .filter(|pid| {
+                // A zombie's cwd cannot be read; an exited pid has no /proc entry.
+                std::fs::read_link(format!("/proc/{pid}/cwd")).is_ok_and(|cwd| cwd == dir)
+            })
+            .collect();
+        if left.is_empty() || Instant::now() >= deadline {
+            return left;
+        }
+        std::thread::sleep(POLL);
     }
 }

@@ -54,6 +54,15 @@ pub trait Launcher: Send + Sync {
     /// job becomes RUNNING when they start and ends SUCCEEDED, FAILED or CANCELLED.
     fn launch(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError>;
 
+    /// Starts again a job that a previous orchestrator run on this data directory left
+    /// PENDING or RUNNING (`hrl-orchestrator` calls it on start, for every such job whose spec
+    /// still validates): the local launcher waits for that run's processes of the job to
+    /// exit (they got SIGTERM when it died) and starts them afresh, so replay recovers its
+    /// log, the learner resumes from its newest checkpoint and each actor continues after
+    /// replay's last sequence of it; the Kubernetes launcher adopts the job's objects that
+    /// still exist (their pods ran on) and creates the missing ones. Returns at once.
+    fn resume(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError>;
+
     /// Asks every process of `job` to stop gracefully; the job becomes CANCELLED once they
     /// have stopped. False if this launcher is not running the job.
     fn cancel(&self, job: &str) -> bool;

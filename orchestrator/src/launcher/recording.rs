@@ -1,4 +1,4 @@
-//! A test launcher: records every launch and starts nothing (the JobService and `hrl` CLI
+//! A test launcher: records every launch and resume and starts nothing (the JobService and `hrl` CLI
 //! tests use it to see what a request became), and the in-process JobService those tests
 //! talk to over a real socket.
 
@@ -14,11 +14,16 @@ use crate::validate::JobPlan;
 #[derive(Default)]
 pub struct RecordingLauncher {
     pub launched: Mutex<Vec<(String, JobPlan)>>,
+    pub resumed: Mutex<Vec<(String, JobPlan)>>,
 }
 
 impl Launcher for RecordingLauncher {
     fn launch(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError> {
         self.launched.lock().unwrap().push((job.to_string(), plan));
+        Ok(())
+    }
+    fn resume(&self, job: &str, plan: JobPlan) -> Result<(), LaunchError> {
+        self.resumed.lock().unwrap().push((job.to_string(), plan));
         Ok(())
     }
     fn cancel(&self, _job: &str) -> bool {

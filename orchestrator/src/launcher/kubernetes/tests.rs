@@ -747,6 +747,78 @@ fn scale_patches_replicas_and_cancel_deletes_by_the_job_label() {
     assert!(!launcher.cancel(&job), "a finished job is not running");
 }
 
+/// An orchestrator that dies leaves its job's objects to run on (nothing deletes them). The
+/// next one resumes the job: each object still there is adopted as it is (same uid: not
+/// replaced), one deleted meanwhile is created again, and the job is supervised to its end
+/// as before.
+#[test]
+fn a_resumed_job_adopts_the_objects_that_ran_on_and_creates_the_missing_ones() {
+    let mock = Mock::default();
+    let url = start_mock(mock.clone());
+    let data = tempfile::tempdir().unwrap();
+    let (store, job) = store_with_job(data.path(), train_kind());
+    let launcher = || {
+        KubernetesLauncher::new(
+            store.clone(),
+            kube_config(&url),
+            RunShape::default(),
+            data.path().to_path_buf(),
+        )
+        .unwrap()
+    };
+    let first = launcher();
+    first.launch(&job, train_plan(2)).unwrap();
+    let deployment = format!("/apis/apps/v1/namespaces/{NAMESPACE}/deployments/hrl-job-1-actor");
+    wait_for("RUNNING with every object", || {
+        job_state(&store, &job) == pb::JobState::Running
+            && mock.state().objects.contains_key(&deployment)
+    });
+    // The orchestrator dies: its runtime stops; nothing is deleted.
+    drop(first);
+    let before = mock.state().objects.clone();
+    assert!(before.len() >= 7, "{:?}", before.keys());
+    // Deleted by hand while no orchestrator ran.
+    mock.state().objects.remove(&deployment);
+
+    let second = launcher();
+    second.resume(&job, train_plan(2)).unwrap();
+    wait_for("the actor Deployment created again", || {
+        mock.state().objects.contains_key(&deployment)
+    });
+    let after = mock.state().objects.clone();
+    assert_eq!(
+        after.keys().collect::<Vec<_>>(),
+        before.keys().collect::<Vec<_>>()
+    );
+    for (key, object) in &before {
+        let (was, is) = (&object["metadata"]["uid"], &after[key]["metadata"]["uid"]);
+        if key == &deployment {
+            assert_ne!(was, is, "{key} was not created again");
+        } else {
+            assert_eq!(was, is, "{key} was replaced instead of adopted");
+        }
+    }
+    let events: Vec<String> = store
+        .events_after(&job, 0)
+        .unwrap()
+        .into_iter()
+        .map(|e| e.message)
+        .collect();
+    let adopted = events.iter().filter(|m| m.contains("adopted")).count();
+    assert_eq!(adopted, before.len() - 1, "{events:?}");
+    assert_eq!(job_state(&store, &job), pb::JobState::Running);
+
+    mock.set_job_status("hrl-job-1-learner", json!({"active": 0, "succeeded": 1}));
+    wait_for("SUCCEEDED", || {
+        job_state(&store, &job) == pb::JobState::Succeeded
+    });
+    assert!(
+        mock.state().objects.is_empty(),
+        "{:?}",
+        mock.state().objects.keys()
+    );
+}
+
 #[test]
 fn the_job_succeeds_when_the_learner_job_succeeds_and_fails_with_its_reason() {
     let mock = Mock::default();
