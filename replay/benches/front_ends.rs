@@ -63,9 +63,13 @@ fn chunk(sequence: u64, rng: &mut ChaCha8Rng) -> Chunk {
 }
 
 fn service_config(dir: &Path, prefix: &str) -> ServiceConfig {
+    service_config_with(dir, prefix, FsyncPolicy::LossyOsWriteback)
+}
+
+fn service_config_with(dir: &Path, prefix: &str, fsync: FsyncPolicy) -> ServiceConfig {
     let mut config = ServiceConfig::default();
     config.replay.log.dir = dir.to_path_buf();
-    config.replay.log.fsync = FsyncPolicy::LossyOsWriteback;
+    config.replay.log.fsync = fsync;
     config.replay.log.segment_bytes = 64 << 20;
     config.replay.tables = BTreeMap::from([(
         "train".to_string(),
@@ -126,8 +130,19 @@ fn insert_through(
     name: &str,
     sink: impl Fn(&ReplayServer, &ServiceConfig) -> Box<dyn ChunkSink>,
 ) -> Rate {
+    insert_through_with(runtime, encoded, name, FsyncPolicy::LossyOsWriteback, sink)
+}
+
+/// [`insert_through`] with the log's fsync policy `fsync`.
+fn insert_through_with(
+    runtime: &tokio::runtime::Runtime,
+    encoded: &[Vec<u8>],
+    name: &str,
+    fsync: FsyncPolicy,
+    sink: impl Fn(&ReplayServer, &ServiceConfig) -> Box<dyn ChunkSink>,
+) -> Rate {
     let dir = tempfile::tempdir().unwrap();
-    let config = service_config(dir.path(), name);
+    let config = service_config_with(dir.path(), name, fsync);
     let server = runtime
         .block_on(ReplayServer::start(config.clone()))
         .unwrap();
@@ -198,6 +213,8 @@ fn main() {
         );
     }
 
+    durable_against_old_default(&runtime, &encoded);
+
     println!(
         "sample: {BATCHES} batches of {BATCH} x {SEQ_LEN} (prefetch 1), from 64 stored chunks"
     );
@@ -258,4 +275,55 @@ fn main() {
     }
     drop(sources);
     runtime.block_on(server.shutdown()).unwrap();
+}
+
+/// One actor's sink, the durable default (`before_ack`) against the old default
+/// (`lossy_every_n = 64`), same run: 3 rounds, the policies' order alternating, medians.
+/// Over gRPC a stored chunk's fsync wait overlaps the writing of the stream's next chunks
+/// (the server acks in order from another task), so one actor's chunks share fsyncs; the shm
+/// front end answers each request before it takes the next.
+fn durable_against_old_default(runtime: &tokio::runtime::Runtime, encoded: &[Vec<u8>]) {
+    println!("one actor, fsync before_ack against lossy_every_n=64 (the old default), 3 rounds, medians:");
+    let policies = [
+        ("lossy_every_n=64", FsyncPolicy::LossyEveryN(64)),
+        ("before_ack", FsyncPolicy::BeforeAck),
+    ];
+    let mut rates: BTreeMap<(&str, &str), Vec<f64>> = BTreeMap::new();
+    for round in 0..3 {
+        let mut order = policies;
+        if round % 2 == 1 {
+            order.reverse();
+        }
+        for (policy, fsync) in order {
+            let grpc = insert_through_with(runtime, encoded, "durable-grpc", fsync, |server, _| {
+                Box::new(
+                    GrpcChunkSink::connect(
+                        &server.grpc_address().to_string(),
+                        SinkOptions::default(),
+                    )
+                    .unwrap(),
+                )
+            });
+            let shm = insert_through_with(runtime, encoded, "durable-shm", fsync, |_, config| {
+                Box::new(
+                    ShmChunkSink::new(&config.server.shm_prefix, SinkOptions::default()).unwrap(),
+                )
+            });
+            rates.entry((policy, "gRPC")).or_default().push(grpc.chunks_per_s());
+            rates.entry((policy, "shm")).or_default().push(shm.chunks_per_s());
+        }
+    }
+    let median = |v: &Vec<f64>| {
+        let mut v = v.clone();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    for front in ["gRPC", "shm"] {
+        let old = median(&rates[&("lossy_every_n=64", front)]);
+        let durable = median(&rates[&("before_ack", front)]);
+        println!(
+            "  {front:<5} lossy_every_n=64 {old:6.0} chunks/s  before_ack {durable:6.0} chunks/s  | before_ack / old default {:4.2}",
+            durable / old
+        );
+    }
 }

@@ -105,6 +105,14 @@ pub struct ReplayStats {
     pub last_segment_drop_error: Option<String>,
 }
 
+/// What an inserted chunk waits for before it is acknowledged (`fsync = "before_ack"`): the
+/// records of `table`'s log before `upto` on stable storage ([`Replay::wait_durable`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Durability {
+    table: String,
+    upto: RecordId,
+}
+
 /// The replay service's state (see the module doc).
 #[derive(Debug)]
 pub struct Replay {
@@ -325,6 +333,24 @@ impl Replay {
         chunk_bytes: &[u8],
         timeout: Duration,
     ) -> Result<InsertOutcome, ReplayError> {
+        let (outcome, pending) = self.insert_unsynced(table, chunk_bytes, timeout)?;
+        if let Some(pending) = pending {
+            self.wait_durable(&pending)?;
+        }
+        Ok(outcome)
+    }
+
+    /// The first half of [`Replay::insert_timeout`]: the chunk is in the log file and the
+    /// table (or was already), but under `fsync = "before_ack"` not yet acknowledged: that
+    /// waits for [`Replay::wait_durable`] of the returned [`Durability`]. A front end that
+    /// waits for it on another task can write a stream's next chunk meanwhile, so one actor's
+    /// chunks share fsyncs too (group commit within a stream).
+    pub fn insert_unsynced(
+        &self,
+        table: &str,
+        chunk_bytes: &[u8],
+        timeout: Duration,
+    ) -> Result<(InsertOutcome, Option<Durability>), ReplayError> {
         let logged = self.logged(table)?;
         let chunk = Chunk::decode(chunk_bytes).map_err(|source| {
             logged.table.count_malformed();
@@ -358,16 +384,26 @@ impl Replay {
                 }
             }
         }
-        if self.config.log.fsync == FsyncPolicy::BeforeAck {
-            let written = log.next_record_id();
-            logged
-                .wait_durable(log, written)
-                .map_err(|source| ReplayError::Log {
-                    table: table.to_string(),
-                    source,
-                })?;
-        }
-        Ok(outcome)
+        // A duplicate waits too: its first copy may not be on disk yet.
+        let pending = (self.config.log.fsync == FsyncPolicy::BeforeAck).then(|| Durability {
+            table: table.to_string(),
+            upto: log.next_record_id(),
+        });
+        Ok((outcome, pending))
+    }
+
+    /// Returns once what `pending` names is on stable storage (group commit: one fsync covers
+    /// every record written before it starts), or the log's error; see
+    /// [`Replay::insert_unsynced`].
+    pub fn wait_durable(&self, pending: &Durability) -> Result<(), ReplayError> {
+        let logged = self.logged(&pending.table)?;
+        let log = lock(&logged.log);
+        logged
+            .wait_durable(log, pending.upto)
+            .map_err(|source| ReplayError::Log {
+                table: pending.table.clone(),
+                source,
+            })
     }
 
     /// Samples a batch of the table's configured `batch_size` x `seq_len`, waiting up to

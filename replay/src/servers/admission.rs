@@ -17,7 +17,7 @@ use hrl_agent::Batch;
 use rand::RngCore;
 
 use crate::chunk::ChunkId;
-use crate::replay::{Replay, ReplayError};
+use crate::replay::{Durability, Replay, ReplayError};
 use crate::table::{InsertOutcome, Table, TableError};
 
 /// The longest a front end waits before it checks for shutdown again.
@@ -25,14 +25,15 @@ pub const WAIT_SLICE: Duration = Duration::from_millis(50);
 
 /// Inserts `bytes` into `table`, waiting as long as the rate limiter needs. Between slices of
 /// waiting it calls `keep_waiting`; when that returns false it gives up and returns
-/// `Ok(None)`: nothing was stored.
+/// `Ok(None)`: nothing was stored. The insert is not acknowledged until the returned
+/// [`Durability`] (if any) is waited for ([`Replay::wait_durable`]).
 pub fn insert_when_admitted(
     replay: &Replay,
     table: &str,
     bytes: &[u8],
     mut keep_waiting: impl FnMut() -> bool,
-) -> Result<Option<InsertOutcome>, ReplayError> {
-    match replay.insert(table, bytes) {
+) -> Result<Option<(InsertOutcome, Option<Durability>)>, ReplayError> {
+    match replay.insert_unsynced(table, bytes, Duration::ZERO) {
         Err(ReplayError::Table(TableError::RateLimited { .. })) => {}
         done => return done.map(Some),
     }
@@ -43,7 +44,7 @@ pub fn insert_when_admitted(
             return Ok(None);
         }
         if waiting_table.wait_can_insert(steps, WAIT_SLICE) {
-            match replay.insert_timeout(table, bytes, WAIT_SLICE) {
+            match replay.insert_unsynced(table, bytes, WAIT_SLICE) {
                 Err(ReplayError::Table(TableError::RateLimited { .. })) => {}
                 done => return done.map(Some),
             }

@@ -397,6 +397,33 @@ async fn insert_stream(
             }
         }
     });
+    // Acks go out in request order from their own task, so that a stored chunk's wait for
+    // its fsync overlaps the writing of the next chunks of this stream (which that fsync, or
+    // the next one, then covers: group commit within one actor's stream).
+    let (next_ack, mut ready) = mpsc::channel::<NextAck>(DURABLE_AHEAD);
+    let acking = acks.clone();
+    let acker = tokio::spawn(async move {
+        while let Some(next) = ready.recv().await {
+            let ack = match next {
+                NextAck::Now(ack) => ack,
+                NextAck::Durable(waiting) => match waiting.await {
+                    Ok(ack) => ack,
+                    Err(e) => {
+                        warn!(error = %e, "a durability wait failed; the stream ends unacknowledged");
+                        break;
+                    }
+                },
+                NextAck::Unreadable(status) => {
+                    let _ = acking.send(Err(status)).await;
+                    break;
+                }
+            };
+            let retry = ack.outcome == Outcome::Retry as i32;
+            if acking.send(Ok(ack)).await.is_err() || retry {
+                break;
+            }
+        }
+    });
     loop {
         // Chunks read ahead but not started when shutdown comes are not acknowledged; the
         // client re-sends them.
@@ -408,20 +435,20 @@ async fn insert_stream(
             request = requests.recv() => match request {
                 Some(Ok(request)) => request,
                 Some(Err(status)) => {
-                    let _ = acks.send(Err(status)).await;
+                    let _ = next_ack.send(NextAck::Unreadable(status)).await;
                     break;
                 }
                 None => break,
             },
         };
-        if hung_up.load(Ordering::SeqCst) || acks.is_closed() {
+        if hung_up.load(Ordering::SeqCst) || acks.is_closed() || next_ack.is_closed() {
             abandon(&replay, &request);
             while let Ok(Ok((request, _))) = requests.try_recv() {
                 abandon(&replay, &request);
             }
             break;
         }
-        let Some(ack) = insert_one(
+        let Some(next) = insert_one(
             replay.clone(),
             shutdown.clone(),
             hung_up.clone(),
@@ -433,11 +460,28 @@ async fn insert_stream(
         else {
             continue;
         };
-        let retry = ack.outcome == Outcome::Retry as i32;
-        if acks.send(Ok(ack)).await.is_err() || retry {
+        let retry = matches!(&next, NextAck::Now(ack) if ack.outcome == Outcome::Retry as i32);
+        if next_ack.send(next).await.is_err() || retry {
             break;
         }
     }
+    // Stored chunks still waiting for their fsync are acknowledged before the stream ends.
+    drop(next_ack);
+    let _ = acker.await;
+}
+
+/// How many stored chunks of one stream may wait for their fsync at once (the client's
+/// `max_in_flight` bounds it too).
+const DURABLE_AHEAD: usize = 16;
+
+/// A stream's next ack, in request order.
+enum NextAck {
+    /// Known at once: rejected, retry, or stored under a lossy fsync policy.
+    Now(pb::InsertAck),
+    /// Stored; acknowledged when its fsync (shared with what is written meanwhile) is done.
+    Durable(tokio::task::JoinHandle<pb::InsertAck>),
+    /// A request the stream could not read: sent to the client after the acks before it.
+    Unreadable(Status),
 }
 
 /// Whether a failed read of an Insert stream is the request's fault (too large, or bytes that
@@ -458,9 +502,10 @@ fn abandon(replay: &Replay, request: &pb::InsertRequest) {
     }
 }
 
-/// Stores one chunk on the blocking pool and says what happened; `None` when the sender hung
-/// up (its stream failed, or nobody reads `acks` any more) while the chunk waited for the
-/// rate limiter (dropped unstored, counted as abandoned).
+/// Stores one chunk on the blocking pool and says what to answer (a [`NextAck::Durable`]
+/// still waits for its fsync); `None` when the sender hung up (its stream failed, or nobody
+/// reads `acks` any more) while the chunk waited for the rate limiter (dropped unstored,
+/// counted as abandoned).
 async fn insert_one(
     replay: Arc<Replay>,
     shutdown: Shutdown,
@@ -468,7 +513,7 @@ async fn insert_one(
     acks: mpsc::Sender<Result<pb::InsertAck, Status>>,
     request: pb::InsertRequest,
     bound: Option<u64>,
-) -> Option<pb::InsertAck> {
+) -> Option<NextAck> {
     let id = ChunkId::peek(&request.chunk);
     let (actor_id, sequence) = id.map_or((0, 0), |id| (id.actor_id, id.sequence));
     // An actor sends only its own chunks: the header's id must be the credential's. (Bytes
@@ -482,12 +527,12 @@ async fn insert_one(
              own chunks (the chunk header's actor_id must be the id its token is bound to)"
         );
         warn!(table = %request.table, actor_id, sequence, %error, "chunk rejected");
-        return Some(pb::InsertAck {
+        return Some(NextAck::Now(pb::InsertAck {
             actor_id,
             sequence,
             outcome: Outcome::Rejected as i32,
             error,
-        });
+        }));
     }
     let span = info_span!("insert", table = %request.table, actor_id, sequence);
     let table = request.table.clone();
@@ -505,29 +550,53 @@ async fn insert_one(
     .instrument(span.clone())
     .await
     .transpose()?;
-    let (outcome, error) = match result {
-        Ok(Ok(Some(InsertOutcome::Inserted { .. }))) => (Outcome::Stored, String::new()),
-        Ok(Ok(Some(InsertOutcome::Duplicate))) => (Outcome::Duplicate, String::new()),
-        Ok(Ok(None)) => (
-            Outcome::Retry,
-            "replay is shutting down; the chunk was not stored, send it again once replay is back"
-                .to_string(),
-        ),
-        // The log could not be written: not the chunk's fault, and not stored.
-        Ok(Err(e @ ReplayError::Log { .. })) => (Outcome::Retry, e.to_string()),
-        Ok(Err(e)) => (Outcome::Rejected, e.to_string()),
-        Err(e) => (Outcome::Retry, format!("insert task failed: {e}")),
+    let rejected_table = table.clone();
+    let answer = move |result: Result<Option<InsertOutcome>, String>, span: &tracing::Span| {
+        let (outcome, error) = match result {
+            Ok(Some(InsertOutcome::Inserted { .. })) => (Outcome::Stored, String::new()),
+            Ok(Some(InsertOutcome::Duplicate)) => (Outcome::Duplicate, String::new()),
+            Ok(None) => (
+                Outcome::Retry,
+                "replay is shutting down; the chunk was not stored, send it again once replay is back"
+                    .to_string(),
+            ),
+            Err(error) => (Outcome::Retry, error),
+        };
+        span.in_scope(|| match outcome {
+            Outcome::Retry => warn!(%table, %error, "chunk not stored; client told to retry"),
+            _ => debug!(outcome = ?outcome, "chunk acknowledged"),
+        });
+        pb::InsertAck {
+            actor_id,
+            sequence,
+            outcome: outcome as i32,
+            error,
+        }
     };
-    span.in_scope(|| match outcome {
-        Outcome::Rejected => warn!(%table, %error, "chunk rejected"),
-        Outcome::Retry => warn!(%table, %error, "chunk not stored; client told to retry"),
-        _ => debug!(outcome = ?outcome, "chunk acknowledged"),
-    });
-    Some(pb::InsertAck {
-        actor_id,
-        sequence,
-        outcome: outcome as i32,
-        error,
+    Some(match result {
+        Ok(Ok(Some((outcome, Some(pending))))) => {
+            let durable = tokio::task::spawn_blocking(move || {
+                // The log could not be made durable: not the chunk's fault; not acknowledged.
+                let synced = replay.wait_durable(&pending).map_err(|e| e.to_string());
+                answer(synced.map(|()| Some(outcome)), &span)
+            });
+            NextAck::Durable(durable)
+        }
+        Ok(Ok(Some((outcome, None)))) => NextAck::Now(answer(Ok(Some(outcome)), &span)),
+        Ok(Ok(None)) => NextAck::Now(answer(Ok(None), &span)),
+        // The log could not be written: not the chunk's fault, and not stored.
+        Ok(Err(e @ ReplayError::Log { .. })) => NextAck::Now(answer(Err(e.to_string()), &span)),
+        Ok(Err(e)) => {
+            let error = e.to_string();
+            span.in_scope(|| warn!(table = %rejected_table, %error, "chunk rejected"));
+            NextAck::Now(pb::InsertAck {
+                actor_id,
+                sequence,
+                outcome: Outcome::Rejected as i32,
+                error,
+            })
+        }
+        Err(e) => NextAck::Now(answer(Err(format!("insert task failed: {e}")), &span)),
     })
 }
 

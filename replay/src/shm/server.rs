@@ -337,6 +337,11 @@ fn answer_insert(
         });
         reaper.tick();
         !stop.now() && request.is_connected()
+    })
+    .and_then(|stored| match stored {
+        Some((outcome, Some(pending))) => replay.wait_durable(&pending).map(|()| Some(outcome)),
+        Some((outcome, None)) => Ok(Some(outcome)),
+        None => Ok(None),
     });
     if matches!(result, Ok(None)) && !stop.now() {
         abandon(replay, table, request);
