@@ -1,5 +1,5 @@
 //! Pieces of this machine the fault suite reconfigures, each undone when its guard drops:
-//! a second network host (a network namespace joined by a veth pair, with `tc netem` on both
+//! a second network host (a network namespace joined by a veth pair, shaped with `tc` on both
 //! ends), and small file systems (a tmpfs of a fixed size, an ext4 image on a loop device
 //! backed by a tmpfs). They need root (CAP_NET_ADMIN, CAP_SYS_ADMIN); [`require_root`] says
 //! so clearly instead of failing half-way.
@@ -96,12 +96,14 @@ impl Netns {
         ["ip", "netns", "exec", self.name.as_str()]
     }
 
-    /// `tc netem <spec>` on both ends (each end delays and drops what it sends), e.g.
-    /// `delay 30ms 10ms loss 3%`, or `loss 100%` to cut the link.
-    pub fn netem(&self, spec: &str) {
-        let spec: Vec<&str> = spec.split_whitespace().collect();
-        let mut host = vec!["qdisc", "replace", "dev", self.host_if.as_str(), "root", "netem"];
-        host.extend(&spec);
+    /// `tc qdisc replace dev <end> root <qdisc>` on both ends (each end shapes what it sends),
+    /// e.g. `tbf rate 8mbit burst 16kbit latency 30ms` (a slow link whose short queue drops
+    /// what overflows it). `netem` would add delay and random loss, but this machine's kernel
+    /// has no `sch_netem` (nor `prio`, `fq_codel`); `tbf`, `htb` and `pfifo` are there.
+    pub fn shape(&self, qdisc: &str) {
+        let qdisc: Vec<&str> = qdisc.split_whitespace().collect();
+        let mut host = vec!["qdisc", "replace", "dev", self.host_if.as_str(), "root"];
+        host.extend(&qdisc);
         sh("tc", &host);
         let mut inside = vec![
             "-n",
@@ -111,10 +113,26 @@ impl Netns {
             "dev",
             self.ns_if.as_str(),
             "root",
-            "netem",
         ];
-        inside.extend(&spec);
+        inside.extend(&qdisc);
         sh("tc", &inside);
+    }
+
+    /// Packets the two ends' qdiscs have dropped (`tc -s qdisc`: "dropped N"). A
+    /// [`Netns::shape`] with the same qdisc kind changes it in place and keeps the count.
+    pub fn dropped(&self) -> u64 {
+        let count = |out: String| -> u64 {
+            out.split("dropped ")
+                .skip(1)
+                .filter_map(|rest| rest.split(|c: char| !c.is_ascii_digit()).next()?.parse::<u64>().ok())
+                .sum()
+        };
+        let host = sh("tc", &["-s", "qdisc", "show", "dev", &self.host_if]);
+        let inside = sh(
+            "tc",
+            &["-n", &self.name, "-s", "qdisc", "show", "dev", &self.ns_if],
+        );
+        count(host) + count(inside)
     }
 }
 

@@ -16,6 +16,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 pub mod host;
+pub mod jobs;
 
 use hrl_proto::credential;
 use hrl_proto::v1 as pb;

@@ -1,5 +1,6 @@
-//! The fault suite's kill loop (issue 15 item 7), run by `make fault-suite` and not by
-//! `make test` (it takes minutes per kill round): real `hrl-replay`, `hrl-learner` and two
+//! The fault suite's kill loops (issue 15 item 7), run by `make fault-suite` and not by
+//! `make test` (they take minutes). The orchestrator's is at the end
+//! (`sigkill_the_orchestrator_...`). The data plane's: real `hrl-replay`, `hrl-learner` and two
 //! `hrl-actor`s (one over shm, one over gRPC) train on `walker_speed`, and one of them at a
 //! time is killed with SIGKILL at a random point and started again, `HRL_FAULT_KILLS` times
 //! each (default 3), in an order and at moments drawn from `HRL_FAULT_SEED` (default 1).
@@ -21,7 +22,7 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use hrl_e2e::{eventually, last_field, last_sequence, numbers, table_stats, Proc, Run};
+use hrl_e2e::{eventually, field, last_field, last_sequence, numbers, table_stats, Proc, Run};
 
 const START: Duration = Duration::from_secs(180);
 const LONG: Duration = Duration::from_secs(400);
@@ -392,4 +393,251 @@ fn sigkill_replay_learner_and_actors_at_random_points_loses_nothing_and_resumes_
             "{report}"
         );
     }
+}
+
+/// The orchestrator's part of the kill loop: one Train job (walker_speed, two shm actors)
+/// under a real `hrl-orchestrator`, which is killed with SIGKILL at a random point
+/// `HRL_FAULT_KILLS` times and started again on the same data directory. Its job's processes
+/// stop when it dies (`PR_SET_PDEATHSIG`); each new orchestrator must resume the job (the
+/// learner from the newest checkpoint on disk, each actor after replay's last sequence of
+/// it), and the job must end SUCCEEDED with one metric row per update. Afterwards the job's
+/// replay log is opened by a fresh `hrl-replay`: every chunk an actor life was told is
+/// stored must be there.
+#[test]
+#[ignore = "the fault suite (minutes): `make fault-suite`"]
+fn sigkill_the_orchestrator_at_random_points_and_its_job_resumes_exactly() {
+    use hrl_e2e::jobs::{client, connect, finished, get, start_orchestrator_named, state};
+    use hrl_proto::v1 as pb;
+
+    let kills = env_u64("HRL_FAULT_KILLS", 3);
+    let seed = env_u64("HRL_FAULT_SEED", 1);
+    let mut rng = Rng(seed.wrapping_mul(0x2545_f491_4f6c_dd1d) | 1);
+    let started = Instant::now();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let steps = 120 + 60 * kills as i64;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let mut orchestrator = start_orchestrator_named(dir, "orchestrator-0");
+    let mut address = orchestrator.address("hrl-orchestrator");
+    let job = runtime.block_on(async {
+        let mut jobs = client(&connect(&address).await, hrl_e2e::jobs::TOKEN);
+        let mut request = hrl_e2e::jobs::train("walker_speed", steps);
+        if let Some(pb::job_spec::Kind::Train(t)) =
+            request.spec.as_mut().and_then(|s| s.kind.as_mut())
+        {
+            t.actors = 2;
+        }
+        jobs.submit_job(request).await.unwrap().into_inner()
+    });
+    let work_dir = std::path::PathBuf::from(&job.work_dir);
+    let logs = work_dir.join("logs");
+    let checkpoints = || -> Vec<u64> {
+        let mut steps: Vec<u64> = std::fs::read_dir(work_dir.join("learner/checkpoints"))
+            .into_iter()
+            .flatten()
+            .filter_map(Result::ok)
+            .filter_map(|e| {
+                let name = e.file_name().into_string().ok()?;
+                name.strip_prefix("step-")?
+                    .strip_suffix(".ckpt")?
+                    .parse()
+                    .ok()
+            })
+            .collect();
+        steps.sort();
+        steps
+    };
+    let job_now = |address: &str| {
+        runtime.block_on(async {
+            let mut jobs = client(&connect(address).await, hrl_e2e::jobs::TOKEN);
+            get(&mut jobs, &job.id).await
+        })
+    };
+    // Reparented when their orchestrator died: a zombie no one has reaped yet has stopped.
+    let running = |pid: i64| {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .ok()
+            .and_then(|stat| {
+                let state = stat.rsplit_once(") ")?.1.chars().next()?;
+                Some(state != 'Z' && state != 'X')
+            })
+            .unwrap_or(false)
+    };
+    let (mut exact, mut resumed_at) = (0u64, Vec::new());
+    for round in 0..kills {
+        // A random moment, 1 to 8 s after the learner trains again under this orchestrator.
+        let before = job_now(&address).step;
+        eventually("the job trains under this orchestrator", LONG, || {
+            let now = job_now(&address);
+            now.step > before && now.processes.iter().filter(|p| p.running).count() == 4
+        });
+        std::thread::sleep(Duration::from_millis(1000 + rng.below(7000)));
+        let now = job_now(&address);
+        assert!(
+            now.step < steps,
+            "the job finished before kill {round}: {now:?}"
+        );
+        let pids: Vec<i64> = now
+            .processes
+            .iter()
+            .filter(|p| p.running && p.pid > 0)
+            .map(|p| p.pid)
+            .collect();
+        eprintln!(
+            "[fault-suite] orchestrator round {round}: SIGKILL at {:.0} s (learner step {})",
+            started.elapsed().as_secs_f64(),
+            now.step
+        );
+        orchestrator.kill9();
+        eventually("the job's processes stop with their orchestrator", LONG, || {
+            pids.iter().all(|&pid| !running(pid))
+        });
+        let newest = checkpoints().last().copied();
+        let resumes_before = std::fs::read_to_string(logs.join("learner.log"))
+            .unwrap_or_default()
+            .matches("resumed from checkpoint")
+            .count();
+        orchestrator = start_orchestrator_named(dir, &format!("orchestrator-{}", round + 1));
+        address = orchestrator.address("hrl-orchestrator");
+        let mut resumed = None;
+        eventually("the resumed learner loads a checkpoint", LONG, || {
+            let log = std::fs::read_to_string(logs.join("learner.log")).unwrap_or_default();
+            if log.matches("resumed from checkpoint").count() > resumes_before {
+                resumed = last_field(&log, "resumed from checkpoint", "step");
+            }
+            resumed.is_some() || newest.is_none()
+        });
+        exact += u64::from(resumed == newest);
+        resumed_at.push(format!(
+            "{} / {}",
+            newest.map_or("none".into(), |n| n.to_string()),
+            resumed.map_or("fresh".into(), |r| r.to_string())
+        ));
+    }
+    let done = runtime.block_on(async {
+        let mut jobs = client(&connect(&address).await, hrl_e2e::jobs::TOKEN);
+        finished(&mut jobs, &job.id).await
+    });
+    assert!(orchestrator.terminate(LONG).success());
+
+    // Each actor life's progress lines (the log is appended across lives): where it started,
+    // and how far it had been told its chunks are stored.
+    let mut rows = Vec::new();
+    let mut resumes_exact_actors = 0u64;
+    let mut resumes_actors = 0u64;
+    let mut lives_of = BTreeMap::new();
+    for id in [1u64, 2] {
+        let log = std::fs::read_to_string(logs.join(format!("actor-{id}.log"))).unwrap();
+        let mut lives: Vec<Lifetime> = Vec::new();
+        for line in log.lines() {
+            if line.contains("acting") {
+                if let Some(first) = field(line, "first_sequence") {
+                    lives.push(Lifetime {
+                        first,
+                        acknowledged_below: first,
+                        killed: true,
+                    });
+                }
+            } else if line.contains("progress") {
+                if let (Some(life), Some(below)) =
+                    (lives.last_mut(), field(line, "acknowledged_below"))
+                {
+                    life.acknowledged_below = below.max(life.first);
+                }
+            }
+        }
+        lives_of.insert(id, lives);
+    }
+    // The job's replay log, opened by a fresh replay: what it holds of each actor.
+    let config = std::fs::read_to_string(work_dir.join("configs/replay.toml")).unwrap();
+    let port = hrl_e2e::free_port();
+    let mut reopened = String::new();
+    for line in config.lines() {
+        if line.trim_start().starts_with("grpc_listen") {
+            reopened.push_str(&format!("grpc_listen = \"127.0.0.1:{port}\"\n"));
+        } else if line.trim_start().starts_with("shm_prefix") {
+            reopened.push_str(&format!(
+                "shm_prefix = \"{}/reopened\"\n",
+                hrl_e2e::unique("fault_suite_orchestrator")
+            ));
+        } else {
+            reopened.push_str(line);
+            reopened.push('\n');
+        }
+    }
+    let reopened = hrl_e2e::write_config(dir, "replay-reopened.toml", &reopened);
+    let mut replay = Proc::spawn("hrl-replay", "replay-reopened", &reopened, &work_dir);
+    let replay_address = replay.address("hrl-replay");
+    let stats = table_stats(&replay_address, "train");
+    let mut lost_all = 0u64;
+    let mut acknowledged_all = 0u64;
+    let mut contiguous = 0u64;
+    for (id, lives) in &lives_of {
+        let last = last_sequence(&replay_address, "train", *id);
+        let held_below = last.map_or(0, |l| l + 1);
+        contiguous += held_below;
+        for pair in lives.windows(2) {
+            resumes_actors += 1;
+            resumes_exact_actors += u64::from(pair[1].first >= pair[0].acknowledged_below);
+        }
+        let acknowledged: u64 = lives
+            .iter()
+            .map(|l| l.acknowledged_below.saturating_sub(l.first))
+            .sum();
+        let lost: u64 = lives
+            .iter()
+            .map(|l| l.acknowledged_below.saturating_sub(l.first.max(held_below)))
+            .sum();
+        acknowledged_all += acknowledged;
+        lost_all += lost;
+        rows.push(format!(
+            "| {id} | {} | {} | {acknowledged} | {lost} | {} |",
+            lives.len(),
+            lives
+                .iter()
+                .map(|l| l.first.to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            held_below.saturating_sub(1)
+        ));
+    }
+    assert!(replay.terminate(LONG).success(), "{}", replay.log_text());
+    let holes = contiguous.saturating_sub(stats.chunks);
+    let report = format!(
+        "Fault suite, the orchestrator: seed {seed}, {kills} SIGKILLs of `hrl-orchestrator` \
+         while its Train job (walker_speed, {steps} updates, two shm actors) runs, each \
+         followed by a new orchestrator on the same data directory; {:.0} s \
+         (`HRL_FAULT_KILLS={kills} HRL_FAULT_SEED={seed} make fault-suite`).\n\n\
+         | | result |\n|---|---|\n\
+         | job | {} after {kills} kills, {} metric rows for {steps} updates |\n\
+         | learner resumes from the newest checkpoint | {exact} of {kills} (newest on disk / \
+         resumed from: {}) |\n\
+         | actor restarts past every chunk acknowledged to the life before | \
+         {resumes_exact_actors} of {resumes_actors} |\n\n\
+         | actor | lives that began acting (a life killed while it loaded its envs has none) | first sequence of each | chunks acknowledged | acknowledged \
+         but not stored | replay holds 0.. |\n|---|---|---|---|---|---|\n{}\n\n\
+         In all: {acknowledged_all} chunks acknowledged, {lost_all} lost; the log holds {} \
+         chunks, {holes} sequence numbers missing below the actors' last (chunks a stopped \
+         life had sent without an answer). Rejected: {:?}.\n",
+        started.elapsed().as_secs_f64(),
+        match state(&done) {
+            pb::JobState::Succeeded => "SUCCEEDED".to_string(),
+            other => format!("{other:?} ({})", done.reason),
+        },
+        done.metric_rows,
+        resumed_at.join(", "),
+        rows.join("\n"),
+        stats.chunks,
+        stats.rejected,
+    );
+    hrl_e2e::report("orchestrator-kills", &report);
+    assert_eq!(state(&done), pb::JobState::Succeeded, "{report}");
+    assert_eq!(done.metric_rows, steps, "{report}");
+    assert_eq!(exact, kills, "{report}");
+    assert_eq!(resumes_exact_actors, resumes_actors, "{report}");
+    assert_eq!(lost_all, 0, "{report}");
 }
