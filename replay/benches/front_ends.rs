@@ -213,7 +213,7 @@ fn main() {
         );
     }
 
-    durable_against_old_default(&runtime, &encoded);
+    durable_against_old_default(&runtime);
 
     println!(
         "sample: {BATCHES} batches of {BATCH} x {SEQ_LEN} (prefetch 1), from 64 stored chunks"
@@ -277,19 +277,29 @@ fn main() {
     runtime.block_on(server.shutdown()).unwrap();
 }
 
+/// Rounds of [`durable_against_old_default`] (runs of a second or so are noisy on 2 cores).
+const DURABLE_ROUNDS: usize = 7;
+
 /// One actor's sink, the durable default (`before_ack`) against the old default
-/// (`lossy_every_n = 64`), same run: 3 rounds, the policies' order alternating, medians.
+/// (`lossy_every_n = 64`), same run: [`DURABLE_ROUNDS`] rounds of 256 chunks, the policies'
+/// order alternating, medians.
 /// Over gRPC a stored chunk's fsync wait overlaps the writing of the stream's next chunks
 /// (the server acks in order from another task), so one actor's chunks share fsyncs; the shm
 /// front end answers each request before it takes the next.
-fn durable_against_old_default(runtime: &tokio::runtime::Runtime, encoded: &[Vec<u8>]) {
-    println!("one actor, fsync before_ack against lossy_every_n=64 (the old default), 3 rounds, medians:");
+fn durable_against_old_default(runtime: &tokio::runtime::Runtime) {
+    println!(
+        "one actor, 256 chunks, fsync before_ack against lossy_every_n=64 (the old default), \
+         {DURABLE_ROUNDS} rounds, medians:"
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let encoded: Vec<Vec<u8>> = (0..256).map(|s| chunk(s, &mut rng).encode()).collect();
+    let encoded = encoded.as_slice();
     let policies = [
         ("lossy_every_n=64", FsyncPolicy::LossyEveryN(64)),
         ("before_ack", FsyncPolicy::BeforeAck),
     ];
     let mut rates: BTreeMap<(&str, &str), Vec<f64>> = BTreeMap::new();
-    for round in 0..3 {
+    for round in 0..DURABLE_ROUNDS {
         let mut order = policies;
         if round % 2 == 1 {
             order.reverse();

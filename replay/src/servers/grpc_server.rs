@@ -406,13 +406,18 @@ async fn insert_stream(
         while let Some(next) = ready.recv().await {
             let ack = match next {
                 NextAck::Now(ack) => ack,
-                NextAck::Durable(waiting) => match waiting.await {
-                    Ok(ack) => ack,
-                    Err(e) => {
-                        warn!(error = %e, "a durability wait failed; the stream ends unacknowledged");
-                        break;
+                // One wait at a time, in order (durability is monotone: once one returns, the
+                // chunks written before its fsync began return at once), so a stream holds at
+                // most two blocking threads: this wait and the next chunk's insert.
+                NextAck::Durable(waiting) => {
+                    match tokio::task::spawn_blocking(waiting).await {
+                        Ok(ack) => ack,
+                        Err(e) => {
+                            warn!(error = %e, "a durability wait failed; the stream ends unacknowledged");
+                            break;
+                        }
                     }
-                },
+                }
                 NextAck::Unreadable(status) => {
                     let _ = acking.send(Err(status)).await;
                     break;
@@ -470,16 +475,17 @@ async fn insert_stream(
     let _ = acker.await;
 }
 
-/// How many stored chunks of one stream may wait for their fsync at once (the client's
-/// `max_in_flight` bounds it too).
+/// How many stored chunks of one stream may wait for their acks (their fsync) at once; the
+/// client's `max_in_flight` bounds it too.
 const DURABLE_AHEAD: usize = 16;
 
 /// A stream's next ack, in request order.
 enum NextAck {
     /// Known at once: rejected, retry, or stored under a lossy fsync policy.
     Now(pb::InsertAck),
-    /// Stored; acknowledged when its fsync (shared with what is written meanwhile) is done.
-    Durable(tokio::task::JoinHandle<pb::InsertAck>),
+    /// Stored; acknowledged when its fsync (shared with what is written meanwhile) is done:
+    /// the wait, run on the blocking pool by the acking task.
+    Durable(Box<dyn FnOnce() -> pb::InsertAck + Send>),
     /// A request the stream could not read: sent to the client after the acks before it.
     Unreadable(Status),
 }
@@ -574,14 +580,11 @@ async fn insert_one(
         }
     };
     Some(match result {
-        Ok(Ok(Some((outcome, Some(pending))))) => {
-            let durable = tokio::task::spawn_blocking(move || {
-                // The log could not be made durable: not the chunk's fault; not acknowledged.
-                let synced = replay.wait_durable(&pending).map_err(|e| e.to_string());
-                answer(synced.map(|()| Some(outcome)), &span)
-            });
-            NextAck::Durable(durable)
-        }
+        Ok(Ok(Some((outcome, Some(pending))))) => NextAck::Durable(Box::new(move || {
+            // The log could not be made durable: not the chunk's fault; not acknowledged.
+            let synced = replay.wait_durable(&pending).map_err(|e| e.to_string());
+            answer(synced.map(|()| Some(outcome)), &span)
+        })),
         Ok(Ok(Some((outcome, None)))) => NextAck::Now(answer(Ok(Some(outcome)), &span)),
         Ok(Ok(None)) => NextAck::Now(answer(Ok(None), &span)),
         // The log could not be written: not the chunk's fault, and not stored.

@@ -17,7 +17,7 @@
 //! max_insert_streams = 64            # gRPC Insert streams open at once; past it RESOURCE_EXHAUSTED
 //! max_sample_streams = 16            # gRPC Sample streams open at once; past it RESOURCE_EXHAUSTED
 //! max_read_ahead_bytes = 268435456   # chunk bytes read off all Insert streams, not yet stored
-//! max_blocking_threads = 128         # tokio's blocking pool (the binary's runtime)
+//! max_blocking_threads = 160         # tokio's blocking pool (the binary's runtime)
 //! authenticate = true                # job tokens on every call but Health (HRL_JOB_KEY)
 //!
 //! [server.tls]                       # optional: TLS for the gRPC front end (PEM files);
@@ -100,7 +100,7 @@ impl Default for ServerConfig {
             max_insert_streams: 64,
             max_sample_streams: 16,
             max_read_ahead_bytes: 256 << 20,
-            max_blocking_threads: 128,
+            max_blocking_threads: 160,
             authenticate: true,
             job_key: None,
             tls: None,
@@ -246,15 +246,17 @@ impl ServiceConfig {
                 ),
             );
         }
-        let needed = s.max_insert_streams + s.max_sample_streams + SPARE_BLOCKING_THREADS;
+        // An Insert stream holds up to two threads (a chunk's insert, the wait for the fsync of
+        // the one before it), a Sample stream one.
+        let needed = 2 * s.max_insert_streams + s.max_sample_streams + SPARE_BLOCKING_THREADS;
         if s.max_blocking_threads < needed || s.max_blocking_threads > 100_000 {
             return bad(
                 "max_blocking_threads",
                 s.max_blocking_threads.to_string(),
                 &format!(
-                    "must be at least max_insert_streams + max_sample_streams + {SPARE_BLOCKING_THREADS} \
-                     ({needed}), so that streams waiting on the rate limiter never take every thread, \
-                     and at most 100000"
+                    "must be at least 2 x max_insert_streams + max_sample_streams + \
+                     {SPARE_BLOCKING_THREADS} ({needed}), so that streams waiting on the rate \
+                     limiter or an fsync never take every thread, and at most 100000"
                 ),
             );
         }
@@ -342,6 +344,11 @@ mod tests {
             ),
             (
                 "[server]\nmax_blocking_threads = 80\n",
+                "server.max_blocking_threads",
+            ),
+            // Enough for one thread per stream (64 + 16 + 8), not for an Insert stream's two.
+            (
+                "[server]\nmax_blocking_threads = 100\n",
                 "server.max_blocking_threads",
             ),
         ] {

@@ -32,7 +32,7 @@ use crate::admission::{insert_when_admitted, sample_when_admitted};
 use crate::batch_layout::{encode_batch_into, encoded_len, BatchLayout};
 use crate::chunk::ChunkId;
 use crate::config::TableConfig;
-use crate::replay::{Replay, ReplayError};
+use crate::replay::{Durability, Replay, ReplayError};
 use crate::shutdown::Shutdown;
 use crate::table::InsertOutcome;
 
@@ -252,8 +252,10 @@ fn run_inserts(
     let mut reaper = Reaper::new(&node);
     let mut held = Held::new();
     let mut idle = Idle::default();
+    let mut unsynced = Vec::new();
     loop {
         if stop.now() {
+            flush_unsynced(replay, &mut unsynced);
             // Everything on the port too, so no sender waits for its ack timeout to notice.
             if let Err(e) = held.take_inserts(&server, replay, table) {
                 debug!(error = %e, "could not take the last shm requests");
@@ -271,6 +273,8 @@ fn run_inserts(
         held.take_inserts(&server, replay, table)
             .map_err(serve_error(service))?;
         let Some(request) = held.queue.pop_front() else {
+            // Nothing more to write now: one fsync for the chunks stored since the last.
+            flush_unsynced(replay, &mut unsynced);
             idle.wait();
             continue;
         };
@@ -284,26 +288,34 @@ fn run_inserts(
             replay,
             table,
             &server,
-            &request,
+            request,
             &mut held,
             stop,
             &mut reaper,
+            &mut unsynced,
         );
+        if unsynced.len() >= MAX_UNSYNCED {
+            flush_unsynced(replay, &mut unsynced);
+        }
         held.heartbeat_if_due(None, |r| {
             reply(r, status::WAITING, None, "");
         });
     }
 }
 
-/// Stores one chunk (waiting for the rate limiter as needed) and acknowledges it.
+/// Stores one chunk (waiting for the rate limiter as needed) and answers it, or, when it
+/// is stored and waits for an fsync (`before_ack`), adds it to `unsynced`: the chunks taken
+/// off the port together share that fsync ([`flush_unsynced`]).
+#[allow(clippy::too_many_arguments)]
 fn answer_insert(
     replay: &Replay,
     table: &str,
     server: &InsertServer,
-    request: &InsertRequestIn,
+    request: InsertRequestIn,
     held: &mut Held<InsertRequestIn>,
     stop: &Stop,
     reaper: &mut Reaper,
+    unsynced: &mut Vec<Unsynced>,
 ) {
     // One copy out of the shared segment before anything reads it: the sender still maps
     // that memory, and bytes it rewrote between the decode and the log append would leave a
@@ -321,7 +333,7 @@ fn answer_insert(
     if request.user_header().kind != KIND_INSERT {
         let kind = request.user_header().kind;
         reply(
-            request,
+            &request,
             status::REJECTED,
             id,
             &format!("unknown shm request kind {kind}; this replay knows insert (1) and last-sequence (2)"),
@@ -329,22 +341,33 @@ fn answer_insert(
         return;
     }
     let result = insert_when_admitted(replay, table, bytes, || {
+        // Held back by the rate limiter: the chunks stored before this one are not kept
+        // waiting for their acks meanwhile.
+        flush_unsynced(replay, unsynced);
         if let Err(e) = held.take_inserts(server, replay, table) {
             warn!(error = %e, "could not take shm requests while waiting");
         }
-        held.heartbeat_if_due(Some(request), |r| {
+        held.heartbeat_if_due(Some(&request), |r| {
             reply(r, status::WAITING, None, "");
         });
         reaper.tick();
         !stop.now() && request.is_connected()
-    })
-    .and_then(|stored| match stored {
-        Some((outcome, Some(pending))) => replay.wait_durable(&pending).map(|()| Some(outcome)),
-        Some((outcome, None)) => Ok(Some(outcome)),
-        None => Ok(None),
     });
+    let result = match result {
+        Ok(Some((outcome, Some(pending)))) => {
+            unsynced.push(Unsynced {
+                request,
+                id,
+                outcome,
+                pending,
+            });
+            return;
+        }
+        Ok(stored) => Ok(stored.map(|(outcome, _)| outcome)),
+        Err(e) => Err(e),
+    };
     if matches!(result, Ok(None)) && !stop.now() {
-        abandon(replay, table, request);
+        abandon(replay, table, &request);
         return;
     }
     let (status, message) = match result {
@@ -361,7 +384,38 @@ fn answer_insert(
     if status == status::REJECTED || status == status::RETRY {
         warn!(%message, rejected = status == status::REJECTED, "shm chunk not stored");
     }
-    reply(request, status, id, &message);
+    reply(&request, status, id, &message);
+}
+
+/// At most this many stored chunks wait for one shared fsync before their acks.
+const MAX_UNSYNCED: usize = 32;
+
+/// A chunk in the log file and the table whose ack waits for an fsync that covers it.
+struct Unsynced {
+    request: InsertRequestIn,
+    id: Option<ChunkId>,
+    outcome: InsertOutcome,
+    pending: Durability,
+}
+
+/// One fsync for every chunk in `unsynced` (the last one's covers the others: they are
+/// earlier records of the same log), then their acks in order; RETRY for all if it failed.
+fn flush_unsynced(replay: &Replay, unsynced: &mut Vec<Unsynced>) {
+    let Some(last) = unsynced.last() else {
+        return;
+    };
+    let synced = replay.wait_durable(&last.pending);
+    if let Err(e) = &synced {
+        warn!(error = %e, chunks = unsynced.len(), "shm chunks not made durable; senders told to retry");
+    }
+    for chunk in unsynced.drain(..) {
+        let (status, message) = match (&synced, chunk.outcome) {
+            (Ok(()), InsertOutcome::Inserted { .. }) => (status::STORED, String::new()),
+            (Ok(()), InsertOutcome::Duplicate) => (status::DUPLICATE, String::new()),
+            (Err(e), _) => (status::RETRY, e.to_string()),
+        };
+        reply(&chunk.request, status, chunk.id, &message);
+    }
 }
 
 /// Drops a request whose sender is gone (its process died: once dead nodes are cleaned up,
