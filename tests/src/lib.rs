@@ -554,21 +554,38 @@ address = "{learner_address}"
 
     /// Steps of the checkpoints in the learner's run directory, oldest first.
     pub fn checkpoint_steps(&self) -> Vec<u64> {
-        let mut steps: Vec<u64> = std::fs::read_dir(self.dir.join("learner/checkpoints"))
-            .into_iter()
-            .flatten()
-            .filter_map(Result::ok)
-            .filter_map(|e| {
-                let name = e.file_name().into_string().ok()?;
-                name.strip_prefix("step-")?
-                    .strip_suffix(".ckpt")?
-                    .parse()
-                    .ok()
-            })
-            .collect();
-        steps.sort();
-        steps
+        checkpoint_steps(&self.dir.join("learner"))
     }
+}
+
+/// Steps of the `checkpoints/step-<N>.ckpt` files in a learner's run directory, oldest first.
+pub fn checkpoint_steps(run_dir: &Path) -> Vec<u64> {
+    let mut steps: Vec<u64> = std::fs::read_dir(run_dir.join("checkpoints"))
+        .into_iter()
+        .flatten()
+        .filter_map(Result::ok)
+        .filter_map(|e| {
+            let name = e.file_name().into_string().ok()?;
+            name.strip_prefix("step-")?
+                .strip_suffix(".ckpt")?
+                .parse()
+                .ok()
+        })
+        .collect();
+    steps.sort();
+    steps
+}
+
+/// Whether `pid` is a running process: a zombie (a child of a killed orchestrator, say,
+/// reparented and not reaped yet) has stopped.
+pub fn running(pid: i64) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|stat| {
+            let state = stat.rsplit_once(") ")?.1.chars().next()?;
+            Some(state != 'Z' && state != 'X')
+        })
+        .unwrap_or(false)
 }
 
 /// `name=<number>` in a tracing line (ANSI colour codes stripped).

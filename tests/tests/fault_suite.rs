@@ -435,37 +435,12 @@ fn sigkill_the_orchestrator_at_random_points_and_its_job_resumes_exactly() {
     });
     let work_dir = std::path::PathBuf::from(&job.work_dir);
     let logs = work_dir.join("logs");
-    let checkpoints = || -> Vec<u64> {
-        let mut steps: Vec<u64> = std::fs::read_dir(work_dir.join("learner/checkpoints"))
-            .into_iter()
-            .flatten()
-            .filter_map(Result::ok)
-            .filter_map(|e| {
-                let name = e.file_name().into_string().ok()?;
-                name.strip_prefix("step-")?
-                    .strip_suffix(".ckpt")?
-                    .parse()
-                    .ok()
-            })
-            .collect();
-        steps.sort();
-        steps
-    };
+    let checkpoints = || hrl_e2e::checkpoint_steps(&work_dir.join("learner"));
     let job_now = |address: &str| {
         runtime.block_on(async {
             let mut jobs = client(&connect(address).await, hrl_e2e::jobs::TOKEN);
             get(&mut jobs, &job.id).await
         })
-    };
-    // Reparented when their orchestrator died: a zombie no one has reaped yet has stopped.
-    let running = |pid: i64| {
-        std::fs::read_to_string(format!("/proc/{pid}/stat"))
-            .ok()
-            .and_then(|stat| {
-                let state = stat.rsplit_once(") ")?.1.chars().next()?;
-                Some(state != 'Z' && state != 'X')
-            })
-            .unwrap_or(false)
     };
     let (mut exact, mut resumed_at) = (0u64, Vec::new());
     for round in 0..kills {
@@ -494,7 +469,7 @@ fn sigkill_the_orchestrator_at_random_points_and_its_job_resumes_exactly() {
         );
         orchestrator.kill9();
         eventually("the job's processes stop with their orchestrator", LONG, || {
-            pids.iter().all(|&pid| !running(pid))
+            pids.iter().all(|&pid| !hrl_e2e::running(pid))
         });
         let newest = checkpoints().last().copied();
         let resumes_before = std::fs::read_to_string(logs.join("learner.log"))

@@ -483,18 +483,8 @@ fn a_killed_orchestrators_job_resumes_from_its_checkpoint_under_the_next_one() {
         .collect();
     assert_eq!(pids.len(), 3, "{midway:?}");
     orchestrator.kill9();
-    // Reparented when their orchestrator died: a zombie no one has reaped yet has stopped.
-    let running = |pid: i64| {
-        std::fs::read_to_string(format!("/proc/{pid}/stat"))
-            .ok()
-            .and_then(|stat| {
-                let state = stat.rsplit_once(") ")?.1.chars().next()?;
-                Some(state != 'Z' && state != 'X')
-            })
-            .unwrap_or(false)
-    };
     hrl_e2e::eventually("the job's processes stop with their orchestrator", LONG, || {
-        pids.iter().all(|&pid| !running(pid))
+        pids.iter().all(|&pid| !hrl_e2e::running(pid))
     });
     let work_dir = std::path::Path::new(&midway.work_dir);
     let logs = work_dir.join("logs");
