@@ -319,8 +319,14 @@ fn durable_against_old_default(runtime: &tokio::runtime::Runtime) {
                     ShmChunkSink::new(&config.server.shm_prefix, SinkOptions::default()).unwrap(),
                 )
             });
-            rates.entry((policy, "gRPC")).or_default().push(grpc.chunks_per_s());
-            rates.entry((policy, "shm")).or_default().push(shm.chunks_per_s());
+            rates
+                .entry((policy, "gRPC"))
+                .or_default()
+                .push(grpc.chunks_per_s());
+            rates
+                .entry((policy, "shm"))
+                .or_default()
+                .push(shm.chunks_per_s());
         }
     }
     let median = |v: &Vec<f64>| {

@@ -58,8 +58,7 @@ pub use log::{
 pub use rate_limiter::{RateLimiter, SampleToInsertRatio};
 pub use remover::{FifoRemover, Remover};
 pub use replay::{
-    Durability, LogStats, Replay, ReplayError, ReplayStats, ACTOR_IDS_FILE,
-    ASSIGNED_ACTOR_IDS_FROM,
+    Durability, LogStats, Replay, ReplayError, ReplayStats, ACTOR_IDS_FILE, ASSIGNED_ACTOR_IDS_FROM,
 };
 pub use sampler::{Sampler, UniformSampler};
 pub use server::{ReplayServer, ServerError};

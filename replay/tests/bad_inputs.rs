@@ -685,12 +685,17 @@ fn a_chunk_over_replays_message_limit_is_rejected_once_and_the_next_ones_are_sto
         "{rejections:?}"
     );
     let stats = sink.stats();
-    assert_eq!((stats.stored, stats.rejected, stats.unacked), (2, 1, 0), "{stats:?}");
+    assert_eq!(
+        (stats.stored, stats.rejected, stats.unacked),
+        (2, 1, 0),
+        "{stats:?}"
+    );
     drop(sink);
     let held = runtime.block_on(async {
-        let mut client = hrl_proto::v1::replay_client::ReplayClient::connect(format!("http://{address}"))
-            .await
-            .unwrap();
+        let mut client =
+            hrl_proto::v1::replay_client::ReplayClient::connect(format!("http://{address}"))
+                .await
+                .unwrap();
         client
             .stats(hrl_proto::v1::StatsRequest {})
             .await

@@ -66,7 +66,9 @@ impl Netns {
         };
         sh(
             "ip",
-            &["link", "add", &host_if, "type", "veth", "peer", "name", &ns_if],
+            &[
+                "link", "add", &host_if, "type", "veth", "peer", "name", &ns_if,
+            ],
         );
         sh("ip", &["link", "set", &ns_if, "netns", &name]);
         sh(
@@ -124,7 +126,12 @@ impl Netns {
         let count = |out: String| -> u64 {
             out.split("dropped ")
                 .skip(1)
-                .filter_map(|rest| rest.split(|c: char| !c.is_ascii_digit()).next()?.parse::<u64>().ok())
+                .filter_map(|rest| {
+                    rest.split(|c: char| !c.is_ascii_digit())
+                        .next()?
+                        .parse::<u64>()
+                        .ok()
+                })
                 .sum()
         };
         let host = sh("tc", &["-s", "qdisc", "show", "dev", &self.host_if]);
@@ -187,7 +194,12 @@ impl Mount {
         sh("truncate", &["-s", image_size, image_s]);
         sh(
             "mkfs.ext4",
-            &["-q", "-E", "lazy_itable_init=1,lazy_journal_init=1", image_s],
+            &[
+                "-q",
+                "-E",
+                "lazy_itable_init=1,lazy_journal_init=1",
+                image_s,
+            ],
         );
         let device = sh("losetup", &["-f", "--show", image_s]).trim().to_string();
         let mount = Mount {

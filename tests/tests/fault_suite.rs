@@ -468,9 +468,11 @@ fn sigkill_the_orchestrator_at_random_points_and_its_job_resumes_exactly() {
             now.step
         );
         orchestrator.kill9();
-        eventually("the job's processes stop with their orchestrator", LONG, || {
-            pids.iter().all(|&pid| !hrl_e2e::running(pid))
-        });
+        eventually(
+            "the job's processes stop with their orchestrator",
+            LONG,
+            || pids.iter().all(|&pid| !hrl_e2e::running(pid)),
+        );
         let newest = checkpoints().last().copied();
         let resumes_before = std::fs::read_to_string(logs.join("learner.log"))
             .unwrap_or_default()

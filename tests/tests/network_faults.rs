@@ -46,7 +46,10 @@ fn an_actor_on_another_host_cut_off_and_reconnected_loses_nothing() {
     rebind(&replay_config, &netns.host_address);
     let mut replay = Proc::spawn("hrl-replay", "replay", &replay_config, dir);
     let replay_address = replay.address("hrl-replay");
-    assert!(replay_address.starts_with(&netns.host_address), "{replay_address}");
+    assert!(
+        replay_address.starts_with(&netns.host_address),
+        "{replay_address}"
+    );
     let learner_config = run.learner_config(1_000_000, "");
     rebind(&learner_config, &netns.host_address);
     let mut learner = Proc::spawn("hrl-learner", "learner", &learner_config, dir);
@@ -96,19 +99,21 @@ fn an_actor_on_another_host_cut_off_and_reconnected_loses_nothing() {
     let acked_at_restore = progress(&actor, "acknowledged");
     let mut chunks_back = None;
     let mut params_back = None;
-    eventually("the actor reconnects to replay and the new learner", LONG, || {
-        if chunks_back.is_none() && progress(&actor, "acknowledged") > acked_at_restore {
-            chunks_back = Some(restored.elapsed().as_secs_f64());
-        }
-        if params_back.is_none() && progress(&actor, "params_version") > version_before_cut {
-            params_back = Some(restored.elapsed().as_secs_f64());
-        }
-        chunks_back.is_some() && params_back.is_some()
-    });
+    eventually(
+        "the actor reconnects to replay and the new learner",
+        LONG,
+        || {
+            if chunks_back.is_none() && progress(&actor, "acknowledged") > acked_at_restore {
+                chunks_back = Some(restored.elapsed().as_secs_f64());
+            }
+            if params_back.is_none() && progress(&actor, "params_version") > version_before_cut {
+                params_back = Some(restored.elapsed().as_secs_f64());
+            }
+            chunks_back.is_some() && params_back.is_some()
+        },
+    );
     std::thread::sleep(Duration::from_secs(10));
-    let dropped_after = netns
-        .dropped()
-        .saturating_sub(dropped_lossy + dropped_cut);
+    let dropped_after = netns.dropped().saturating_sub(dropped_lossy + dropped_cut);
 
     actor.signal(libc::SIGTERM);
     let flushing = Instant::now();

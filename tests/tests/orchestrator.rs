@@ -483,9 +483,11 @@ fn a_killed_orchestrators_job_resumes_from_its_checkpoint_under_the_next_one() {
         .collect();
     assert_eq!(pids.len(), 3, "{midway:?}");
     orchestrator.kill9();
-    hrl_e2e::eventually("the job's processes stop with their orchestrator", LONG, || {
-        pids.iter().all(|&pid| !hrl_e2e::running(pid))
-    });
+    hrl_e2e::eventually(
+        "the job's processes stop with their orchestrator",
+        LONG,
+        || pids.iter().all(|&pid| !hrl_e2e::running(pid)),
+    );
     let work_dir = std::path::Path::new(&midway.work_dir);
     let logs = work_dir.join("logs");
     let learner_log = std::fs::read_to_string(logs.join("learner.log")).unwrap();

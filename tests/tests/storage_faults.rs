@@ -67,10 +67,7 @@ fn stop(
     actor.signal(libc::SIGTERM);
     let flushing = Instant::now();
     let mut summary = numbers(&actor.wait_line("hrl-actor done:", LONG));
-    summary.insert(
-        "flush_ms".into(),
-        flushing.elapsed().as_millis() as u64,
-    );
+    summary.insert("flush_ms".into(), flushing.elapsed().as_millis() as u64);
     assert!(actor.wait(LONG).success(), "{}", actor.log_text());
     learner.signal(libc::SIGTERM);
     assert!(learner.wait(LONG).success(), "{}", learner.log_text());
@@ -174,7 +171,10 @@ fn replay_on_a_full_disk_holds_inserts_back_and_stores_them_once_there_is_space(
         rejected = stats.rejected,
     );
     hrl_e2e::report("disk-full", &text);
-    assert_eq!(acked_later, acked_full, "acknowledged while the disk was full: {text}");
+    assert_eq!(
+        acked_later, acked_full,
+        "acknowledged while the disk was full: {text}"
+    );
     assert_eq!(stats_later.chunks, stats_full.chunks, "{text}");
     assert!(enospc > 0, "{text}");
     assert_all_stored(&summary, &stats, last, &text);
@@ -201,7 +201,10 @@ fn replay_exits_on_a_failed_fsync_and_a_restart_holds_every_acknowledged_chunk()
     let status = replay.wait(LONG);
     let failed_at = Instant::now();
     let replay_log = replay.log_text();
-    assert!(!status.success(), "replay exited 0 after a failed fsync: {replay_log}");
+    assert!(
+        !status.success(),
+        "replay exited 0 after a failed fsync: {replay_log}"
+    );
     let acknowledged_below = last_field(&actor.log_text(), "progress", "acknowledged_below");
     let why = replay_log
         .lines()
@@ -214,7 +217,12 @@ fn replay_exits_on_a_failed_fsync_and_a_restart_holds_every_acknowledged_chunk()
     backing.resize("512m");
     let fsck = disk.fsck_and_remount();
     let mut replay = Proc::spawn("hrl-replay", "replay-restarted", &run.replay_config(), dir);
-    assert_eq!(replay.address("hrl-replay"), address, "{}", replay.log_text());
+    assert_eq!(
+        replay.address("hrl-replay"),
+        address,
+        "{}",
+        replay.log_text()
+    );
     let reopened = table_stats(&address, "train");
     let reopened_last = last_sequence(&address, "train", 1);
     // Every chunk acknowledged before the failure is there (the actor's last progress line

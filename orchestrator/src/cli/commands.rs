@@ -858,7 +858,11 @@ mod tests {
         };
         assert_eq!(args.tls_names, ["replay.local", "10.0.0.7"]);
         let text = write_certificates(args.tls_dir.as_ref().unwrap(), &args.tls_names).unwrap();
-        let (cert, key, ca) = (tls.join("cert.pem"), tls.join("key.pem"), tls.join("ca.pem"));
+        let (cert, key, ca) = (
+            tls.join("cert.pem"),
+            tls.join("key.pem"),
+            tls.join("ca.pem"),
+        );
         for path in [&cert, &key, &ca] {
             assert!(text.contains(&path.display().to_string()), "{text}");
         }
@@ -875,7 +879,8 @@ mod tests {
         std::fs::write(&file, "x").unwrap();
         let err = write_certificates(&file.join("tls"), &[]).unwrap_err();
         assert!(
-            err.to_string().contains("cannot write the TLS certificates to")
+            err.to_string()
+                .contains("cannot write the TLS certificates to")
                 && err.to_string().contains("a-file"),
             "{err}"
         );

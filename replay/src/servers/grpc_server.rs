@@ -409,15 +409,13 @@ async fn insert_stream(
                 // One wait at a time, in order (durability is monotone: once one returns, the
                 // chunks written before its fsync began return at once), so a stream holds at
                 // most two blocking threads: this wait and the next chunk's insert.
-                NextAck::Durable(waiting) => {
-                    match tokio::task::spawn_blocking(waiting).await {
-                        Ok(ack) => ack,
-                        Err(e) => {
-                            warn!(error = %e, "a durability wait failed; the stream ends unacknowledged");
-                            break;
-                        }
+                NextAck::Durable(waiting) => match tokio::task::spawn_blocking(waiting).await {
+                    Ok(ack) => ack,
+                    Err(e) => {
+                        warn!(error = %e, "a durability wait failed; the stream ends unacknowledged");
+                        break;
                     }
-                }
+                },
                 NextAck::Unreadable(status) => {
                     let _ = acking.send(Err(status)).await;
                     break;
