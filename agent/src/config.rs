@@ -461,6 +461,7 @@ const PRESETS: &[(&str, &str)] = &[
     ("tiny", include_str!("../presets/tiny.toml")),
     ("small", include_str!("../presets/small.toml")),
     ("medium", include_str!("../presets/medium.toml")),
+    ("director", include_str!("../presets/director.toml")),
 ];
 
 impl AgentConfig {
@@ -511,6 +512,30 @@ impl AgentConfig {
             apply_override(&mut table, text.as_ref())?;
         }
         from_table(table)
+    }
+
+    /// This config (a checkpoint's) with `overrides` for going on training from it (a
+    /// FineTune): only fields that leave every network and every piece of checkpointed
+    /// state as they are may change ([`FINE_TUNABLE`]: the device, optimisers, loss
+    /// weights, horizons, entropy and return settings). Any other changed field is an error
+    /// naming it, and so is a bad override.
+    pub fn with_fine_tune_overrides<S: AsRef<str>>(
+        &self,
+        overrides: &[S],
+    ) -> Result<AgentConfig, ConfigError> {
+        let tuned = self.with_overrides(overrides)?;
+        let (mut before, mut after) = (Vec::new(), Vec::new());
+        leaves("", &toml::Value::Table(to_table(self)), &mut before);
+        leaves("", &toml::Value::Table(to_table(&tuned)), &mut after);
+        for ((name, old), (_, new)) in before.iter().zip(&after) {
+            if old != new && !fine_tunable(name) {
+                return Err(ConfigError::NotFineTunable {
+                    field: name.clone(),
+                    allowed: FINE_TUNABLE.to_vec(),
+                });
+            }
+        }
+        Ok(tuned)
     }
 
     /// The torch device this config names.
@@ -837,6 +862,62 @@ fn parse_table(text: &str) -> Result<toml::Table, ConfigError> {
     })
 }
 
+/// The config fields (a name ending in `.`: every field under it) that a run going on from
+/// a checkpoint may change: none of them shapes a network or decides which state (norm
+/// statistics, adaptive weights) the checkpoint holds.
+pub const FINE_TUNABLE: &[&str] = &[
+    "device",
+    "model_opt.",
+    "actor_opt.",
+    "critic_opt.",
+    "loss_scales.",
+    "kl.",
+    "imagination.",
+    "return_norm.",
+    "rssm.unimix",
+    "rssm.action_clip",
+    "actor.entropy",
+    "actor.min_std",
+    "actor.max_std",
+    "critic.slow_fraction",
+    "critic.slow_period",
+    "critic.slow_regularizer",
+    "director.goal_horizon",
+    "director.imag_horizon",
+    "director.discount",
+    "director.lambda",
+    "director.vae_kl.",
+    "director.vae_opt.",
+    "director.manager_unimix",
+    "director.manager_entropy.",
+    "director.manager_opt.",
+    "director.extrinsic_weight",
+    "director.exploration_weight",
+    "director.advantage_decay",
+    "director.worker_entropy.",
+];
+
+fn fine_tunable(name: &str) -> bool {
+    FINE_TUNABLE
+        .iter()
+        .any(|allowed| match allowed.strip_suffix('.') {
+            Some(table) => name.starts_with(allowed) || name == table,
+            None => name == *allowed,
+        })
+}
+
+/// Every leaf of `value` as (dotted name, value), in the table's (sorted) order.
+fn leaves(prefix: &str, value: &toml::Value, out: &mut Vec<(String, toml::Value)>) {
+    match value {
+        toml::Value::Table(table) => {
+            for (key, value) in table {
+                leaves(&join(prefix, key), value, out);
+            }
+        }
+        leaf => out.push((prefix.to_string(), leaf.clone())),
+    }
+}
+
 fn to_table(config: &AgentConfig) -> toml::Table {
     toml::Table::try_from(config).expect("an AgentConfig always serialises to a table")
 }
@@ -916,6 +997,130 @@ fn apply_override(table: &mut toml::Table, text: &str) -> Result<(), ConfigError
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_fine_tune_may_change_optimisers_and_horizons_but_no_network_shape() {
+        let checkpoint = AgentConfig::preset(
+            "tiny",
+            &[
+                "agent=\"director\"",
+                "action_size=2",
+                "director.normalise_advantage=true",
+            ],
+        )
+        .unwrap();
+        let tuned = checkpoint
+            .with_fine_tune_overrides(&[
+                "model_opt.lr=3e-4",
+                "director.manager_opt.lr=1e-3",
+                "director.goal_horizon=4",
+                "device=\"cuda:0\"",
+                "loss_scales.reward=10.0",
+            ])
+            .unwrap();
+        assert_eq!(tuned.model_opt.lr, 3e-4);
+        assert_eq!(tuned.director.manager_opt.lr, 1e-3);
+        assert_eq!(tuned.director.goal_horizon, 4);
+        assert_eq!(tuned.device, "cuda:0");
+        assert_eq!(tuned.loss_scales.reward, 10.0);
+        assert_eq!(
+            (tuned.rssm.clone(), tuned.encoder.clone()),
+            (checkpoint.rssm.clone(), checkpoint.encoder.clone())
+        );
+        // Setting a field to the value it has changes nothing, so it is allowed.
+        assert_eq!(
+            checkpoint
+                .with_fine_tune_overrides(&["rssm.deter=64"])
+                .unwrap(),
+            checkpoint
+        );
+        for (text, field) in [
+            ("rssm.deter=128", "rssm.deter"),
+            ("encoder.cnn_depth=16", "encoder.cnn_depth"),
+            ("director.goal_context=true", "director.goal_context"),
+            (
+                "director.normalise_advantage=false",
+                "director.normalise_advantage",
+            ),
+            ("agent=\"dreamerv3\"", "agent"),
+            ("action_size=3", "action_size"),
+        ] {
+            let message = checkpoint
+                .with_fine_tune_overrides(&[text])
+                .unwrap_err()
+                .to_string();
+            assert!(
+                message.starts_with(&format!("config field '{field}' cannot change")),
+                "{text}: {message}"
+            );
+            assert!(message.contains("model_opt."), "{message}");
+        }
+        let message = checkpoint
+            .with_fine_tune_overrides(&["rssm.detr=3"])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            message.contains("unknown config field 'rssm.detr'"),
+            "{message}"
+        );
+    }
+
+    #[test]
+    fn the_director_preset_follows_the_references_defaults() {
+        let c = AgentConfig::preset("director", &["agent=\"director\"", "action_size=8"]).unwrap();
+        c.validate_for(None).unwrap();
+        assert_eq!(
+            (c.rssm.deter, c.rssm.units, c.rssm.stoch, c.rssm.classes),
+            (1024, 1024, 32, 32)
+        );
+        assert_eq!((c.encoder.cnn_depth, c.decoder.cnn_depth), (64, 64));
+        for mlp in [
+            (c.reward_head.layers, c.reward_head.units),
+            (c.cont_head.layers, c.cont_head.units),
+            (c.actor.layers, c.actor.units),
+            (c.critic.layers, c.critic.units),
+            (
+                c.director.goal_encoder.layers,
+                c.director.goal_encoder.units,
+            ),
+            (
+                c.director.goal_decoder.layers,
+                c.director.goal_decoder.units,
+            ),
+            (c.director.manager.layers, c.director.manager.units),
+        ] {
+            assert_eq!(mlp, (4, 512));
+        }
+        for opt in [
+            &c.model_opt,
+            &c.actor_opt,
+            &c.critic_opt,
+            &c.director.vae_opt,
+            &c.director.manager_opt,
+        ] {
+            assert_eq!((opt.lr, opt.eps, opt.clip), (1e-4, 1e-6, 100.0));
+        }
+        assert_eq!(
+            (
+                c.director.goal_horizon,
+                c.director.imag_horizon,
+                c.director.discount
+            ),
+            (8, 16, 0.99)
+        );
+        assert_eq!((c.director.skill_latents, c.director.skill_classes), (8, 8));
+        assert!(c.director.normalise_advantage && c.director.adapt_worker_entropy);
+        assert_eq!((c.critic.slow_fraction, c.critic.slow_period), (1.0, 100));
+        assert_eq!((c.actor.min_std, c.actor.entropy), (0.03, 3e-3));
+        assert_eq!(c.loss_scales.reward, 10.0);
+        let small = AgentConfig::preset("small", &["agent=\"director\"", "action_size=8"]).unwrap();
+        let ratio = c.parameter_estimate() / small.parameter_estimate();
+        println!(
+            "director preset: {:.1}M weights, {ratio:.2}x small",
+            c.parameter_estimate() / 1e6
+        );
+        assert!((2.0..8.0).contains(&ratio), "{ratio}");
+    }
 
     #[test]
     fn tiny_preset_has_the_documented_sizes() {
@@ -1002,7 +1207,7 @@ mod tests {
         let err = AgentConfig::preset::<&str>("huge", &[]).unwrap_err();
         assert_eq!(
             err.to_string(),
-            "unknown preset 'huge'; known presets: tiny, small, medium"
+            "unknown preset 'huge'; known presets: tiny, small, medium, director"
         );
     }
 

@@ -25,6 +25,15 @@ pub enum ConfigError {
         value: String,
         reason: String,
     },
+    #[error(
+        "config field '{field}' cannot change when training goes on from a checkpoint: it \
+         shapes the networks or the state the checkpoint holds; fields that may change: {}",
+        allowed.join(", ")
+    )]
+    NotFineTunable {
+        field: String,
+        allowed: Vec<&'static str>,
+    },
     #[error("unknown component '{name}' in freeze mask; a {agent} agent has: {}", allowed.join(", "))]
     UnknownComponent {
         name: String,

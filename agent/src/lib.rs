@@ -37,7 +37,7 @@ pub use agent::{
     PolicyState,
 };
 pub use batch::{Batch, BatchTensors, Obs, IMAGE_CHANNELS, IMAGE_SIZE};
-pub use config::{AgentConfig, AgentKind, DirectorConfig, TaskConditioning};
+pub use config::{AgentConfig, AgentKind, DirectorConfig, TaskConditioning, FINE_TUNABLE};
 pub use director::Director;
 pub use dreamer::DreamerV3;
 pub use error::{AgentError, BatchError, CheckpointError, ConfigError};

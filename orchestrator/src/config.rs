@@ -36,6 +36,7 @@
 //! seq_len = 64                      # T
 //! chunk_steps = 64                  # C
 //! samples_per_insert = 512.0        # the train ratio
+//! agent_samples_per_insert = { director = 64.0 }  # per agent, in place of the one above
 //! tolerance = 16384.0
 //! min_size = 4096
 //! max_steps = 1000000               # replay capacity in steps
@@ -239,6 +240,9 @@ pub struct RunShape {
     pub seq_len: usize,
     pub chunk_steps: usize,
     pub samples_per_insert: f64,
+    /// The train ratio of one agent's jobs, in place of `samples_per_insert` (the
+    /// reference's differ: DreamerV3 512, Director 64 replayed steps per env step).
+    pub agent_samples_per_insert: AgentSamplesPerInsert,
     pub tolerance: f64,
     pub min_size: u64,
     pub max_steps: u64,
@@ -247,6 +251,25 @@ pub struct RunShape {
     pub log_every: u64,
     pub checkpoint_every_minutes: f64,
     pub torch_threads: TorchThreads,
+}
+
+/// `run.agent_samples_per_insert`: an agent without one uses `run.samples_per_insert`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AgentSamplesPerInsert {
+    pub director: Option<f64>,
+    pub dreamerv3: Option<f64>,
+}
+
+impl RunShape {
+    /// The train ratio of `agent`'s jobs.
+    pub fn samples_per_insert_of(&self, agent: hrl_agent::AgentKind) -> f64 {
+        let own = match agent {
+            hrl_agent::AgentKind::Director => self.agent_samples_per_insert.director,
+            hrl_agent::AgentKind::Dreamerv3 => self.agent_samples_per_insert.dreamerv3,
+        };
+        own.unwrap_or(self.samples_per_insert)
+    }
 }
 
 /// The one setting that decides torch's intra-op threads for every process of a job: it is
@@ -277,6 +300,7 @@ impl Default for RunShape {
             seq_len: 64,
             chunk_steps: 64,
             samples_per_insert: 512.0,
+            agent_samples_per_insert: AgentSamplesPerInsert::default(),
             tolerance: 16384.0,
             min_size: 4096,
             max_steps: 1_000_000,
@@ -376,12 +400,18 @@ impl OrchestratorConfig {
                 "must be at least 1",
             );
         }
-        if !(run.samples_per_insert > 0.0) {
-            return bad(
-                "run.samples_per_insert",
-                run.samples_per_insert.to_string(),
-                "must be positive",
-            );
+        let per_agent = &run.agent_samples_per_insert;
+        for (field, value) in [
+            ("run.samples_per_insert", Some(run.samples_per_insert)),
+            ("run.agent_samples_per_insert.director", per_agent.director),
+            (
+                "run.agent_samples_per_insert.dreamerv3",
+                per_agent.dreamerv3,
+            ),
+        ] {
+            if let Some(value) = value.filter(|v| !(*v > 0.0 && v.is_finite())) {
+                return bad(field, value.to_string(), "must be positive");
+            }
         }
         if self.launcher == LauncherKind::Kubernetes {
             self.validate_kubernetes()?;
@@ -563,6 +593,36 @@ mod tests {
                 "{text}: {e}"
             );
         }
+    }
+
+    #[test]
+    fn each_agent_may_have_its_own_train_ratio() {
+        use hrl_agent::AgentKind;
+        let config = OrchestratorConfig::from_toml_str(
+            "[run]\nsamples_per_insert = 256.0\nagent_samples_per_insert = { director = 64.0 }",
+        )
+        .unwrap();
+        assert_eq!(config.run.samples_per_insert_of(AgentKind::Director), 64.0);
+        assert_eq!(
+            config.run.samples_per_insert_of(AgentKind::Dreamerv3),
+            256.0
+        );
+        for text in [
+            "[run.agent_samples_per_insert]\ndreamerv3 = -1.0",
+            "[run.agent_samples_per_insert]\ndirector = 0.0",
+            "[run.agent_samples_per_insert]\ndirector = inf",
+        ] {
+            let e = OrchestratorConfig::from_toml_str(text)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("run.agent_samples_per_insert.") && e.contains("must be positive"),
+                "{text}: {e}"
+            );
+        }
+        let e = OrchestratorConfig::from_toml_str("[run.agent_samples_per_insert]\ndirecter = 1.0")
+            .unwrap_err();
+        assert!(e.to_string().contains("directer"), "{e}");
     }
 
     #[test]

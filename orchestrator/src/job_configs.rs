@@ -179,7 +179,7 @@ proprio_size = {proprio_size}
             |c| c.replay_log_dir.clone()
         )),
         max_steps = shape.max_steps,
-        spi = shape.samples_per_insert,
+        spi = shape.samples_per_insert_of(plan.agent),
         tolerance = shape.tolerance,
         min_size = shape.min_size,
         b = shape.batch_size,
@@ -391,6 +391,23 @@ mod tests {
         assert_eq!(
             replay["tables"]["train"]["action_size"].as_integer(),
             Some(6)
+        );
+        // The train ratio: the agent's own where the shape gives one.
+        assert_eq!(
+            replay["tables"]["train"]["samples_per_insert"].as_float(),
+            Some(512.0)
+        );
+        let shape = RunShape {
+            agent_samples_per_insert: crate::config::AgentSamplesPerInsert {
+                director: Some(64.0),
+                dreamerv3: Some(128.0),
+            },
+            ..RunShape::default()
+        };
+        let replay: toml::Table = replay_toml(&layout, &shape, &plan).parse().unwrap();
+        assert_eq!(
+            replay["tables"]["train"]["samples_per_insert"].as_float(),
+            Some(128.0)
         );
     }
 

@@ -233,36 +233,7 @@ fn validate_train(
     let max_updates = positive_steps("train.steps", train.steps)?;
     let actors = actor_count("train.actors", train.actors, false)?;
     let seed = checked_seed("train.seed", train.seed)?;
-    if train.overrides.len() > MAX_OVERRIDES {
-        return Err(ValidationError::invalid(
-            "train.overrides",
-            format!(
-                "{} overrides; at most {MAX_OVERRIDES}",
-                train.overrides.len()
-            ),
-        ));
-    }
-    for text in &train.overrides {
-        if text.len() > MAX_OVERRIDE_BYTES {
-            return Err(ValidationError::invalid(
-                "train.overrides",
-                format!(
-                    "an override of {} bytes ('{}...'); at most {MAX_OVERRIDE_BYTES}",
-                    text.len(),
-                    text.chars().take(32).collect::<String>()
-                ),
-            ));
-        }
-        let field = text.split('=').next().unwrap_or_default().trim();
-        if JOB_SET_FIELDS.contains(&field) {
-            return Err(ValidationError::invalid(
-                "train.overrides",
-                format!(
-                    "'{text}' sets a field the job sets itself; use train.agent, train.task or train.seed"
-                ),
-            ));
-        }
-    }
+    checked_overrides("train", &train.overrides)?;
     let mut overrides = vec![
         format!("agent=\"{}\"", agent.name()),
         format!("action_size={}", task.action_size),
@@ -286,6 +257,44 @@ fn validate_train(
         solve_return: None,
         layout: checked_layout("train.layout", task, train.layout.as_deref())?,
     })
+}
+
+/// The size caps of a job's overrides, and no override of a field the job sets itself
+/// (`kind`: "train" or "finetune", for the field names in the message).
+fn checked_overrides(kind: &str, overrides: &[String]) -> Result<(), ValidationError> {
+    let field = format!("{kind}.overrides");
+    if overrides.len() > MAX_OVERRIDES {
+        return Err(ValidationError::invalid(
+            &field,
+            format!("{} overrides; at most {MAX_OVERRIDES}", overrides.len()),
+        ));
+    }
+    for text in overrides {
+        if text.len() > MAX_OVERRIDE_BYTES {
+            return Err(ValidationError::invalid(
+                &field,
+                format!(
+                    "an override of {} bytes ('{}...'); at most {MAX_OVERRIDE_BYTES}",
+                    text.len(),
+                    text.chars().take(32).collect::<String>()
+                ),
+            ));
+        }
+        let name = text.split('=').next().unwrap_or_default().trim();
+        if JOB_SET_FIELDS.contains(&name) {
+            let fix = match kind {
+                "train" => "use train.agent, train.task or train.seed",
+                _ => {
+                    "the checkpoint gives the agent and its shapes; use finetune.seed for the seed"
+                }
+            };
+            return Err(ValidationError::invalid(
+                &field,
+                format!("'{text}' sets a field the job sets itself; {fix}"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn validate_finetune(
@@ -332,7 +341,12 @@ fn validate_finetune(
         ));
     }
     let actors = actor_count("finetune.actors", finetune.actors, true)?;
-    let mut overrides = overrides_of(config);
+    checked_overrides("finetune", &finetune.overrides)?;
+    let tuned = config
+        .with_fine_tune_overrides(&finetune.overrides)
+        .map_err(|e| ValidationError::invalid("finetune.overrides", e.to_string()))?;
+    checked_config("finetune.overrides", &tuned, admission)?;
+    let mut overrides = overrides_of(&tuned);
     overrides.push(format!("seed={seed}"));
     Ok(TrainPlan {
         agent: config.agent,
@@ -1005,6 +1019,52 @@ mod tests {
             AgentConfig::preset(&plan.preset, &plan.overrides).unwrap(),
             config
         );
+
+        // Overrides that keep the checkpoint's networks reach the plan; others are refused
+        // by field, and so are the job's own fields and a device this machine lacks.
+        let mut tuned = finetune("walker_speed", &["wm"]);
+        tuned.overrides = vec!["actor_opt.lr=1e-4".into(), "imagination.horizon=8".into()];
+        let plan =
+            train_plan(validate(Some(&spec(pb::job_spec::Kind::Finetune(tuned.clone())))).unwrap());
+        let planned = AgentConfig::preset(&plan.preset, &plan.overrides).unwrap();
+        assert_eq!(
+            (planned.actor_opt.lr, planned.imagination.horizon),
+            (1e-4, 8)
+        );
+        assert_eq!(
+            planned
+                .with_overrides(&["actor_opt.lr=3e-5", "imagination.horizon=15"])
+                .unwrap(),
+            config,
+            "nothing else of the checkpoint's config changed"
+        );
+        for (overrides, expected) in [
+            (
+                vec!["rssm.deter=128"],
+                "finetune.overrides: config field 'rssm.deter' cannot change",
+            ),
+            (
+                vec!["seed=4"],
+                "finetune.overrides: 'seed=4' sets a field the job sets itself",
+            ),
+            (
+                vec!["device=cuda:7"],
+                "finetune.overrides: config field 'device' = 'cuda:7' is invalid",
+            ),
+            (
+                vec!["model_opt.lr=fast"],
+                "finetune.overrides: config TOML does not parse",
+            ),
+        ] {
+            tuned.overrides = overrides.iter().map(|s| s.to_string()).collect();
+            let message = validate_with(
+                Some(&spec(pb::job_spec::Kind::Finetune(tuned.clone()))),
+                &server(dir.path()),
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(message.starts_with(expected), "{overrides:?}: {message}");
+        }
 
         let e = validate(Some(&spec(pb::job_spec::Kind::Finetune(finetune(
             "walker_speed",

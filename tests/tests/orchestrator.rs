@@ -586,6 +586,7 @@ fn finetune_with_frozen_worker_and_vae_leaves_them_bit_identical() {
                 seed: 5,
                 solve_return: None,
                 layout: None,
+                overrides: Vec::new(),
             })
         };
         let status = submit(&mut jobs, finetune(&["worker", "actor"]))

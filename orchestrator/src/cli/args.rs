@@ -178,7 +178,7 @@ pub struct TrainArgs {
     /// Training task, e.g. walker_speed.
     #[arg(long)]
     pub task: String,
-    /// Agent preset: tiny, small, medium.
+    /// Agent preset: tiny, small, medium, director.
     #[arg(long, default_value = "tiny")]
     pub preset: String,
     /// Learner updates.
@@ -251,6 +251,10 @@ pub struct FinetuneArgs {
     /// `envs/hrl_envs/layouts/*.txt`, sent with the job and checked by the orchestrator.
     #[arg(long, value_name = "FILE", value_parser = read_layout)]
     pub layout: Option<String>,
+    /// Override `key=value` of the checkpoint's agent config, repeatable: only fields that
+    /// keep its networks (device, optimisers such as model_opt.lr, loss weights, horizons).
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = parse_override)]
+    pub overrides: Vec<String>,
     #[command(flatten)]
     pub wait: WaitArg,
 }

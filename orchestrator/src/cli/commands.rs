@@ -279,6 +279,7 @@ pub fn finetune_spec(args: &FinetuneArgs) -> pb::JobSpec {
             seed: args.seed,
             solve_return: args.solve_return,
             layout: args.layout.clone(),
+            overrides: args.overrides.clone(),
         })),
     }
 }

@@ -40,6 +40,7 @@
 //! steps = 5000                        # learner updates after the checkpoint
 //! freeze = ["none", "wm", "wm+manager"]   # masks: components joined by '+', or "none"
 //! actors = 1                          # optional, 1
+//! overrides = ["model_opt.lr=3e-4"]   # optional: as [[train]], fields that keep the networks
 //! ```
 //!
 //! Every key is checked (`deny_unknown_fields`); a refusal names the file, the line and the
@@ -48,7 +49,7 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-use hrl_agent::AgentKind;
+use hrl_agent::{AgentConfig, AgentKind};
 use serde::Deserialize;
 
 use crate::catalog::{self, TaskInfo};
@@ -155,6 +156,8 @@ struct RawFinetune {
     freeze: Vec<String>,
     #[serde(default = "one_actor")]
     actors: i32,
+    #[serde(default = "no_overrides")]
+    overrides: toml::Value,
 }
 
 fn one_actor() -> i32 {
@@ -255,6 +258,17 @@ pub struct Finetune {
     pub task: &'static TaskInfo,
     pub masks: Vec<FreezeMask>,
     pub actors: i32,
+    /// Per agent: overrides of the checkpoint's config (fields that keep its networks).
+    pub overrides: Vec<(AgentKind, Vec<String>)>,
+}
+
+impl Finetune {
+    pub fn overrides_of(&self, agent: AgentKind) -> &[String] {
+        self.overrides
+            .iter()
+            .find(|(a, _)| *a == agent)
+            .map_or(&[], |(_, o)| o.as_slice())
+    }
 }
 
 /// One thing wrong with a file: where, and what.
@@ -901,6 +915,28 @@ impl Checker {
                 masks.push(mask);
             }
         }
+        let overrides = self.overrides(&place, &raw.overrides, &kinds, all_known);
+        // The checkpoints' configs are those of the train entries: each override must keep
+        // their networks (the orchestrator's check of a FineTune's overrides).
+        for t in &from {
+            for (kind, list) in overrides.iter().filter(|(_, l)| !l.is_empty()) {
+                let mut base = vec![
+                    format!("agent=\"{}\"", kind.name()),
+                    format!("action_size={}", t.task.action_size),
+                    format!("proprio_size={}", t.task.proprio_size),
+                ];
+                base.extend(t.overrides_of(*kind).iter().cloned());
+                let Ok(config) = AgentConfig::preset(&t.preset, &base) else {
+                    continue;
+                };
+                if let Err(e) = config.with_fine_tune_overrides(list) {
+                    self.problem(
+                        format!("{place}.overrides"),
+                        format!("{}: {e}", kind.name()),
+                    );
+                }
+            }
+        }
         if self.problems.len() > before {
             return None;
         }
@@ -911,6 +947,7 @@ impl Checker {
             task: task?,
             masks,
             actors: raw.actors,
+            overrides,
         })
     }
 }
@@ -1116,6 +1153,42 @@ freeze = ["wm+manager", "none"]
             e.to_string(),
             "experiments/x.toml: train: no [[train]] entry; an experiment trains at least one; \
              nothing submitted"
+        );
+    }
+
+    #[test]
+    fn finetune_overrides_must_keep_the_checkpoints_networks() {
+        let good = GOOD.replace(
+            "freeze = [\"wm+manager\", \"none\"]",
+            "freeze = [\"wm+manager\", \"none\"]\noverrides = [\"director.manager_opt.lr=1e-3\"]",
+        );
+        let e = parse(Path::new("experiments/x.toml"), &good).unwrap();
+        assert_eq!(
+            e.finetune[0].overrides_of(AgentKind::Director),
+            ["director.manager_opt.lr=1e-3"]
+        );
+        let jobs =
+            crate::cli::experiment::plan::plan(&e, crate::cli::experiment::plan::Scale::Real);
+        let tuned: Vec<_> = jobs
+            .iter()
+            .filter(|j| j.kind == crate::cli::experiment::plan::JobKind::Finetune)
+            .collect();
+        assert!(!tuned.is_empty());
+        for job in tuned {
+            let Some(hrl_proto::v1::job_spec::Kind::Finetune(spec)) =
+                job.spec(Some("/c/step-40.ckpt")).kind
+            else {
+                panic!("{job:?}")
+            };
+            assert_eq!(spec.overrides, ["director.manager_opt.lr=1e-3"]);
+        }
+        let p = problem(&good.replace("director.manager_opt.lr=1e-3", "rssm.deter=128"));
+        assert_eq!(p.place, "finetune[0] 'smaze'.overrides");
+        assert!(
+            p.message
+                .starts_with("director: config field 'rssm.deter' cannot change"),
+            "{}",
+            p.message
         );
     }
 

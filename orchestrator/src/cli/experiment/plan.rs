@@ -108,6 +108,7 @@ impl PlannedJob {
                 seed: self.seed,
                 solve_return: None,
                 layout: None,
+                overrides: self.overrides.clone(),
             }),
         };
         pb::JobSpec { kind: Some(kind) }
@@ -207,6 +208,7 @@ pub fn plan(experiment: &Experiment, scale: Scale) -> Vec<PlannedJob> {
                         freeze: Some(mask.clone()),
                         after: Some(from.key.clone()),
                         actors: finetune.actors,
+                        overrides: finetune.overrides_of(from.agent).to_vec(),
                         ..from.clone()
                     });
                 }
