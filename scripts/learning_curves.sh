@@ -26,11 +26,12 @@ budget() { [ "$1" = director ] && echo 2000 || echo 1400; }
 
 # How each agent is configured and evaluated: the learning tests' settings. Director's are
 # those of its random-target test (tests/director_point_reach.rs): the reference's advantage
-# normaliser, the manager's learning rate 1e-3, evaluated with a sampled skill and the
-# worker's mode (the reference's evaluation policy; docs/learning/director/).
+# normaliser, the manager's learning rate 1e-3, the world model's 2e-3, evaluated with a
+# sampled skill and the worker's mode (the reference's evaluation policy;
+# docs/learning/director/).
 settings() {
   if [ "$1" = director ]; then
-    echo "--eval-mode sampled_goal_greedy_action director.normalise_advantage=true director.manager_opt.lr=1e-3"
+    echo "--eval-mode sampled_goal_greedy_action director.normalise_advantage=true director.manager_opt.lr=1e-3 model_opt.lr=2e-3"
   fi
 }
 

@@ -384,22 +384,6 @@ pub struct Setup {
 }
 
 impl Setup {
-    /// The target at the centre (the policy reads its own position): 16 envs, batch 8 x 16,
-    /// two torch threads (nextest runs learning tests alone).
-    pub fn centre_target(max_updates: usize) -> Setup {
-        Setup {
-            envs: 16,
-            batch: (8, 16),
-            eval_every: 50,
-            max_updates,
-            threads: 2,
-            target: Some([0.5, 0.5]),
-            eval_mode: PolicyMode::Greedy,
-            stop_when_solved: true,
-            also_eval: None,
-        }
-    }
-
     /// A random target each episode (the policy reads both squares): 4 envs, batch 16 x 16.
     pub fn random_target(max_updates: usize, threads: i32) -> Setup {
         Setup {
