@@ -271,7 +271,8 @@ pub struct DirectorConfig {
     pub exploration_weight: f64,
     /// Normalise the manager's summed advantage and the worker's advantage by an EMA of their
     /// mean and standard deviation (the reference's `advnorm: {impl: mean_std}`), after each
-    /// stream's return normalisation.
+    /// stream's return normalisation. On by default, as in the reference (and measured: it is
+    /// part of every configuration that solves the random-target point reach).
     pub normalise_advantage: bool,
     /// Decay of that EMA (the reference: 0.99).
     pub advantage_decay: f64,
@@ -342,7 +343,7 @@ impl Default for DirectorConfig {
             },
             extrinsic_weight: 1.0,
             exploration_weight: 0.1,
-            normalise_advantage: false,
+            normalise_advantage: true,
             advantage_decay: 0.99,
             adapt_worker_entropy: false,
             worker_entropy: AutoAdaptConfig {

@@ -415,7 +415,9 @@ fn normalise_advantage_gives_the_first_updates_advantages_zero_mean_and_unit_std
         assert!((std - 1.0).abs() < 1e-3, "{name} std {std}");
     }
     // Without it the advantages keep their own scale.
-    let plain = director(&[]).train(&batch(2, 8, 0)).unwrap();
+    let plain = director(&["director.normalise_advantage=false"])
+        .train(&batch(2, 8, 0))
+        .unwrap();
     assert!(
         (plain["worker_advantage_std"] - 1.0).abs() > 1e-2,
         "{plain:?}"
