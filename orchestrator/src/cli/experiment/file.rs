@@ -20,7 +20,7 @@
 //! seeds = 3                           # seeds 0, 1, 2 of every agent
 //! task = "point_box5"
 //! steps = 20000                       # learner updates; or { director = .., dreamerv3 = .. }
-//! preset = "tiny"
+//! preset = "tiny"                     # or per agent: { director = "director", dreamerv3 = "medium" }
 //! actors = 1                          # optional, 1
 //! overrides = []                      # optional: agent-config overrides, every agent;
 //!                                     # or by agent: { all = [..], director = [..] }
@@ -122,7 +122,7 @@ struct RawTrain {
     seeds: u32,
     task: String,
     steps: toml::Value,
-    preset: String,
+    preset: toml::Value,
     #[serde(default = "one_actor")]
     actors: i32,
     #[serde(default = "no_overrides")]
@@ -222,13 +222,22 @@ pub struct Train {
     pub agents: Vec<(AgentKind, i64)>,
     pub seeds: u32,
     pub task: &'static TaskInfo,
-    pub preset: String,
+    /// Each agent's preset (one name for every agent, or a table by agent).
+    pub presets: Vec<(AgentKind, String)>,
     pub actors: i32,
     /// Each agent's agent-config overrides (the file's list for every agent, then its own).
     pub overrides: Vec<(AgentKind, Vec<String>)>,
 }
 
 impl Train {
+    /// The preset of `agent`'s jobs.
+    pub fn preset_of(&self, agent: AgentKind) -> &str {
+        self.presets
+            .iter()
+            .find(|(a, _)| *a == agent)
+            .map_or("", |(_, p)| p.as_str())
+    }
+
     /// The agent-config overrides of `agent`'s jobs.
     pub fn overrides_of(&self, agent: AgentKind) -> &[String] {
         self.overrides
@@ -552,6 +561,65 @@ impl Checker {
         }
     }
 
+    /// `preset`: one name for every agent, or a table of names by agent (every agent of the
+    /// entry needs one). The names themselves are checked with the orchestrator's own
+    /// checks of each agent's job.
+    fn presets(
+        &mut self,
+        place: &str,
+        preset: &toml::Value,
+        agents: &[AgentKind],
+        all_known: bool,
+    ) -> Vec<String> {
+        let place = format!("{place}.preset");
+        match preset {
+            toml::Value::String(name) => vec![name.clone(); agents.len()],
+            toml::Value::Table(table) => {
+                for key in table.keys().filter(|_| all_known) {
+                    if !agents.iter().any(|a| a.name() == key) {
+                        self.problem(
+                            format!("{place}.{key}"),
+                            format!(
+                                "a preset for '{key}', which this entry does not run (agents: {})",
+                                agent_list(agents)
+                            ),
+                        );
+                    }
+                }
+                agents
+                    .iter()
+                    .map(|agent| match table.get(agent.name()) {
+                        Some(toml::Value::String(name)) => name.clone(),
+                        Some(other) => {
+                            self.problem(
+                                format!("{place}.{}", agent.name()),
+                                format!("{other}: expected a preset name"),
+                            );
+                            String::new()
+                        }
+                        None => {
+                            self.problem(
+                                place.clone(),
+                                format!("no preset for '{}'", agent.name()),
+                            );
+                            String::new()
+                        }
+                    })
+                    .collect()
+            }
+            other => {
+                self.problem(
+                    place,
+                    format!(
+                        "{other}: expected a preset name or a table of them per agent, e.g. \
+                         {{ director = \"director\", dreamerv3 = \"medium\" }}"
+                    ),
+                );
+                Vec::new()
+            }
+        }
+    }
+
     /// `overrides`: a list for every agent, or a table with an optional `all` list and a
     /// list per agent name (applied after `all`, so an agent's own value wins).
     fn overrides(
@@ -679,15 +747,19 @@ impl Checker {
             &kinds,
             kinds.len() == raw.agents.len(),
         );
-        if let Some(task) = task {
+        let before_presets = self.problems.len();
+        let presets = self.presets(&place, &raw.preset, &kinds, kinds.len() == raw.agents.len());
+        let presets_named = self.problems.len() == before_presets;
+        if let Some(task) = task.filter(|_| presets_named) {
             // The orchestrator's own checks of preset and overrides, for every agent.
-            for (kind, overrides) in &overrides {
+            for ((kind, overrides), (_, preset)) in overrides.iter().zip(kinds.iter().zip(&presets))
+            {
                 let spec = hrl_proto::v1::JobSpec {
                     kind: Some(hrl_proto::v1::job_spec::Kind::Train(
                         hrl_proto::v1::TrainJob {
                             agent: kind.name().into(),
                             task: task.name.into(),
-                            preset: raw.preset.clone(),
+                            preset: preset.clone(),
                             overrides: overrides.clone(),
                             steps: 1,
                             actors: 1,
@@ -715,12 +787,13 @@ impl Checker {
             self.refused_train.insert(raw.name);
             return None;
         }
+        let presets = kinds.iter().copied().zip(presets).collect();
         Some(Train {
             name: raw.name,
             agents: kinds.into_iter().zip(steps).collect(),
             seeds: raw.seeds,
             task: task?,
-            preset: raw.preset,
+            presets,
             actors: raw.actors,
             overrides,
         })
@@ -926,7 +999,7 @@ impl Checker {
                     format!("proprio_size={}", t.task.proprio_size),
                 ];
                 base.extend(t.overrides_of(*kind).iter().cloned());
-                let Ok(config) = AgentConfig::preset(&t.preset, &base) else {
+                let Ok(config) = AgentConfig::preset(t.preset_of(*kind), &base) else {
                     continue;
                 };
                 if let Err(e) = config.with_fine_tune_overrides(list) {
@@ -1190,6 +1263,52 @@ freeze = ["wm+manager", "none"]
             "{}",
             p.message
         );
+    }
+
+    #[test]
+    fn a_preset_may_be_given_per_agent() {
+        let per_agent = GOOD.replace(
+            r#"preset = "tiny""#,
+            r#"preset = { director = "director", dreamerv3 = "tiny" }"#,
+        );
+        let e = parse(Path::new("experiments/x.toml"), &per_agent).unwrap();
+        assert_eq!(e.train[0].preset_of(AgentKind::Director), "director");
+        assert_eq!(e.train[0].preset_of(AgentKind::Dreamerv3), "tiny");
+        let jobs =
+            crate::cli::experiment::plan::plan(&e, crate::cli::experiment::plan::Scale::Real);
+        for job in &jobs {
+            let expected = match job.agent {
+                AgentKind::Director => "director",
+                AgentKind::Dreamerv3 => "tiny",
+            };
+            assert_eq!(job.preset, expected, "{}", job.key);
+        }
+        for (preset, place, message) in [
+            (
+                r#"preset = { director = "director" }"#,
+                "train[0] 'box5'.preset",
+                "no preset for 'dreamerv3'",
+            ),
+            (
+                r#"preset = { director = "director", dreamerv3 = "tiny", quadruped = "tiny" }"#,
+                "train[0] 'box5'.preset.quadruped",
+                "a preset for 'quadruped', which this entry does not run",
+            ),
+            (
+                r#"preset = { director = 3, dreamerv3 = "tiny" }"#,
+                "train[0] 'box5'.preset.director",
+                "3: expected a preset name",
+            ),
+            (
+                r#"preset = { director = "huge", dreamerv3 = "tiny" }"#,
+                "train[0] 'box5'.preset",
+                "director: unknown preset 'huge'",
+            ),
+        ] {
+            let p = problem(&GOOD.replace(r#"preset = "tiny""#, preset));
+            assert_eq!(p.place, place, "{preset}: {p:?}");
+            assert!(p.message.starts_with(message), "{preset}: {}", p.message);
+        }
     }
 
     #[test]

@@ -152,7 +152,7 @@ pub fn plan(experiment: &Experiment, scale: Scale) -> Vec<PlannedJob> {
                     policy: None,
                     freeze: None,
                     after: None,
-                    preset: train.preset.clone(),
+                    preset: train.preset_of(agent).to_string(),
                     overrides: train.overrides_of(agent).to_vec(),
                     actors: train.actors,
                     eval_seed: 0,
