@@ -505,60 +505,17 @@ impl Checker {
         agents: &[AgentKind],
         all_known: bool,
     ) -> Vec<i64> {
-        let place = format!("{place}.steps");
         let positive = |value: &toml::Value| value.as_integer().filter(|n| *n >= 1);
-        match steps {
-            toml::Value::Table(table) => {
-                for key in table.keys().filter(|_| all_known) {
-                    if !agents.iter().any(|a| a.name() == key) {
-                        self.problem(
-                            format!("{place}.{key}"),
-                            format!(
-                                "a budget for '{key}', which this entry does not run (agents: {})",
-                                agent_list(agents)
-                            ),
-                        );
-                    }
-                }
-                agents
-                    .iter()
-                    .map(
-                        |agent| match table.get(agent.name()).map(|v| (v, positive(v))) {
-                            Some((_, Some(n))) => n,
-                            Some((v, None)) => {
-                                self.problem(
-                                    format!("{place}.{}", agent.name()),
-                                    format!(
-                                        "{v} learner updates; must be an integer of at least 1"
-                                    ),
-                                );
-                                0
-                            }
-                            None => {
-                                self.problem(
-                                    place.clone(),
-                                    format!("no budget for '{}'", agent.name()),
-                                );
-                                0
-                            }
-                        },
-                    )
-                    .collect()
-            }
-            value => match positive(value) {
-                Some(n) => vec![n; agents.len()],
-                None => {
-                    self.problem(
-                        place,
-                        format!(
-                            "{value}: expected learner updates (an integer of at least 1) or a \
-                             table of them per agent, e.g. {{ director = 1000, dreamerv3 = 500 }}"
-                        ),
-                    );
-                    Vec::new()
-                }
-            },
-        }
+        self.by_agent(
+            &format!("{place}.steps"),
+            steps,
+            (agents, all_known),
+            "budget",
+            positive,
+            |v| format!("{v} learner updates; must be an integer of at least 1"),
+            "learner updates (an integer of at least 1) or a table of them per agent, e.g. \
+             { director = 1000, dreamerv3 = 500 }",
+        )
     }
 
     /// `preset`: one name for every agent, or a table of names by agent (every agent of the
@@ -571,16 +528,41 @@ impl Checker {
         agents: &[AgentKind],
         all_known: bool,
     ) -> Vec<String> {
-        let place = format!("{place}.preset");
-        match preset {
-            toml::Value::String(name) => vec![name.clone(); agents.len()],
+        self.by_agent(
+            &format!("{place}.preset"),
+            preset,
+            (agents, all_known),
+            "preset",
+            |v| v.as_str().map(str::to_string),
+            |v| format!("{v}: expected a preset name"),
+            "a preset name or a table of them per agent, e.g. \
+             { director = \"director\", dreamerv3 = \"medium\" }",
+        )
+    }
+
+    /// A setting given once for every agent, or as a table by agent name (every agent of the
+    /// entry needs one; a key for an agent the entry does not run is a problem when every
+    /// agent name was known). `one` reads a value; `bad` says what is wrong with a table's
+    /// value, `expected` what the setting takes.
+    #[allow(clippy::too_many_arguments)]
+    fn by_agent<T: Clone>(
+        &mut self,
+        place: &str,
+        value: &toml::Value,
+        (agents, all_known): (&[AgentKind], bool),
+        noun: &str,
+        one: impl Fn(&toml::Value) -> Option<T>,
+        bad: impl Fn(&toml::Value) -> String,
+        expected: &str,
+    ) -> Vec<T> {
+        match value {
             toml::Value::Table(table) => {
                 for key in table.keys().filter(|_| all_known) {
                     if !agents.iter().any(|a| a.name() == key) {
                         self.problem(
                             format!("{place}.{key}"),
                             format!(
-                                "a preset for '{key}', which this entry does not run (agents: {})",
+                                "a {noun} for '{key}', which this entry does not run (agents: {})",
                                 agent_list(agents)
                             ),
                         );
@@ -588,35 +570,28 @@ impl Checker {
                 }
                 agents
                     .iter()
-                    .map(|agent| match table.get(agent.name()) {
-                        Some(toml::Value::String(name)) => name.clone(),
-                        Some(other) => {
-                            self.problem(
-                                format!("{place}.{}", agent.name()),
-                                format!("{other}: expected a preset name"),
-                            );
-                            String::new()
-                        }
+                    .filter_map(|agent| match table.get(agent.name()) {
+                        Some(v) => match one(v) {
+                            Some(x) => Some(x),
+                            None => {
+                                self.problem(format!("{place}.{}", agent.name()), bad(v));
+                                None
+                            }
+                        },
                         None => {
-                            self.problem(
-                                place.clone(),
-                                format!("no preset for '{}'", agent.name()),
-                            );
-                            String::new()
+                            self.problem(place, format!("no {noun} for '{}'", agent.name()));
+                            None
                         }
                     })
                     .collect()
             }
-            other => {
-                self.problem(
-                    place,
-                    format!(
-                        "{other}: expected a preset name or a table of them per agent, e.g. \
-                         {{ director = \"director\", dreamerv3 = \"medium\" }}"
-                    ),
-                );
-                Vec::new()
-            }
+            value => match one(value) {
+                Some(x) => vec![x; agents.len()],
+                None => {
+                    self.problem(place, format!("{value}: expected {expected}"));
+                    Vec::new()
+                }
+            },
         }
     }
 
