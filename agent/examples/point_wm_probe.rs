@@ -90,7 +90,14 @@ fn held_out_split(wm: &WorldModel, held: &HeldOut) -> Split {
         let data = &held.tensors;
         let embed = wm.embed(&data.image, &data.proprio, &data.reward);
         let mut noise = Noise::for_update(12345, 0);
-        let (post, _) = wm.observe(&embed, &data.action, &data.is_first, None, &mut noise);
+        let (post, _) = wm.observe(
+            &embed,
+            &data.action,
+            &data.is_first,
+            Some(&data.starts),
+            None,
+            &mut noise,
+        );
         let image = data.image.to_kind(Kind::Float) / 255.0;
         let err = (wm.decode_image(&post.feat()) - image)
             .square()

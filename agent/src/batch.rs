@@ -50,6 +50,10 @@ pub struct BatchTensors {
     pub reward: Tensor,
     pub is_first: Tensor,
     pub is_terminal: Tensor,
+    /// `[T]`, read on the host from the batch itself: whether any sequence has `is_first` at
+    /// step t. `observe` skips the reset arithmetic where none has, without reading the
+    /// device tensor back.
+    pub starts: Vec<bool>,
 }
 
 impl Batch {
@@ -147,6 +151,9 @@ impl Batch {
                 .to_device(device),
             is_first: flags(&self.is_first),
             is_terminal: flags(&self.is_terminal),
+            starts: (0..self.t)
+                .map(|step| (0..self.b).any(|row| self.is_first[row * self.t + step] != 0))
+                .collect(),
         }
     }
 }
@@ -284,6 +291,17 @@ mod tests {
         assert_eq!(t.action.size(), [2, 3, 5]);
         assert_eq!(t.reward.size(), [2, 3]);
         assert_eq!(t.is_first.sum(Kind::Float).double_value(&[]), 2.0);
+        assert_eq!(t.starts, [true, false, false]);
+    }
+
+    #[test]
+    fn the_host_start_flags_are_the_columns_of_is_first_with_any_start() {
+        let mut batch = Batch::zeros(3, 4, 0, 1);
+        batch.is_first = vec![1, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0];
+        let t = batch.to_tensors(Device::Cpu);
+        let sums = Vec::<f32>::try_from(t.is_first.sum_dim_intlist(0, false, Kind::Float)).unwrap();
+        assert_eq!(sums, [1.0, 0.0, 2.0, 0.0]);
+        assert_eq!(t.starts, [true, false, true, false]);
     }
 
     #[test]

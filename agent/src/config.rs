@@ -38,6 +38,19 @@ impl AgentKind {
     }
 }
 
+/// Floating-point precision of an update's forward passes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// Everything in float32.
+    #[default]
+    Fp32,
+    /// libtorch autocast in bfloat16 over the world model's and the policies' forward passes
+    /// in `train`: matrix multiplications and convolutions in bfloat16; parameters, gradients,
+    /// optimiser state, norms, softmaxes and losses in float32. Acting stays float32.
+    Bf16,
+}
+
 /// Whether the reward received on arriving at a step is an input of the posterior (MELD).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -54,6 +67,9 @@ pub struct AgentConfig {
     pub agent: AgentKind,
     /// `"cpu"`, `"cuda"` or `"cuda:N"`.
     pub device: String,
+    /// `"fp32"` (default) or `"bf16"` (autocast in `train`; see [`Precision`]).
+    #[serde(default)]
+    pub precision: Precision,
     pub seed: u64,
     pub task_conditioning: TaskConditioning,
     /// Length of the proprio vector (0: images only).
@@ -363,6 +379,7 @@ impl Default for AgentConfig {
         AgentConfig {
             agent: AgentKind::Dreamerv3,
             device: "cpu".to_string(),
+            precision: Precision::Fp32,
             seed: 0,
             task_conditioning: TaskConditioning::Reward,
             proprio_size: 0,
@@ -868,6 +885,7 @@ fn parse_table(text: &str) -> Result<toml::Table, ConfigError> {
 /// statistics, adaptive weights) the checkpoint holds.
 pub const FINE_TUNABLE: &[&str] = &[
     "device",
+    "precision",
     "model_opt.",
     "actor_opt.",
     "critic_opt.",
@@ -1291,6 +1309,23 @@ mod tests {
         let text = toml::to_string(&table).unwrap();
         let parsed: AgentConfig = toml::from_str(&text).unwrap();
         assert_eq!(parsed.director, DirectorConfig::default());
+    }
+
+    #[test]
+    fn precision_is_fp32_unless_set_and_only_fp32_or_bf16() {
+        let c = AgentConfig::preset("tiny", &["action_size=2"]).unwrap();
+        assert_eq!(c.precision, Precision::Fp32);
+        let c = AgentConfig::preset("tiny", &["action_size=2", "precision=\"bf16\""]).unwrap();
+        assert_eq!(c.precision, Precision::Bf16);
+        let err = AgentConfig::preset("tiny", &["action_size=2", "precision=\"fp16\""])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("fp16") && err.contains("bf16"), "{err}");
+        // A config written before the field existed (an old checkpoint's) reads as fp32.
+        let mut table = to_table(&c);
+        table.remove("precision");
+        let old: AgentConfig = toml::Value::Table(table).try_into().unwrap();
+        assert_eq!(old.precision, Precision::Fp32);
     }
 
     #[test]

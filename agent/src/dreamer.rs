@@ -14,7 +14,7 @@ use crate::actor_critic::{ActorCritic, ActorCriticOptimizers};
 use crate::agent::{Agent, PolicyMode, PolicyState};
 use crate::batch::{Batch, Obs};
 use crate::checkpoint::{self, optimizer_tensors, prefixed, Checkpointed, Decoded};
-use crate::config::AgentConfig;
+use crate::config::{AgentConfig, Precision};
 use crate::error::AgentError;
 use crate::freeze::FreezeMask;
 use crate::metrics::{Metrics, ScalarLog};
@@ -157,6 +157,8 @@ impl Agent for DreamerV3 {
     fn train(&mut self, batch: &Batch) -> Result<Metrics, AgentError> {
         batch.validate_for(&self.config)?;
         let data = batch.to_tensors(self.device);
+        let _autocast = (self.config.precision == Precision::Bf16)
+            .then(|| crate::fused::Autocast::enter(self.device, true));
         let mut noise = Noise::for_update(self.config.seed, self.step);
         let mut log = ScalarLog::default();
         let mut grad_norms = Vec::new();

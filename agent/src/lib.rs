@@ -21,6 +21,7 @@ pub mod director;
 pub mod dreamer;
 pub mod error;
 pub mod freeze;
+pub mod fused;
 pub mod host;
 pub mod metrics;
 pub mod nets;
@@ -37,7 +38,9 @@ pub use agent::{
     PolicyState,
 };
 pub use batch::{Batch, BatchTensors, Obs, IMAGE_CHANNELS, IMAGE_SIZE};
-pub use config::{AgentConfig, AgentKind, DirectorConfig, TaskConditioning, FINE_TUNABLE};
+pub use config::{
+    AgentConfig, AgentKind, DirectorConfig, Precision, TaskConditioning, FINE_TUNABLE,
+};
 pub use director::Director;
 pub use dreamer::DreamerV3;
 pub use error::{AgentError, BatchError, CheckpointError, ConfigError};

@@ -7,7 +7,7 @@
 //! optimizer's tensors only, so a loss that reaches other components' parameters (the actor
 //! loss backpropagates through the world model and the critic) never leaks into them.
 
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 use crate::config::OptimizerConfig;
 use crate::params::ParamSet;
@@ -53,6 +53,12 @@ impl Adam {
     /// loss does not reach), then one clipped Adam update. `keep_graph` keeps the autograd
     /// graph for another loss that shares it.
     pub fn minimize(&mut self, loss: &Tensor, keep_graph: bool) -> Step {
+        // Backward passes and updates run outside an agent's autocast region (as PyTorch
+        // recommends): the graph already records each forward op's precision.
+        let device = self.params.first().map(Tensor::device);
+        let _autocast_off = device
+            .filter(|&d| crate::fused::Autocast::is_enabled(d))
+            .map(|d| crate::fused::Autocast::enter(d, false));
         let grads = Tensor::run_backward(&[loss], &self.params, keep_graph, false);
         let grads: Vec<Tensor> = grads
             .into_iter()
@@ -62,52 +68,33 @@ impl Adam {
         self.apply(&grads)
     }
 
+    /// One clipped Adam update with libtorch's fused kernel (`crate::fused::adam_step`): the
+    /// global norm, the clip and the update of every tensor in one call, instead of eight
+    /// small operations per tensor. The arithmetic is the reference's:
+    /// `m += (1 - b1)(g - m)`, `v = b2 v + (1 - b2) g^2`,
+    /// `p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
     fn apply(&mut self, grads: &[Tensor]) -> Step {
-        let _guard = tch::no_grad_guard();
-        let squares: Vec<Tensor> = grads.iter().map(|g| g.square().sum(Kind::Float)).collect();
-        let grad_norm = Tensor::stack(&squares, 0)
-            .sum(Kind::Float)
-            .sqrt()
-            .double_value(&[]);
-        if !grad_norm.is_finite() {
-            return Step {
-                grad_norm,
-                applied: false,
-            };
-        }
         let c = &self.config;
-        let clip_scale = if c.clip > 0.0 && grad_norm > c.clip {
-            c.clip / grad_norm
-        } else {
-            1.0
-        };
-        self.step += 1;
-        let t = self.step as i32;
-        let correction1 = 1.0 - c.beta1.powi(t);
-        let correction2 = 1.0 - c.beta2.powi(t);
-        // In place where torch allows it: three temporaries per tensor (g^2, the
-        // denominator, the step) instead of seven.
-        let (sqrt_c2, step_scale) = (correction2.sqrt(), -c.lr / correction1);
-        for (((p, g), m), v) in self.params.iter().zip(grads).zip(&self.m).zip(&self.v) {
-            let g = if clip_scale == 1.0 {
-                g.shallow_clone()
-            } else {
-                g * clip_scale
-            };
-            let (mut p, mut m, mut v) = (p.shallow_clone(), m.shallow_clone(), v.shallow_clone());
-            // m += (1 - b1)(g - m); v += (1 - b2)(g^2 - v).
-            let _ = m.lerp_(&g, 1.0 - c.beta1);
-            let _ = v.lerp_(&g.square(), 1.0 - c.beta2);
-            let mut denom = v.sqrt();
-            denom /= sqrt_c2;
-            denom += c.eps;
-            let mut step = &m / &denom;
-            step *= step_scale;
-            p += step;
+        let outcome = crate::fused::adam_step(
+            &self.params,
+            grads,
+            &self.m,
+            &self.v,
+            crate::fused::AdamStep {
+                step: self.step + 1,
+                lr: c.lr,
+                beta1: c.beta1,
+                beta2: c.beta2,
+                eps: c.eps,
+                clip: c.clip,
+            },
+        );
+        if outcome.applied {
+            self.step += 1;
         }
         Step {
-            grad_norm,
-            applied: true,
+            grad_norm: outcome.grad_norm,
+            applied: outcome.applied,
         }
     }
 }
@@ -117,6 +104,7 @@ mod tests {
     use super::*;
     use crate::noise::Noise;
     use crate::params::Init;
+    use tch::Kind;
 
     fn config(clip: f64) -> OptimizerConfig {
         OptimizerConfig {
@@ -175,5 +163,54 @@ mod tests {
         assert!(!step.applied);
         assert_eq!(adam.step, 0);
         assert_eq!(w.double_value(&[0]), 0.0);
+    }
+
+    #[test]
+    fn the_fused_update_matches_the_written_out_one_over_several_clipped_steps() {
+        let mut params = ParamSet::default();
+        let mut noise = Noise::for_init(3);
+        let mut init = Init::new(&mut params, &mut noise, tch::Device::Cpu);
+        let a = init.weight("a", &[5, 7], 7, 5, crate::params::WeightInit::Normal, 1.0);
+        let b = init.weight("b", &[3], 1, 3, crate::params::WeightInit::Normal, 1.0);
+        let c = config(0.5);
+        let mut adam = Adam::new(&c, &params);
+        // The reference written out with plain tensor operations on copies.
+        let mut expect: Vec<Tensor> = vec![a.detach().copy(), b.detach().copy()];
+        let mut m: Vec<Tensor> = expect.iter().map(|t| t.zeros_like()).collect();
+        let mut v: Vec<Tensor> = expect.iter().map(|t| t.zeros_like()).collect();
+        let target = Tensor::from_slice(&[0.5f32, -1.0, 2.0]);
+        for t in 1..=4 {
+            let loss = (a.square().sum(Kind::Float) * 3.0)
+                + (&b - &target).square().sum(Kind::Float) * (t as f64);
+            let grads = [a.detach() * 6.0, (b.detach() - &target) * (2.0 * t as f64)];
+            let step = adam.minimize(&loss, false);
+            let norm = grads
+                .iter()
+                .map(|g| g.square().sum(Kind::Float).double_value(&[]))
+                .sum::<f64>()
+                .sqrt();
+            assert!(
+                (step.grad_norm - norm).abs() < 1e-4 * norm,
+                "{} vs {norm}",
+                step.grad_norm
+            );
+            let scale = if norm > c.clip { c.clip / norm } else { 1.0 };
+            for i in 0..2 {
+                let g = &grads[i] * scale;
+                m[i] = &m[i] * c.beta1 + &g * (1.0 - c.beta1);
+                v[i] = &v[i] * c.beta2 + g.square() * (1.0 - c.beta2);
+                let m_hat = &m[i] / (1.0 - c.beta1.powi(t));
+                let v_hat = &v[i] / (1.0 - c.beta2.powi(t));
+                expect[i] = &expect[i] - m_hat / (v_hat.sqrt() + c.eps) * c.lr;
+            }
+        }
+        assert_eq!(adam.step, 4);
+        for (got, want) in [&a, &b].into_iter().zip(&expect) {
+            let diff = (got.detach() - want).abs().max().double_value(&[]);
+            assert!(
+                diff < 1e-5,
+                "fused Adam is {diff} away from the written-out update"
+            );
+        }
     }
 }

@@ -268,13 +268,16 @@ impl Rssm {
 
     /// Posterior over sequences: `embed [B, T, E]`, `action [B, T, A]` (the action that led
     /// to each step), `is_first [B, T]`, from `start` (`[B, ..]`, the initial state when
-    /// `None`), sampling with `uniform [T, B, S]`. Returns the posterior `[B, T, ..]` and the
-    /// prior log-probabilities `[B, T, S, C]`.
+    /// `None`), sampling with `uniform [T, B, S]`. `starts` (`[T]`: whether any sequence has
+    /// `is_first` at step t), when the caller has it on the host, saves reading `is_first`
+    /// back from the device. Returns the posterior `[B, T, ..]` and the prior
+    /// log-probabilities `[B, T, S, C]`.
     pub fn observe(
         &self,
         embed: &Tensor,
         action: &Tensor,
         is_first: &Tensor,
+        starts: Option<&[bool]>,
         start: Option<&Latent>,
         uniform: &Tensor,
     ) -> (Latent, Tensor) {
@@ -290,14 +293,31 @@ impl Rssm {
         let first = is_first.unsqueeze(-1);
         let keep = 1.0 - &first;
         let action_part = self.action_part(action) * &keep;
-        // Steps where no sequence starts skip the reset arithmetic (one host read per call).
-        let starts = is_first
-            .sum_dim_intlist(0, false, Kind::Float)
-            .to_device(Device::Cpu);
-        let starts = Vec::<f32>::try_from(starts).expect("is_first is a float tensor");
+        // Steps where no sequence starts skip the reset arithmetic (without `starts`, one
+        // host read per call).
+        let starts: Vec<bool> = match starts {
+            Some(starts) => {
+                assert_eq!(
+                    starts.len() as i64,
+                    t,
+                    "observe: starts has one flag per step"
+                );
+                starts.to_vec()
+            }
+            None => {
+                let sums = is_first
+                    .sum_dim_intlist(0, false, Kind::Float)
+                    .to_device(Device::Cpu);
+                Vec::<f32>::try_from(sums)
+                    .expect("is_first is a float tensor")
+                    .into_iter()
+                    .map(|n| n > 0.0)
+                    .collect()
+            }
+        };
         let (mut deters, mut stochs, mut log_probs) = (Vec::new(), Vec::new(), Vec::new());
         for step in 0..t {
-            let (prev_deter, prev_stoch) = if starts[step as usize] > 0.0 {
+            let (prev_deter, prev_stoch) = if starts[step as usize] {
                 let (f, k) = (first.select(1, step), keep.select(1, step));
                 (
                     &state.deter * &k + &initial.deter * &f,

@@ -212,13 +212,15 @@ impl WorldModel {
         embed.view(shape.as_slice())
     }
 
-    /// Posterior states over sequences and the prior log-probabilities; see `Rssm::observe`.
+    /// Posterior states over sequences and the prior log-probabilities; see `Rssm::observe`
+    /// (`starts`: the host's per-step "any sequence starts here" flags, if known).
     /// `action [B, T, A]` is the action that led to each step.
     pub fn observe(
         &self,
         embed: &Tensor,
         action: &Tensor,
         is_first: &Tensor,
+        starts: Option<&[bool]>,
         start: Option<&Latent>,
         noise: &mut Noise,
     ) -> (Latent, Tensor) {
@@ -227,7 +229,8 @@ impl WorldModel {
             &[size[1], size[0], self.config.rssm.stoch as i64],
             embed.device(),
         );
-        self.rssm.observe(embed, action, is_first, start, &uniform)
+        self.rssm
+            .observe(embed, action, is_first, starts, start, &uniform)
     }
 
     /// Rolls the prior forward `horizon` steps from `start` (`[N, ..]`, e.g. detached
@@ -319,7 +322,12 @@ impl WorldModel {
         // first action into a state that never saw the steps before.
         let is_first = batch.is_first.copy();
         let _ = is_first.narrow(1, 0, 1).fill_(1.0);
-        let (post, prior) = self.observe(&embed, &batch.action, &is_first, None, noise);
+        let mut starts = batch.starts.clone();
+        if let Some(first) = starts.first_mut() {
+            *first = true;
+        }
+        let (post, prior) =
+            self.observe(&embed, &batch.action, &is_first, Some(&starts), None, noise);
         let feat = post.feat();
         let mut metrics = ScalarLog::default();
 
@@ -516,7 +524,7 @@ mod tests {
         let uniform = Noise::for_update(0, 0).uniform(&[4, 2, 8], Device::Cpu);
         let (post, _) = wm
             .rssm
-            .observe(&embed, &t.action, &t.is_first, None, &uniform);
+            .observe(&embed, &t.action, &t.is_first, None, None, &uniform);
         let mut state = wm.rssm.initial(2);
         for step in 0..4 {
             state = wm.rssm.obs_step(

@@ -51,3 +51,32 @@ pub fn link_libtorch() {
 pub fn link_libpython() {
     pyo3_build_config::add_libpython_rpath_link_args();
 }
+
+/// Compiles the C++ sources `files` (paths relative to the calling crate) into a static
+/// library `name` linked into that crate, against the headers of the venv's libtorch (the
+/// same libtorch that torch-sys links), with its C++ ABI. For the few libtorch operations tch
+/// does not bind (ops over tensor lists, such as the fused Adam kernel).
+pub fn compile_libtorch_shim(name: &str, files: &[&str]) {
+    let lib = torch_lib_dir();
+    let root = lib
+        .parent()
+        .expect("hrl-build: torch's lib dir has a parent")
+        .to_path_buf();
+    println!("cargo:rerun-if-env-changed=LIBTORCH_CXX11_ABI");
+    let abi = std::env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".to_string());
+    let mut build = cc::Build::new();
+    build
+        .cpp(true)
+        .std("c++17")
+        .opt_level(2)
+        .include(root.join("include"))
+        .define("_GLIBCXX_USE_CXX11_ABI", abi.as_str())
+        .define("GLOG_USE_GLOG_EXPORT", None)
+        .flag_if_supported("-Wno-unused-parameter")
+        .warnings(false);
+    for file in files {
+        println!("cargo:rerun-if-changed={file}");
+        build.file(file);
+    }
+    build.compile(name);
+}

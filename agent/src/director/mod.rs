@@ -30,7 +30,7 @@ use tch::{Device, Kind, Tensor};
 use crate::agent::{Agent, PolicyMode, PolicyState};
 use crate::batch::{Batch, Obs};
 use crate::checkpoint::{self, optimizer_tensors, prefixed, Checkpointed, Decoded};
-use crate::config::AgentConfig;
+use crate::config::{AgentConfig, Precision};
 use crate::error::{AgentError, BatchError};
 use crate::freeze::FreezeMask;
 use crate::metrics::{Metrics, ScalarLog};
@@ -285,6 +285,8 @@ impl Agent for Director {
             .into());
         }
         let data = batch.to_tensors(self.device);
+        let _autocast = (self.config.precision == Precision::Bf16)
+            .then(|| crate::fused::Autocast::enter(self.device, true));
         let mut noise = Noise::for_update(self.config.seed, self.step);
         let mut log = ScalarLog::default();
         let mut grad_norms = Vec::new();
