@@ -304,7 +304,13 @@ fn validate_finetune(
     let checkpoint = Checkpoint::read("finetune.checkpoint", &finetune.checkpoint, admission)?;
     let task = trainable_task("finetune.task", &finetune.task)?;
     let config = &checkpoint.config;
-    checked_config("finetune.checkpoint", config, admission)?;
+    // The device the checkpoint was trained on need not exist on this machine: a FineTune
+    // may move it (`device=cpu`), and the tuned config is checked against this machine below.
+    let form_only = Admission {
+        data_dir: None,
+        cuda_devices: None,
+    };
+    checked_config("finetune.checkpoint", config, &form_only)?;
     check_shapes("finetune.task", task, config)?;
     let components = config.agent.components();
     for name in &finetune.freeze {
@@ -345,7 +351,25 @@ fn validate_finetune(
     let tuned = config
         .with_fine_tune_overrides(&finetune.overrides)
         .map_err(|e| ValidationError::invalid("finetune.overrides", e.to_string()))?;
-    checked_config("finetune.overrides", &tuned, admission)?;
+    checked_config("finetune.overrides", &tuned, &form_only)?;
+    // Only the device's presence is left to check; its place is where the device came from.
+    if tuned.device == config.device {
+        checked_config("finetune.checkpoint", &tuned, admission).map_err(|e| match e {
+            ValidationError::Invalid { field, message } => {
+                ValidationError::Invalid {
+                    field,
+                    message: format!(
+                        "{message} (the checkpoint was trained on '{}'; fine-tune it here with \
+                         the override device=cpu)",
+                        config.device
+                    ),
+                }
+            }
+            other => other,
+        })?;
+    } else {
+        checked_config("finetune.overrides", &tuned, admission)?;
+    }
     let mut overrides = overrides_of(&tuned);
     overrides.push(format!("seed={seed}"));
     Ok(TrainPlan {
@@ -971,6 +995,66 @@ mod tests {
         };
         let e = validate(Some(&spec(pb::job_spec::Kind::Evaluate(evaluate)))).unwrap_err();
         assert_eq!(field_of(e), "evaluate.checkpoint");
+    }
+
+    /// Rewrites the config TOML in a checkpoint's safetensors header (`device = ...`), as if
+    /// it had been written on another machine; the tensor data and its checksum stay.
+    fn set_checkpoint_device(path: &std::path::Path, device: &str) {
+        let bytes = std::fs::read(path).unwrap();
+        let len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + len]).unwrap();
+        let config = header["__metadata__"]["config"].as_str().unwrap().to_string();
+        let config = config.replace("device = \"cpu\"", &format!("device = \"{device}\""));
+        assert!(config.contains(device), "the config names its device");
+        header["__metadata__"]["config"] = serde_json::Value::String(config);
+        let mut text = serde_json::to_vec(&header).unwrap();
+        // safetensors pads the header with spaces to a multiple of 8 bytes.
+        while text.len() % 8 != 0 {
+            text.push(b' ');
+        }
+        let mut out = (text.len() as u64).to_le_bytes().to_vec();
+        out.extend_from_slice(&text);
+        out.extend_from_slice(&bytes[8 + len..]);
+        std::fs::write(path, out).unwrap();
+    }
+
+    #[test]
+    fn a_checkpoint_trained_on_a_gpu_is_fine_tuned_on_a_cpu_machine_with_device_cpu() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("step-0.ckpt");
+        let config =
+            AgentConfig::preset("tiny", &["action_size=6", "proprio_size=0", "seed=2"]).unwrap();
+        hrl_agent::build(config).unwrap().save(&path).unwrap();
+        set_checkpoint_device(&path, "cuda:0");
+        assert_eq!(
+            hrl_agent::read_checkpoint_config(&path).unwrap().device,
+            "cuda:0"
+        );
+        let cpu_only = Admission {
+            data_dir: None,
+            cuda_devices: Some(0),
+        };
+        let mut job = pb::FineTuneJob {
+            checkpoint: path.display().to_string(),
+            task: "walker_speed".into(),
+            steps: 3,
+            seed: 2,
+            ..Default::default()
+        };
+        let e = validate_with(Some(&spec(pb::job_spec::Kind::Finetune(job.clone()))), &cpu_only)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("finetune.checkpoint: config field 'device' = 'cuda:0' is invalid")
+                && e.contains("the override device=cpu"),
+            "{e}"
+        );
+        job.overrides = vec!["device=\"cpu\"".into()];
+        let plan = train_plan(
+            validate_with(Some(&spec(pb::job_spec::Kind::Finetune(job))), &cpu_only).unwrap(),
+        );
+        let planned = AgentConfig::preset(&plan.preset, &plan.overrides).unwrap();
+        assert_eq!(planned.device, "cpu");
     }
 
     #[test]
