@@ -6,9 +6,11 @@
 #include <ATen/autocast_mode.h>
 #include <c10/core/GradMode.h>
 
+#include <array>
 #include <cmath>
 #include <cstring>
 #include <exception>
+#include <utility>
 #include <vector>
 
 namespace {
@@ -50,6 +52,12 @@ int hrl_fused_adam_step(const at::Tensor* const* params, const at::Tensor* const
             *grad_norm = 0.0;
             return 0;
         }
+        // libtorch's fused CPU kernel walks each tensor's memory in order, so every tensor
+        // must be contiguous: a convolution's weight gradient from `autograd::grad` comes
+        // channels-last.
+        for (auto& grad : g) {
+            if (!grad.is_contiguous()) grad = grad.contiguous();
+        }
         auto norms = at::_foreach_norm(g, 2);
         double norm = at::stack(norms).square().sum().sqrt().item<double>();
         *grad_norm = norm;
@@ -57,8 +65,24 @@ int hrl_fused_adam_step(const at::Tensor* const* params, const at::Tensor* const
         if (clip > 0.0 && norm > clip) at::_foreach_mul_(g, clip / norm);
         auto step_t = at::full({}, static_cast<double>(step), p[0].options().dtype(at::kFloat));
         std::vector<at::Tensor> steps(n, step_t);
+        // A parameter or moment that is not contiguous is updated through contiguous copies,
+        // copied back afterwards.
+        std::vector<std::pair<size_t, std::array<at::Tensor, 3>>> copied;
+        for (size_t i = 0; i < n; ++i) {
+            if (!p[i].is_contiguous() || !m[i].is_contiguous() || !v[i].is_contiguous()) {
+                copied.push_back({i, {p[i], m[i], v[i]}});
+                p[i] = p[i].contiguous();
+                m[i] = m[i].contiguous();
+                v[i] = v[i].contiguous();
+            }
+        }
         at::_fused_adam_(p, g, m, v, {}, steps, lr, beta1, beta2, /*weight_decay=*/0.0, eps,
                          /*amsgrad=*/false, /*maximize=*/false);
+        for (auto& [i, originals] : copied) {
+            originals[0].copy_(p[i]);
+            originals[1].copy_(m[i]);
+            originals[2].copy_(v[i]);
+        }
         return 0;
     } catch (const std::exception& e) {
         write_error(e.what(), err, err_len);

@@ -137,6 +137,42 @@ mod tests {
     }
 
     #[test]
+    fn a_channels_last_convolution_gradient_moves_each_weight_against_its_own_gradient() {
+        // autograd hands a convolution's weight gradient back channels-last when its input
+        // is; the update must still pair each weight with its own gradient.
+        let mut params = ParamSet::default();
+        let mut noise = Noise::for_init(4);
+        let w = Init::new(&mut params, &mut noise, tch::Device::Cpu).weight(
+            "w",
+            &[8, 3, 4, 4],
+            48,
+            128,
+            crate::params::WeightInit::Normal,
+            1.0,
+        );
+        let x = noise
+            .normal(&[2, 8, 8, 3], tch::Device::Cpu)
+            .permute([0, 3, 1, 2]);
+        let loss = || {
+            x.conv2d(&w, None::<&Tensor>, [2, 2], [1, 1], [1, 1], 1)
+                .square()
+                .sum(Kind::Float)
+        };
+        let grad = Tensor::run_backward(&[loss()], &[&w], false, false).remove(0);
+        assert!(
+            !grad.is_contiguous(),
+            "the case under test: a channels-last gradient"
+        );
+        let before = w.detach().copy();
+        let mut adam = Adam::new(&config(0.0), &params);
+        adam.minimize(&loss(), false);
+        // First step: m_hat / sqrt(v_hat) = sign(g).
+        let expect = &before - grad.contiguous().sign() * 0.1;
+        let diff = (w.detach() - expect).abs().max().double_value(&[]);
+        assert!(diff < 1e-5, "{diff}");
+    }
+
+    #[test]
     fn clipping_scales_the_gradient_to_the_global_norm() {
         let mut params = ParamSet::default();
         let mut noise = Noise::for_init(0);

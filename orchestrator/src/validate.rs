@@ -355,16 +355,14 @@ fn validate_finetune(
     // Only the device's presence is left to check; its place is where the device came from.
     if tuned.device == config.device {
         checked_config("finetune.checkpoint", &tuned, admission).map_err(|e| match e {
-            ValidationError::Invalid { field, message } => {
-                ValidationError::Invalid {
-                    field,
-                    message: format!(
-                        "{message} (the checkpoint was trained on '{}'; fine-tune it here with \
+            ValidationError::Invalid { field, message } => ValidationError::Invalid {
+                field,
+                message: format!(
+                    "{message} (the checkpoint was trained on '{}'; fine-tune it here with \
                          the override device=cpu)",
-                        config.device
-                    ),
-                }
-            }
+                    config.device
+                ),
+            },
             other => other,
         })?;
     } else {
@@ -1003,7 +1001,10 @@ mod tests {
         let bytes = std::fs::read(path).unwrap();
         let len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
         let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + len]).unwrap();
-        let config = header["__metadata__"]["config"].as_str().unwrap().to_string();
+        let config = header["__metadata__"]["config"]
+            .as_str()
+            .unwrap()
+            .to_string();
         let config = config.replace("device = \"cpu\"", &format!("device = \"{device}\""));
         assert!(config.contains(device), "the config names its device");
         header["__metadata__"]["config"] = serde_json::Value::String(config);
@@ -1041,9 +1042,12 @@ mod tests {
             seed: 2,
             ..Default::default()
         };
-        let e = validate_with(Some(&spec(pb::job_spec::Kind::Finetune(job.clone()))), &cpu_only)
-            .unwrap_err()
-            .to_string();
+        let e = validate_with(
+            Some(&spec(pb::job_spec::Kind::Finetune(job.clone()))),
+            &cpu_only,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(
             e.starts_with("finetune.checkpoint: config field 'device' = 'cuda:0' is invalid")
                 && e.contains("the override device=cpu"),

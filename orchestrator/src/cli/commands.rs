@@ -624,9 +624,22 @@ pub async fn plot(
                     .push(format!("{id}: no metric rows yet; left out"));
             }
             trained_tasks.push((id.clone(), task_of(&job).to_string()));
+            let agent = agent_of(&job, &all);
+            // An agent this client cannot tell (its checkpoint's owner unknown) is drawn at
+            // one env step per agent step, and said so.
+            let action_repeat = match agent.as_deref().and_then(crate::catalog::agent_kind) {
+                Some(kind) => crate::catalog::action_repeat(kind),
+                None => {
+                    report.notes.push(format!(
+                        "{id}: agent unknown here; its env steps are drawn as agent steps"
+                    ));
+                    1
+                }
+            };
             curves.push(plot::CurveJob {
                 id: id.clone(),
-                agent: agent_of(&job, &all),
+                agent,
+                action_repeat,
                 rows,
             });
             continue;

@@ -65,6 +65,9 @@ pub struct CurveJob {
     pub id: String,
     /// Jobs of one agent are the seeds of one curve.
     pub agent: Option<String>,
+    /// Env steps per agent step (DreamerV3 2, Director 1): the rows' `env_steps` count the
+    /// actors' agent steps, and curves are drawn against environment steps.
+    pub action_repeat: u32,
     pub rows: Vec<hrl_proto::v1::MetricRow>,
 }
 
@@ -84,6 +87,8 @@ impl CurveJob {
             .filter_map(|r| {
                 let x = if x == "step" {
                     r.step as f64
+                } else if x == ENV_STEPS {
+                    *r.values.get(x)? * f64::from(self.action_repeat)
                 } else {
                     *r.values.get(x)?
                 };
@@ -654,6 +659,7 @@ mod tests {
         let job = |id: &str, agent: &str, losses: &[f64]| CurveJob {
             id: id.into(),
             agent: Some(agent.into()),
+            action_repeat: 1,
             rows: rows(losses),
         };
         learning_curves(
@@ -683,6 +689,35 @@ mod tests {
     }
 
     #[test]
+    fn curves_against_env_steps_count_the_action_repeat_and_the_step_axis_does_not() {
+        let job = CurveJob {
+            id: "job-1".into(),
+            agent: Some("dreamerv3".into()),
+            action_repeat: 2,
+            rows: (1..=3)
+                .map(|k| MetricRow {
+                    step: 10 * k,
+                    values: [
+                        ("env_steps".to_string(), 100.0 * k as f64),
+                        ("episode_return".to_string(), -(k as f64)),
+                    ]
+                    .into(),
+                    ..Default::default()
+                })
+                .collect(),
+        };
+        assert_eq!(
+            job.curve(ENV_STEPS, EPISODE_RETURN),
+            [(200.0, -1.0), (400.0, -2.0), (600.0, -3.0)],
+            "the actors count agent steps; DreamerV3 repeats each action twice"
+        );
+        assert_eq!(
+            job.curve("step", EPISODE_RETURN),
+            [(10.0, -1.0), (20.0, -2.0), (30.0, -3.0)]
+        );
+    }
+
+    #[test]
     fn a_seed_band_is_the_mean_and_min_max_over_the_common_range() {
         let a = vec![(0.0, 0.0), (10.0, 10.0), (20.0, 20.0)];
         let b = vec![(5.0, 5.0), (15.0, -5.0)];
@@ -708,6 +743,7 @@ mod tests {
         let seed = |id: &str, slope: f64| CurveJob {
             id: id.into(),
             agent: Some("dreamerv3".into()),
+            action_repeat: 2,
             rows: (1..=8)
                 .map(|k| MetricRow {
                     step: 10 * k,

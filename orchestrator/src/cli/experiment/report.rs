@@ -659,6 +659,7 @@ fn charts(
                     Some(mask) => format!("{} freeze {mask}", j.agent.name()),
                     None => j.agent.name().to_string(),
                 }),
+                action_repeat: catalog::action_repeat(j.agent),
                 rows: o.metrics.clone(),
             })
             .collect();
