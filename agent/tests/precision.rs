@@ -63,33 +63,25 @@ fn compare(agent: &str, names: &[(&str, f64, f64)]) {
     }
 }
 
+/// The world model's losses on the batch, with their relative and absolute tolerances.
+const WORLD_MODEL: [(&str, f64, f64); 6] = [
+    ("image_loss", 0.01, 0.0),
+    ("reward_loss", 0.01, 0.0),
+    ("cont_loss", 0.02, 0.0),
+    ("dyn_loss", 0.02, 0.0),
+    ("rep_loss", 0.02, 0.0),
+    ("model_loss", 0.01, 0.0),
+];
+
 #[test]
 fn bf16_losses_of_the_flat_agent_are_finite_and_close_to_fp32() {
-    compare(
-        "dreamerv3",
-        &[
-            ("image_loss", 0.01, 0.0),
-            ("reward_loss", 0.01, 0.0),
-            ("cont_loss", 0.02, 0.0),
-            ("dyn_loss", 0.02, 0.0),
-            ("rep_loss", 0.02, 0.0),
-            ("model_loss", 0.01, 0.0),
-        ],
-    );
+    compare("dreamerv3", &WORLD_MODEL);
 }
 
 #[test]
 fn bf16_losses_of_director_are_finite_and_close_to_fp32() {
-    compare(
-        "director",
-        &[
-            ("image_loss", 0.01, 0.0),
-            ("reward_loss", 0.01, 0.0),
-            ("cont_loss", 0.02, 0.0),
-            ("dyn_loss", 0.02, 0.0),
-            ("rep_loss", 0.02, 0.0),
-            ("model_loss", 0.01, 0.0),
-            ("vae_loss", 0.05, 0.0),
-        ],
-    );
+    let mut losses = WORLD_MODEL.to_vec();
+    // The goal VAE trains on the posterior states of the batch.
+    losses.push(("vae_loss", 0.05, 0.0));
+    compare("director", &losses);
 }
