@@ -1,17 +1,17 @@
 #!/usr/bin/env bash
-# `make demo`: a local orchestrator trains Director and DreamerV3 (tiny preset) briefly on
-# walker_speed, evaluates both zero-shot on the speed grid 0..8, prints the side-by-side
-# table and writes the plots. Everything goes through the hrl CLI (gRPC), as a user would.
+# `make demo`: the demo-scale proxy experiment `experiments/demo.toml` through a local
+# orchestrator, as a user would run it: Director and DreamerV3 (tiny) learn to drive the
+# point disc to a goal in a short corridor from pixels; they and their untrained selves are
+# evaluated greedily; the success table and the trajectories from above are printed and
+# drawn. About 20 minutes on 2 cores with the binaries built.
 #
-# Knobs (environment): HRL_DEMO_OUT (default demo-out), HRL_DEMO_DREAMER_STEPS,
-# HRL_DEMO_DIRECTOR_STEPS (learner updates), HRL_DEMO_EPISODES (per target speed).
+# Knobs (environment): HRL_DEMO_OUT (default demo-out), HRL_DEMO_SCALE (real, or smoke: the
+# file's [smoke] budgets, a minute or two).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 OUT="${HRL_DEMO_OUT:-demo-out}"
-DREAMER_STEPS="${HRL_DEMO_DREAMER_STEPS:-120}"
-DIRECTOR_STEPS="${HRL_DEMO_DIRECTOR_STEPS:-60}"
-EPISODES="${HRL_DEMO_EPISODES:-1}"
+SCALE="${HRL_DEMO_SCALE:-real}"
 BIN="$(pwd)/target/debug"
 started=$(date +%s)
 say() { echo "[demo $(( $(date +%s) - started ))s] $*" >&2; }
@@ -20,26 +20,13 @@ rm -rf "$OUT"
 mkdir -p "$OUT"
 OUT="$(cd "$OUT" && pwd)"
 source scripts/local_orchestrator.sh
-start_orchestrator "$OUT"
+# The proxy experiments' run shape: batch 16 x 16, replay ratio 64, 4 envs, one torch thread
+# per process, so that the two agents train side by side on 2 cores.
+start_orchestrator "$OUT" configs/proxy/orchestrator.toml
 
-hrl() { "$BIN/hrl" "$@"; }
-
-say "training dreamerv3 ($DREAMER_STEPS updates) and director ($DIRECTOR_STEPS updates) on walker_speed"
-DREAMER=$(hrl train --agent dreamerv3 --task walker_speed --preset tiny --steps "$DREAMER_STEPS" --actors 1 --seed 0)
-DIRECTOR=$(hrl train --agent director --task walker_speed --preset tiny --steps "$DIRECTOR_STEPS" --actors 1 --seed 0)
-hrl status "$DREAMER"
-hrl status "$DIRECTOR"
-
-checkpoint() { ls "$OUT/data/jobs/$1/learner/checkpoints/"step-*.ckpt | sort | tail -1; }
-say "evaluating both zero-shot on the speed grid 0..8 ($EPISODES episode(s) per speed)"
-EVAL_DREAMER=$(hrl eval --checkpoint "$(checkpoint "$DREAMER")" --suite walker_speed --episodes "$EPISODES")
-EVAL_DIRECTOR=$(hrl eval --checkpoint "$(checkpoint "$DIRECTOR")" --suite walker_speed --episodes "$EPISODES")
-hrl status "$EVAL_DREAMER"
-hrl status "$EVAL_DIRECTOR"
-
-say "results (mean over episodes; $EVAL_DREAMER = dreamerv3, $EVAL_DIRECTOR = director)"
-hrl results "$EVAL_DREAMER" "$EVAL_DIRECTOR" | tee "$OUT/results.txt"
-hrl results "$EVAL_DREAMER" "$EVAL_DIRECTOR" --format csv >"$OUT/results.csv"
-hrl plot "$DREAMER" "$DIRECTOR" "$EVAL_DREAMER" "$EVAL_DIRECTOR" --out "$OUT/plots"
-hrl status | tee "$OUT/jobs.txt"
-say "done in $(( $(date +%s) - started )) s. Outputs: $OUT/results.txt, $OUT/results.csv, $OUT/plots/*.png, jobs under $OUT/data/jobs/"
+say "running experiments/demo.toml at scale $SCALE: train both agents in the corridor, evaluate them and their untrained selves"
+"$BIN/hrl" experiment run experiments/demo.toml --scale "$SCALE" --results "$OUT/results" --max-running 2
+REPORT="$OUT/results/demo$([ "$SCALE" = smoke ] && echo -smoke || true)"
+cat "$REPORT/zero-shot.md" | tee "$OUT/results.md"
+"$BIN/hrl" status | tee "$OUT/jobs.txt"
+say "done in $(( $(date +%s) - started )) s. Outputs: $REPORT/ (zero-shot.md: the success table; trajectories-point_smaze@corridor.png: every evaluation episode from above; learning-curves-train-trained.png), jobs under $OUT/data/jobs/"

@@ -452,8 +452,8 @@ fn validate_evaluate(
 
 /// A job's custom layout: only navigation tasks take one, and it must pass the task
 /// suite's grid rules (`crate::layout`) for the task's kind (a maze needs its 'G', a box
-/// has none).
-fn checked_layout(
+/// has none). Also the experiment file's check of the layouts its entries name.
+pub(crate) fn checked_layout(
     field: &str,
     task: &TaskInfo,
     layout: Option<&str>,

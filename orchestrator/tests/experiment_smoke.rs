@@ -155,7 +155,15 @@ fn the_proxy_table1_smoke_run_trains_evaluates_and_reports_through_a_real_orches
         8,
         "{csv}"
     );
-    for name in ["zero-shot.md", "zero-shot.csv", "training.md", "README.md"] {
+    for name in [
+        "zero-shot.md",
+        "zero-shot.csv",
+        "training.md",
+        "README.md",
+        "trajectories-point_box9.png",
+        "trajectories-point_lmaze.png",
+        "trajectories-point_smaze.png",
+    ] {
         assert!(
             stdout.lines().any(|l| Path::new(l) == dir.join(name)),
             "{name} not reported: {stdout}"

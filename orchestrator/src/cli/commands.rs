@@ -766,7 +766,7 @@ pub async fn plot(
 
 /// One maze panel per suite entry (task and parameters) of job `id`'s top-down views, in
 /// the order the entries first appear: every episode's path, the entry's targets.
-fn maze_panels(id: &str, views: &[pb::TopDownView]) -> Vec<plot::MazePanel> {
+pub(crate) fn maze_panels(id: &str, views: &[pb::TopDownView]) -> Vec<plot::MazePanel> {
     let mut panels: Vec<(String, plot::MazePanel)> = Vec::new();
     let pairs = |values: &[f32]| -> Vec<(f64, f64)> {
         values

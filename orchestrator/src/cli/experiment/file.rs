@@ -14,6 +14,10 @@
 //! [metrics]
 //! solve_window = 10   # training episodes in the moving mean of the solve point
 //!
+//! [layouts]        # optional: custom navigation layouts, by name
+//! corridor = "layouts/corridor.txt"   # a grid file (envs/hrl_envs/layouts/README.md),
+//!                                     # relative to this file's folder
+//!
 //! [[train]]
 //! name = "box5"                       # evaluations and fine-tunings refer to it
 //! agents = ["director", "dreamerv3"]
@@ -24,6 +28,7 @@
 //! actors = 1                          # optional, 1
 //! overrides = []                      # optional: agent-config overrides, every agent;
 //!                                     # or by agent: { all = [..], director = [..] }
+//! layout = "corridor"                 # optional: a [layouts] name; the task's own if unset
 //!
 //! [[evaluate]]
 //! train = ["box5"]                    # the final checkpoint of each of their jobs
@@ -31,6 +36,7 @@
 //! episodes = 10                       # per suite entry
 //! policy = "sample"                   # sample | greedy | sampled_goal_greedy_action
 //! seed = 0                            # optional: env seeds seed + episode
+//! layout = "corridor"                 # optional: for every suite (navigation suites only)
 //!
 //! [[finetune]]
 //! name = "smaze"
@@ -41,12 +47,16 @@
 //! freeze = ["none", "wm", "wm+manager"]   # masks: components joined by '+', or "none"
 //! actors = 1                          # optional, 1
 //! overrides = ["model_opt.lr=3e-4"]   # optional: as [[train]], fields that keep the networks
+//! layout = "corridor"                 # optional, as [[train]]
 //! ```
+//!
+//! A task or suite with a custom layout is shown as `task@name` (`point_smaze@corridor`) in
+//! job keys, the plan and the results' tables.
 //!
 //! Every key is checked (`deny_unknown_fields`); a refusal names the file, the line and the
 //! place (`train[0] 'box5'.agents[1]`), and nothing is submitted.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use hrl_agent::{AgentConfig, AgentKind};
@@ -71,6 +81,8 @@ struct RawFile {
     evaluate: Vec<RawEvaluate>,
     #[serde(default)]
     finetune: Vec<RawFinetune>,
+    #[serde(default)]
+    layouts: BTreeMap<String, String>,
 }
 
 /// What `--scale smoke` puts in place of the file's budgets: a run of every job of the file
@@ -127,6 +139,8 @@ struct RawTrain {
     actors: i32,
     #[serde(default = "no_overrides")]
     overrides: toml::Value,
+    #[serde(default)]
+    layout: Option<String>,
 }
 
 fn no_overrides() -> toml::Value {
@@ -142,6 +156,8 @@ struct RawEvaluate {
     policy: Policy,
     #[serde(default)]
     seed: u64,
+    #[serde(default)]
+    layout: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -158,6 +174,8 @@ struct RawFinetune {
     actors: i32,
     #[serde(default = "no_overrides")]
     overrides: toml::Value,
+    #[serde(default)]
+    layout: Option<String>,
 }
 
 fn one_actor() -> i32 {
@@ -200,6 +218,25 @@ impl std::fmt::Display for FreezeMask {
     }
 }
 
+/// A custom navigation layout of the file's `[layouts]` table.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NamedLayout {
+    /// Its name in `[layouts]`: tasks with it are shown as `task@name`.
+    pub name: String,
+    /// The grid file, as the experiment file gives it (relative to the file's folder).
+    pub path: String,
+    /// The grid's text, sent with each job that uses it.
+    pub text: String,
+}
+
+/// `task` with the custom layout `layout`, if any: `point_smaze@corridor`.
+pub fn task_label(task: &TaskInfo, layout: Option<&NamedLayout>) -> String {
+    match layout {
+        Some(l) => format!("{}@{}", task.name, l.name),
+        None => task.name.to_string(),
+    }
+}
+
 /// A checked experiment file.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Experiment {
@@ -213,6 +250,8 @@ pub struct Experiment {
     pub train: Vec<Train>,
     pub evaluate: Vec<Evaluate>,
     pub finetune: Vec<Finetune>,
+    /// The `[layouts]` table, by name.
+    pub layouts: BTreeMap<String, NamedLayout>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -227,6 +266,8 @@ pub struct Train {
     pub actors: i32,
     /// Each agent's agent-config overrides (the file's list for every agent, then its own).
     pub overrides: Vec<(AgentKind, Vec<String>)>,
+    /// The task's custom layout.
+    pub layout: Option<NamedLayout>,
 }
 
 impl Train {
@@ -256,6 +297,8 @@ pub struct Evaluate {
     pub episodes: i32,
     pub policy: Policy,
     pub seed: u64,
+    /// Every suite's custom layout.
+    pub layout: Option<NamedLayout>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -269,6 +312,8 @@ pub struct Finetune {
     pub actors: i32,
     /// Per agent: overrides of the checkpoint's config (fields that keep its networks).
     pub overrides: Vec<(AgentKind, Vec<String>)>,
+    /// The task's custom layout.
+    pub layout: Option<NamedLayout>,
 }
 
 impl Finetune {
@@ -397,6 +442,10 @@ struct Checker {
     /// `[[train]]` entries refused for problems of their own: references to them are not
     /// problems again.
     refused_train: BTreeSet<String>,
+    /// The `[layouts]` that could be read.
+    layouts: BTreeMap<String, NamedLayout>,
+    /// `[layouts]` names refused for problems of their own.
+    refused_layouts: BTreeSet<String>,
 }
 
 impl Checker {
@@ -429,6 +478,7 @@ impl Checker {
         if raw.metrics.solve_window == 0 {
             self.problem("metrics.solve_window", "must be at least 1 episode");
         }
+        self.read_layouts(path, &raw.layouts);
         let train: Vec<Train> = raw
             .train
             .into_iter()
@@ -475,7 +525,93 @@ impl Checker {
             train,
             evaluate,
             finetune,
+            layouts: std::mem::take(&mut self.layouts),
         }
+    }
+
+    /// Reads each `[layouts]` file, relative to the experiment file's folder. Its grid is
+    /// checked where an entry uses it (a maze and a box have different rules).
+    fn read_layouts(&mut self, path: &Path, layouts: &BTreeMap<String, String>) {
+        let folder = path.parent().unwrap_or(Path::new(""));
+        for (name, file) in layouts {
+            let place = format!("layouts.{name}");
+            if name.is_empty()
+                || !name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+            {
+                self.problem(
+                    place,
+                    "a layout name is letters, digits, '_' and '-' (it is shown as task@name)",
+                );
+                self.refused_layouts.insert(name.clone());
+                continue;
+            }
+            match std::fs::read_to_string(folder.join(file)) {
+                Ok(text) => {
+                    self.layouts.insert(
+                        name.clone(),
+                        NamedLayout {
+                            name: name.clone(),
+                            path: file.clone(),
+                            text,
+                        },
+                    );
+                }
+                Err(e) => {
+                    self.problem(
+                        place,
+                        format!(
+                            "cannot read the layout file {} (relative to the experiment \
+                             file's folder): {e}",
+                            folder.join(file).display()
+                        ),
+                    );
+                    self.refused_layouts.insert(name.clone());
+                }
+            }
+        }
+    }
+
+    /// The layout `name` of an entry at `place` for `tasks`: it must be in `[layouts]`,
+    /// and each task must take it (a navigation task whose kind's grid rules it passes).
+    fn layout(
+        &mut self,
+        place: &str,
+        name: Option<&str>,
+        tasks: &[&'static TaskInfo],
+    ) -> Option<NamedLayout> {
+        let name = name?;
+        let Some(layout) = self.layouts.get(name).cloned() else {
+            if !self.refused_layouts.contains(name) {
+                let defined: Vec<&str> = self.layouts.keys().map(String::as_str).collect();
+                self.problem(
+                    format!("{place}.layout"),
+                    format!(
+                        "no [layouts] entry named '{name}'; defined: {}",
+                        if defined.is_empty() {
+                            "none".to_string()
+                        } else {
+                            defined.join(", ")
+                        }
+                    ),
+                );
+            }
+            return None;
+        };
+        for task in tasks {
+            if let Err(e) = crate::validate::checked_layout("layout", task, Some(&layout.text)) {
+                let message = match e {
+                    crate::validate::ValidationError::Invalid { message, .. }
+                    | crate::validate::ValidationError::NotFound { message, .. } => message,
+                };
+                self.problem(
+                    format!("{place}.layout"),
+                    format!("'{name}' ({}): {message}", layout.path),
+                );
+            }
+        }
+        Some(layout)
     }
 
     fn agents(&mut self, place: &str, names: &[String]) -> Vec<AgentKind> {
@@ -714,6 +850,7 @@ impl Checker {
             self.problem(format!("{place}.seeds"), "0 seeds; must be at least 1");
         }
         let task = self.trainable_task(&format!("{place}.task"), &raw.task);
+        let layout = self.layout(&place, raw.layout.as_deref(), task.as_slice());
         let steps = self.budget(&place, &raw.steps, &kinds, kinds.len() == raw.agents.len());
         self.actors(&place, raw.actors);
         let overrides = self.overrides(
@@ -771,6 +908,7 @@ impl Checker {
             presets,
             actors: raw.actors,
             overrides,
+            layout,
         })
     }
 
@@ -851,6 +989,7 @@ impl Checker {
                 ),
             }
         }
+        let layout = self.layout(&place, raw.layout.as_deref(), &suites);
         if !(1..=MAX_EVAL_EPISODES).contains(&raw.episodes) {
             self.problem(
                 format!("{place}.episodes"),
@@ -867,6 +1006,7 @@ impl Checker {
             episodes: raw.episodes,
             policy: raw.policy,
             seed: raw.seed,
+            layout,
         })
     }
 
@@ -916,6 +1056,7 @@ impl Checker {
                 self.same_shapes(&format!("{place}.task"), t, task);
             }
         }
+        let layout = self.layout(&place, raw.layout.as_deref(), task.as_slice());
         let all_known = raw.agents.is_empty() || kinds.len() == raw.agents.len();
         let steps = self.budget(&place, &raw.steps, &kinds, all_known);
         self.actors(&place, raw.actors);
@@ -996,6 +1137,7 @@ impl Checker {
             masks,
             actors: raw.actors,
             overrides,
+            layout,
         })
     }
 }
@@ -1237,6 +1379,173 @@ freeze = ["wm+manager", "none"]
                 .starts_with("director: config field 'rssm.deter' cannot change"),
             "{}",
             p.message
+        );
+    }
+
+    /// A corridor maze: 'G' three cells right of 'P'.
+    pub(crate) const CORRIDOR: &str = "11111111\n4......2\n4.P..G.2\n4......2\n33333333\n";
+
+    /// Both agents trained and fine-tuned on point_smaze with the corridor, evaluated on it
+    /// and on the task's own S-maze.
+    fn with_layouts(dir: &Path, layout_text: &str) -> String {
+        std::fs::create_dir_all(dir.join("layouts")).unwrap();
+        std::fs::write(dir.join("layouts/corridor.txt"), layout_text).unwrap();
+        r#"title = "t"
+paper = "p"
+
+[layouts]
+corridor = "layouts/corridor.txt"
+
+[[train]]
+name = "c"
+agents = ["director", "dreamerv3"]
+seeds = 1
+task = "point_smaze"
+layout = "corridor"
+steps = 5
+preset = "tiny"
+
+[[evaluate]]
+train = ["c"]
+suites = ["point_smaze", "point_lmaze"]
+layout = "corridor"
+episodes = 2
+policy = "greedy"
+
+[[evaluate]]
+train = ["c"]
+suites = ["point_smaze"]
+episodes = 2
+policy = "greedy"
+
+[[finetune]]
+name = "f"
+train = ["c"]
+task = "point_smaze"
+layout = "corridor"
+steps = 3
+freeze = ["wm"]
+"#
+        .to_string()
+    }
+
+    #[test]
+    fn a_custom_layout_goes_with_its_jobs_and_shows_as_task_at_name() {
+        use crate::cli::experiment::plan::{plan, plan_table, JobKind, Scale};
+        use hrl_proto::v1::job_spec::Kind;
+        let tmp = tempfile::tempdir().unwrap();
+        let file = tmp.path().join("x.toml");
+        let e = parse(&file, &with_layouts(tmp.path(), CORRIDOR)).unwrap();
+        assert_eq!(e.layouts["corridor"].text, CORRIDOR);
+        assert_eq!(e.train[0].layout.as_ref().unwrap().name, "corridor");
+        let jobs = plan(&e, Scale::Real);
+        let keys: Vec<&str> = jobs.iter().map(|j| j.key.as_str()).collect();
+        assert!(
+            keys.contains(&"eval/c/director/seed0/point_smaze@corridor/greedy"),
+            "{keys:?}"
+        );
+        assert!(
+            keys.contains(&"eval/c/director/seed0/point_lmaze@corridor/greedy"),
+            "{keys:?}"
+        );
+        assert!(
+            keys.contains(&"eval/c/director/seed0/point_smaze/greedy"),
+            "{keys:?}"
+        );
+        for job in &jobs {
+            let sent = match job.spec(Some("/c/step-5.ckpt")).kind.unwrap() {
+                Kind::Train(t) => t.layout,
+                Kind::Evaluate(e) => e.layout,
+                Kind::Finetune(f) => f.layout,
+            };
+            let custom = job.key.contains("@corridor") || job.kind != JobKind::Evaluate;
+            assert_eq!(sent.as_deref(), custom.then_some(CORRIDOR), "{}", job.key);
+            if job.kind == JobKind::Evaluate {
+                assert_eq!(
+                    job.task_label, "point_smaze@corridor",
+                    "the checkpoint's task"
+                );
+            }
+        }
+        let table = plan_table(&jobs);
+        let train_line = table.lines().nth(1).unwrap();
+        assert!(
+            train_line.contains(" point_smaze@corridor "),
+            "{train_line}"
+        );
+        let own = table
+            .lines()
+            .find(|l| l.contains("point_smaze/greedy"))
+            .unwrap();
+        let suite = own.split_whitespace().nth(6).unwrap();
+        assert_eq!(suite, "point_smaze", "{own}");
+    }
+
+    #[test]
+    fn a_bad_layout_or_a_layout_name_not_defined_is_refused_at_its_place() {
+        let tmp = tempfile::tempdir().unwrap();
+        let file = tmp.path().join("x.toml");
+        let text = with_layouts(tmp.path(), CORRIDOR);
+        // A name not in [layouts].
+        let e = parse(
+            &file,
+            &text.replacen("layout = \"corridor\"", "layout = \"corridr\"", 1),
+        )
+        .unwrap_err();
+        assert_eq!(e.problems.len(), 1, "{e}");
+        assert_eq!(e.problems[0].place, "train[0] 'c'.layout");
+        assert_eq!(
+            e.problems[0].message,
+            "no [layouts] entry named 'corridr'; defined: corridor"
+        );
+        // A file that is not there: one problem at the table, none again at its users.
+        let e = parse(
+            &file,
+            &text.replace("layouts/corridor.txt", "layouts/nope.txt"),
+        )
+        .unwrap_err();
+        assert_eq!(e.problems.len(), 1, "{e}");
+        assert_eq!(e.problems[0].place, "layouts.corridor");
+        assert!(
+            e.problems[0]
+                .message
+                .starts_with("cannot read the layout file"),
+            "{e}"
+        );
+        // A grid with an open outer wall: refused where it is used, naming row and column.
+        let open = CORRIDOR.replacen("4.P", "..P", 1);
+        let e = parse(&file, &with_layouts(tmp.path(), &open)).unwrap_err();
+        let places: Vec<&str> = e.problems.iter().map(|p| p.place.as_str()).collect();
+        assert_eq!(
+            places,
+            [
+                "train[0] 'c'.layout",
+                "evaluate[0].layout",
+                "evaluate[0].layout",
+                "finetune[0] 'f'.layout"
+            ],
+            "{e}"
+        );
+        assert!(e.problems[0].message.contains("row 2, column 0"), "{e}");
+        // A box grid (no 'G') for a maze, and a maze grid for a box.
+        let boxed = CORRIDOR.replace('G', ".");
+        let e = parse(&file, &with_layouts(tmp.path(), &boxed)).unwrap_err();
+        assert!(e.problems[0].message.contains("'G'"), "{e}");
+        let speed = with_layouts(tmp.path(), CORRIDOR).replace(
+            "suites = [\"point_smaze\", \"point_lmaze\"]",
+            "suites = [\"point_box9\"]",
+        );
+        let e = parse(&file, &speed).unwrap_err();
+        assert_eq!(e.problems[0].place, "evaluate[0].layout", "{e}");
+        assert!(e.problems[0].message.contains("a box"), "{e}");
+        let e = parse(
+            &file,
+            &text.replace("corridor = \"layouts", "\"cor ridor\" = \"layouts"),
+        )
+        .unwrap_err();
+        assert!(
+            e.problems.iter().any(|p| p.place == "layouts.cor ridor"),
+            "{e}"
         );
     }
 

@@ -7,7 +7,7 @@ use hrl_agent::AgentKind;
 use hrl_proto::v1 as pb;
 use pb::job_spec::Kind;
 
-use super::file::{Experiment, FreezeMask, Policy};
+use super::file::{task_label, Experiment, FreezeMask, NamedLayout, Policy};
 use crate::catalog::TaskInfo;
 
 /// The budgets a run uses: the file's own, or its `[smoke]` section's.
@@ -73,6 +73,19 @@ pub struct PlannedJob {
     pub actors: i32,
     /// Evaluate: env seeds `eval_seed + episode`.
     pub eval_seed: u64,
+    /// The custom layout sent with the job: of its task (Train, FineTune) or of its suite
+    /// (Evaluate).
+    pub layout: Option<NamedLayout>,
+    /// `task` as tables show it: `point_smaze@corridor` with a custom layout (an
+    /// evaluation: the layout its checkpoint was trained with).
+    pub task_label: String,
+}
+
+impl PlannedJob {
+    /// The suite as tables show it (`point_smaze@corridor`); evaluations only.
+    pub fn suite_label(&self) -> Option<String> {
+        self.suite.map(|s| task_label(s, self.layout.as_ref()))
+    }
 }
 
 impl PlannedJob {
@@ -89,7 +102,7 @@ impl PlannedJob {
                 steps: self.steps.unwrap_or_default(),
                 actors: self.actors,
                 seed: self.seed,
-                layout: None,
+                layout: self.layout.as_ref().map(|l| l.text.clone()),
             }),
             JobKind::Evaluate => Kind::Evaluate(pb::EvaluateJob {
                 checkpoint,
@@ -97,7 +110,7 @@ impl PlannedJob {
                 episodes: self.episodes.unwrap_or(1),
                 seed: self.eval_seed,
                 policy: self.policy.map_or("sample", |p| p.name()).into(),
-                layout: None,
+                layout: self.layout.as_ref().map(|l| l.text.clone()),
             }),
             JobKind::Finetune => Kind::Finetune(pb::FineTuneJob {
                 checkpoint,
@@ -107,7 +120,7 @@ impl PlannedJob {
                 actors: self.actors,
                 seed: self.seed,
                 solve_return: None,
-                layout: None,
+                layout: self.layout.as_ref().map(|l| l.text.clone()),
                 overrides: self.overrides.clone(),
             }),
         };
@@ -156,6 +169,8 @@ pub fn plan(experiment: &Experiment, scale: Scale) -> Vec<PlannedJob> {
                     overrides: train.overrides_of(agent).to_vec(),
                     actors: train.actors,
                     eval_seed: 0,
+                    layout: train.layout.clone(),
+                    task_label: task_label(train.task, train.layout.as_ref()),
                 });
             }
         }
@@ -170,7 +185,7 @@ pub fn plan(experiment: &Experiment, scale: Scale) -> Vec<PlannedJob> {
                             "eval/{name}/{}/seed{}/{}/{}",
                             from.agent.name(),
                             from.seed,
-                            suite.name,
+                            task_label(suite, evaluate.layout.as_ref()),
                             evaluate.policy.name()
                         ),
                         kind: JobKind::Evaluate,
@@ -180,6 +195,7 @@ pub fn plan(experiment: &Experiment, scale: Scale) -> Vec<PlannedJob> {
                         after: Some(from.key.clone()),
                         eval_seed: evaluate.seed,
                         steps: None,
+                        layout: evaluate.layout.clone(),
                         ..from.clone()
                     });
                 }
@@ -209,6 +225,8 @@ pub fn plan(experiment: &Experiment, scale: Scale) -> Vec<PlannedJob> {
                         after: Some(from.key.clone()),
                         actors: finetune.actors,
                         overrides: finetune.overrides_of(from.agent).to_vec(),
+                        layout: finetune.layout.clone(),
+                        task_label: task_label(finetune.task, finetune.layout.as_ref()),
                         ..from.clone()
                     });
                 }
@@ -253,10 +271,10 @@ pub fn plan_table(jobs: &[PlannedJob]) -> String {
                 j.key.clone(),
                 j.kind.name().into(),
                 j.agent.name().into(),
-                j.task.name.into(),
+                j.task_label.clone(),
                 j.seed.to_string(),
                 j.steps.map_or_else(dash, |s| s.to_string()),
-                j.suite.map_or_else(dash, |s| s.name.to_string()),
+                j.suite_label().unwrap_or_else(dash),
                 j.episodes.map_or_else(dash, |e| e.to_string()),
                 j.policy.map_or_else(dash, |p| p.name().to_string()),
                 j.freeze.as_ref().map_or_else(dash, |m| m.to_string()),

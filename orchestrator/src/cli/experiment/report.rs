@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 use hrl_agent::AgentKind;
 use hrl_proto::v1 as pb;
 
-use super::file::{Experiment, FreezeMask, Policy};
+use super::file::{task_label, Experiment, FreezeMask, Policy};
 use super::plan::{JobKind, PlannedJob, Scale};
 use crate::catalog::{self, TaskInfo, TaskKind};
 use crate::cli::client::CliError;
@@ -39,6 +39,8 @@ pub struct Outcome {
     /// Why it did not run, when it did not (a refused request, a failed dependency).
     pub note: Option<String>,
     pub evaluation: Vec<pb::EvaluationRow>,
+    /// A navigation evaluation's episodes seen from above.
+    pub top_down: Vec<pb::TopDownView>,
     pub metrics: Vec<pb::MetricRow>,
 }
 
@@ -81,6 +83,8 @@ pub struct ZeroShotRow {
     pub agent: AgentKind,
     pub policy: Policy,
     pub suite: &'static TaskInfo,
+    /// The suite as tables show it: `point_smaze@corridor` with a custom layout.
+    pub suite_label: String,
     pub params: Params,
     /// Evaluate jobs (seeds) with rows for this entry, and their episodes in all.
     pub seeds: usize,
@@ -103,7 +107,7 @@ impl ZeroShotRow {
 /// The zero-shot rows of `plan`'s Evaluate jobs (in plan order of train entry, agent,
 /// policy and suite, then by parameter values).
 pub fn zero_shot(plan: &[PlannedJob], outcomes: &[Outcome]) -> Vec<ZeroShotRow> {
-    type Group = (String, AgentKind, Policy, &'static TaskInfo, Params);
+    type Group = (String, AgentKind, Policy, &'static TaskInfo, String, Params);
     /// Per metric, the counted values of one job's episodes of one entry.
     type Values = BTreeMap<String, Vec<f64>>;
     // Per group: per seed job its values, and the episodes of all of them.
@@ -132,7 +136,8 @@ pub fn zero_shot(plan: &[PlannedJob], outcomes: &[Outcome]) -> Vec<ZeroShotRow> 
             }
         }
         for (params, values, episodes) in by_entry {
-            let key: Group = (job.entry.clone(), job.agent, policy, suite, params);
+            let label = job.suite_label().unwrap_or_default();
+            let key: Group = (job.entry.clone(), job.agent, policy, suite, label, params);
             match groups.iter_mut().find(|(g, _, _)| *g == key) {
                 Some((_, seeds, count)) => {
                     seeds.push(values);
@@ -144,48 +149,61 @@ pub fn zero_shot(plan: &[PlannedJob], outcomes: &[Outcome]) -> Vec<ZeroShotRow> 
     }
     let mut rows: Vec<ZeroShotRow> = groups
         .into_iter()
-        .map(|((train, agent, policy, suite, params), seeds, episodes)| {
-            let names: std::collections::BTreeSet<&String> =
-                seeds.iter().flat_map(|s| s.keys()).collect();
-            let metrics = names
-                .into_iter()
-                .filter_map(|name| {
-                    let per_seed = seeds
-                        .iter()
-                        .filter_map(|s| metrics::spread(s.get(name)?.iter().copied()))
-                        .map(|s| s.mean);
-                    let pooled = seeds.iter().flat_map(|s| s.get(name).into_iter().flatten());
-                    Some((
-                        name.clone(),
-                        MetricSpread {
-                            over_seeds: metrics::spread(per_seed)?,
-                            over_episodes: metrics::spread(pooled.copied())?,
-                        },
-                    ))
-                })
-                .collect();
-            ZeroShotRow {
-                train,
-                agent,
-                policy,
-                suite,
-                params,
-                seeds: seeds.len(),
-                episodes,
-                metrics,
-            }
-        })
+        .map(
+            |((train, agent, policy, suite, suite_label, params), seeds, episodes)| {
+                let names: std::collections::BTreeSet<&String> =
+                    seeds.iter().flat_map(|s| s.keys()).collect();
+                let metrics = names
+                    .into_iter()
+                    .filter_map(|name| {
+                        let per_seed = seeds
+                            .iter()
+                            .filter_map(|s| metrics::spread(s.get(name)?.iter().copied()))
+                            .map(|s| s.mean);
+                        let pooled = seeds.iter().flat_map(|s| s.get(name).into_iter().flatten());
+                        Some((
+                            name.clone(),
+                            MetricSpread {
+                                over_seeds: metrics::spread(per_seed)?,
+                                over_episodes: metrics::spread(pooled.copied())?,
+                            },
+                        ))
+                    })
+                    .collect();
+                ZeroShotRow {
+                    train,
+                    agent,
+                    policy,
+                    suite,
+                    suite_label,
+                    params,
+                    seeds: seeds.len(),
+                    episodes,
+                    metrics,
+                }
+            },
+        )
         .collect();
     // Plan order of (train, agent, policy, suite), then parameter values within one.
-    let mut order: Vec<(String, &str, Policy, &str)> = Vec::new();
+    let mut order: Vec<(String, &str, Policy, String)> = Vec::new();
     for r in &rows {
-        let key = (r.train.clone(), r.agent.name(), r.policy, r.suite.name);
+        let key = (
+            r.train.clone(),
+            r.agent.name(),
+            r.policy,
+            r.suite_label.clone(),
+        );
         if !order.contains(&key) {
             order.push(key);
         }
     }
     let rank = |r: &ZeroShotRow| {
-        let key = (r.train.clone(), r.agent.name(), r.policy, r.suite.name);
+        let key = (
+            r.train.clone(),
+            r.agent.name(),
+            r.policy,
+            r.suite_label.clone(),
+        );
         order.iter().position(|k| *k == key).unwrap_or(0)
     };
     rows.sort_by(|a, b| {
@@ -285,17 +303,17 @@ const SPREAD_NOTE: &str = "Cells: mean over seeds of each seed's mean over its e
 /// `zero-shot.md`: one table per suite task, in the order they appear.
 pub fn zero_shot_markdown(rows: &[ZeroShotRow]) -> String {
     let mut out = format!("# Zero-shot evaluation\n\n{SPREAD_NOTE}\n");
-    let mut suites: Vec<&'static TaskInfo> = Vec::new();
+    let mut suites: Vec<(&'static TaskInfo, &str)> = Vec::new();
     for row in rows {
-        if !suites.iter().any(|s| s.name == row.suite.name) {
-            suites.push(row.suite);
+        if !suites.iter().any(|(_, label)| *label == row.suite_label) {
+            suites.push((row.suite, &row.suite_label));
         }
     }
-    for suite in suites {
+    for (suite, label) in suites {
         let columns = columns(suite.kind);
         let params: Vec<String> = rows
             .iter()
-            .filter(|r| r.suite.name == suite.name)
+            .filter(|r| r.suite_label == label)
             .flat_map(|r| r.params.iter().map(|(k, _)| k.clone()))
             .fold(Vec::new(), |mut all, k| {
                 if !all.contains(&k) {
@@ -303,13 +321,13 @@ pub fn zero_shot_markdown(rows: &[ZeroShotRow]) -> String {
                 }
                 all
             });
-        out.push_str(&format!("\n## {}\n\n{}\n\n", suite.name, note(suite.kind)));
+        out.push_str(&format!("\n## {label}\n\n{}\n\n", note(suite.kind)));
         let mut header = vec!["train", "agent", "policy", "seeds", "episodes"];
         header.extend(params.iter().map(String::as_str));
         header.extend(columns.iter().map(|(title, _)| *title));
         out.push_str(&markdown_row(&header));
         out.push_str(&markdown_row(&vec!["---"; header.len()]));
-        for row in rows.iter().filter(|r| r.suite.name == suite.name) {
+        for row in rows.iter().filter(|r| r.suite_label == label) {
             let mut cells = vec![
                 row.train.clone(),
                 row.agent.name().to_string(),
@@ -351,7 +369,7 @@ pub fn zero_shot_csv(rows: &[ZeroShotRow]) -> String {
                 row.train.clone(),
                 row.agent.name().into(),
                 row.policy.name().into(),
-                row.suite.name.into(),
+                row.suite_label.clone(),
                 params.join(";"),
                 name.clone(),
                 row.seeds.to_string(),
@@ -376,6 +394,8 @@ pub struct TrainingRow {
     pub kind: JobKind,
     pub agent: AgentKind,
     pub task: &'static TaskInfo,
+    /// The task as tables show it: `point_smaze@corridor` with a custom layout.
+    pub task_label: String,
     pub freeze: Option<FreezeMask>,
     /// Jobs with at least one finished training episode.
     pub seeds: usize,
@@ -416,6 +436,7 @@ pub fn training(plan: &[PlannedJob], outcomes: &[Outcome], window: usize) -> Vec
                         kind: job.kind,
                         agent: job.agent,
                         task: job.task,
+                        task_label: job.task_label.clone(),
                         freeze: job.freeze.clone(),
                         seeds: 0,
                         threshold,
@@ -497,7 +518,7 @@ pub fn training_markdown(rows: &[TrainingRow], window: usize) -> String {
             row.entry.clone(),
             row.kind.name().into(),
             row.agent.name().into(),
-            row.task.name.into(),
+            row.task_label.clone(),
             row.freeze
                 .as_ref()
                 .map_or_else(|| "-".into(), |m| m.to_string()),
@@ -524,7 +545,7 @@ pub fn training_csv(rows: &[TrainingRow], window: usize) -> String {
             row.entry.clone(),
             row.kind.name().into(),
             row.agent.name().into(),
-            row.task.name.into(),
+            row.task_label.clone(),
             row.freeze
                 .as_ref()
                 .map(|m| m.to_string())
@@ -687,6 +708,57 @@ fn charts(
         let result = speed_chart(&path, &train, suite, &rows, plan, outcomes).map(|()| path);
         charts.push((name, result));
     }
+    charts.extend(trajectory_charts(dir, plan, outcomes));
+    charts
+}
+
+/// `trajectories-<suite>.png` for each navigation suite: one panel per Evaluate job (train
+/// entry, agent, seed) with every episode's path from above and its targets.
+fn trajectory_charts(
+    dir: &Path,
+    plan: &[PlannedJob],
+    outcomes: &[Outcome],
+) -> Vec<(String, Result<PathBuf, plot::PlotError>)> {
+    let mut suites: Vec<String> = Vec::new();
+    for job in plan.iter().filter(|j| j.kind == JobKind::Evaluate) {
+        let Some(suite) = job.suite.filter(|s| s.kind != TaskKind::Speed) else {
+            continue;
+        };
+        let label = task_label(suite, job.layout.as_ref());
+        if !suites.contains(&label) {
+            suites.push(label);
+        }
+    }
+    let mut charts = Vec::new();
+    for label in suites {
+        let panels: Vec<plot::MazePanel> = plan
+            .iter()
+            .zip(outcomes)
+            .filter(|(j, _)| {
+                j.kind == JobKind::Evaluate && j.suite_label().as_ref() == Some(&label)
+            })
+            .flat_map(|(j, o)| {
+                let title = format!("{} {} seed {}", j.entry, j.agent.name(), j.seed);
+                let mut panels = crate::cli::commands::maze_panels(&title, &o.top_down);
+                // The chart names the suite; a panel names its checkpoint (and parameters).
+                let with_task = format!("{title} {}", j.suite.map_or("", |s| s.name));
+                for panel in &mut panels {
+                    if let Some(rest) = panel.title.strip_prefix(&with_task) {
+                        panel.title = format!("{title}{rest}");
+                    }
+                }
+                panels
+            })
+            .collect();
+        if panels.is_empty() {
+            continue;
+        }
+        let name = format!("trajectories-{label}.png");
+        let path = dir.join(&name);
+        let result = plot::trajectories(&path, &format!("{label}: episodes from above"), &panels)
+            .map(|()| path);
+        charts.push((name, result));
+    }
     charts
 }
 
@@ -838,6 +910,17 @@ fn readme(
         "- `state.json`: planned job key -> job id; `hrl experiment run` on the same file \
          resumes from it\n",
     );
+    if !experiment.layouts.is_empty() {
+        out.push_str("\nCustom layouts (a task shown as `task@name` ran on layout `name`):\n");
+        for layout in experiment.layouts.values() {
+            out.push_str(&format!(
+                "\n`{}` (`{}`):\n\n```\n{}\n```\n",
+                layout.name,
+                layout.path,
+                layout.text.trim_end()
+            ));
+        }
+    }
     if !notes.is_empty() {
         out.push_str("\nLeft out:\n\n");
         for note in notes {

@@ -215,13 +215,14 @@ async fn outcome(
     let mut outcome = Outcome::default();
     match planned.kind {
         JobKind::Evaluate if job.state == pb::JobState::Succeeded as i32 => {
-            outcome.evaluation = client
+            let table = client
                 .get_evaluation(pb::GetEvaluationRequest {
                     job_id: job.id.clone(),
                 })
                 .await?
-                .into_inner()
-                .rows;
+                .into_inner();
+            outcome.evaluation = table.rows;
+            outcome.top_down = table.top_down;
         }
         JobKind::Evaluate => {}
         JobKind::Train | JobKind::Finetune => outcome.metrics = metric_rows(client, &job).await?,
