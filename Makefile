@@ -21,7 +21,9 @@ setup:
 
 test: setup
 	# The e2e tests start the binaries; cargo test builds only those of crates with tests/.
-	cargo build --workspace --bins
+	# --tests: the binaries with the features the tests' dev-dependencies turn on, so that
+	# nextest reuses this build instead of compiling every dependency a second time.
+	cargo build --workspace --bins --tests
 	cargo nextest run --workspace --no-fail-fast
 	MUJOCO_GL=egl $(PY) -m pytest -q envs/
 
