@@ -205,7 +205,11 @@ fn flat_table(presets: &[String], device: &str, updates: usize, b: usize, t: usi
     for preset in presets {
         let config = AgentConfig::preset(
             preset,
-            &["action_size=6".to_string(), format!("device={device}")],
+            &[
+                "action_size=6".to_string(),
+                format!("device={device}"),
+                "sync_timings=true".to_string(),
+            ],
         )
         .unwrap();
         let (wm_flops, ac_flops) = flops_per_update(&config, b, t);
@@ -256,6 +260,7 @@ fn director_table(presets: &[String], device: &str, updates: usize, b: usize, t:
                 "agent=\"director\"".to_string(),
                 "action_size=6".to_string(),
                 format!("device={device}"),
+                "sync_timings=true".to_string(),
             ],
         )
         .unwrap();

@@ -33,15 +33,20 @@ void write_error(const char* what, char* err, size_t err_len) {
 extern "C" {
 
 // One Adam step over a list of parameters with global-norm clipping, as `optim.rs` writes it
-// out: the global norm of `grads` is written to `grad_norm`; when it is not finite nothing is
-// changed and 1 is returned; otherwise the gradients are scaled in place to norm `clip` when
-// above it (`clip <= 0`: no clipping), then libtorch's fused Adam kernel updates `params`,
-// `exp_avgs` and `exp_avg_sqs` in place at bias-correction step `step` (the step being taken,
-// counting from 1), and 0 is returned. -1 with a message in `err` if libtorch refused.
+// out, without reading anything back to the host (on a GPU nothing here waits for the
+// device): the global norm of `grads` is written into the scalar tensor `grad_norm` and
+// whether it was finite into `applied` (bool). When it is not finite, `_fused_adam_` is told
+// so through its `found_inf` argument and changes nothing, and the step count `steps` (a
+// float64 scalar tensor on the parameters' device: updates applied so far) stays; otherwise
+// the gradients are scaled in place to norm `clip` when above it (`clip <= 0`: no clipping),
+// `steps` is incremented, and libtorch's fused Adam kernel updates `params`, `exp_avgs` and
+// `exp_avg_sqs` in place at bias-correction step `steps`. Returns 0, or -1 with a message in
+// `err` if libtorch refused.
 int hrl_fused_adam_step(const at::Tensor* const* params, const at::Tensor* const* grads,
                         const at::Tensor* const* exp_avgs, const at::Tensor* const* exp_avg_sqs,
-                        size_t n, int64_t step, double lr, double beta1, double beta2, double eps,
-                        double clip, double* grad_norm, char* err, size_t err_len) {
+                        size_t n, const at::Tensor* steps, double lr, double beta1, double beta2,
+                        double eps, double clip, const at::Tensor* grad_norm,
+                        const at::Tensor* applied, char* err, size_t err_len) {
     try {
         c10::AutoGradMode no_grad(false);
         auto p = gather(params, n);
@@ -49,7 +54,8 @@ int hrl_fused_adam_step(const at::Tensor* const* params, const at::Tensor* const
         auto m = gather(exp_avgs, n);
         auto v = gather(exp_avg_sqs, n);
         if (n == 0) {
-            *grad_norm = 0.0;
+            grad_norm->zero_();
+            applied->fill_(true);
             return 0;
         }
         // libtorch's fused CPU kernel walks each tensor's memory in order, so every tensor
@@ -59,12 +65,18 @@ int hrl_fused_adam_step(const at::Tensor* const* params, const at::Tensor* const
             if (!grad.is_contiguous()) grad = grad.contiguous();
         }
         auto norms = at::_foreach_norm(g, 2);
-        double norm = at::stack(norms).square().sum().sqrt().item<double>();
-        *grad_norm = norm;
-        if (!std::isfinite(norm)) return 1;
-        if (clip > 0.0 && norm > clip) at::_foreach_mul_(g, clip / norm);
-        auto step_t = at::full({}, static_cast<double>(step), p[0].options().dtype(at::kFloat));
-        std::vector<at::Tensor> steps(n, step_t);
+        auto norm = at::stack(norms).square().sum().sqrt();
+        auto finite = at::isfinite(norm);
+        auto found_inf = at::logical_not(finite).to(at::kFloat);
+        if (clip > 0.0) {
+            // clip / norm where the norm is above the clip, else exactly 1 (an unclipped
+            // gradient is multiplied by 1: unchanged). A non-finite norm is skipped below.
+            auto coef = at::where(norm > clip, at::full_like(norm, clip) / norm, at::ones_like(norm));
+            at::_foreach_mul_(g, coef);
+        }
+        steps->add_(finite.to(steps->scalar_type()));
+        auto step_t = steps->to(p[0].options().dtype(at::kFloat));
+        std::vector<at::Tensor> step_list(n, step_t);
         // A parameter or moment that is not contiguous is updated through contiguous copies,
         // copied back afterwards.
         std::vector<std::pair<size_t, std::array<at::Tensor, 3>>> copied;
@@ -76,13 +88,16 @@ int hrl_fused_adam_step(const at::Tensor* const* params, const at::Tensor* const
                 v[i] = v[i].contiguous();
             }
         }
-        at::_fused_adam_(p, g, m, v, {}, steps, lr, beta1, beta2, /*weight_decay=*/0.0, eps,
-                         /*amsgrad=*/false, /*maximize=*/false);
+        at::_fused_adam_(p, g, m, v, {}, step_list, lr, beta1, beta2, /*weight_decay=*/0.0, eps,
+                         /*amsgrad=*/false, /*maximize=*/false, /*grad_scale=*/c10::nullopt,
+                         /*found_inf=*/found_inf);
         for (auto& [i, originals] : copied) {
             originals[0].copy_(p[i]);
             originals[1].copy_(m[i]);
             originals[2].copy_(v[i]);
         }
+        grad_norm->copy_(norm);
+        applied->copy_(finite);
         return 0;
     } catch (const std::exception& e) {
         write_error(e.what(), err, err_len);

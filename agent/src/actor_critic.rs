@@ -190,7 +190,7 @@ impl ActorCritic {
         noise: &mut Noise,
         optimizers: ActorCriticOptimizers,
         log: &mut ScalarLog,
-    ) -> Vec<(&'static str, f64)> {
+    ) -> Vec<(&'static str, Tensor)> {
         let mut grad_norms = Vec::new();
         let horizon = self.imagination.horizon;
         let discount = self.imagination.discount;

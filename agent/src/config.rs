@@ -70,6 +70,20 @@ pub struct AgentConfig {
     /// `"fp32"` (default) or `"bf16"` (autocast in `train`; see [`Precision`]).
     #[serde(default)]
     pub precision: Precision,
+    /// Wait for the device at the end of each phase of `train` (world model, actor-critic;
+    /// Director's goal autoencoder, imagination, worker, manager), so that the `time_*_ms`
+    /// metrics are device times. Off (the default), an update on a GPU reads nothing back
+    /// until its metrics are read, the host runs ahead, and those times are the host's.
+    /// No effect on a CPU, whose operations finish before they return. The benchmark
+    /// (`benches/train_step.rs`) turns it on.
+    #[serde(default)]
+    pub sync_timings: bool,
+    /// Read the updates' scalar metrics (losses, norms, statistics) from the device every
+    /// this many updates, as their means over those updates; the updates between return only
+    /// the host's phase times, and on a GPU wait for nothing. 1 (the default): every update.
+    /// The learner sets it to its `log_every`, the updates between two metric records.
+    #[serde(default = "one")]
+    pub metrics_every: u64,
     pub seed: u64,
     pub task_conditioning: TaskConditioning,
     /// Length of the proprio vector (0: images only).
@@ -374,12 +388,18 @@ impl Default for DirectorConfig {
     }
 }
 
+fn one() -> u64 {
+    1
+}
+
 impl Default for AgentConfig {
     fn default() -> Self {
         AgentConfig {
             agent: AgentKind::Dreamerv3,
             device: "cpu".to_string(),
             precision: Precision::Fp32,
+            sync_timings: false,
+            metrics_every: 1,
             seed: 0,
             task_conditioning: TaskConditioning::Reward,
             proprio_size: 0,
@@ -673,6 +693,12 @@ impl AgentConfig {
                 })
             }
         }
+        check(
+            self.metrics_every >= 1,
+            "metrics_every",
+            self.metrics_every.to_string(),
+            "must be at least 1 (read the metrics every this many updates)",
+        )?;
         let device = self.tch_device()?;
         if let (tch::Device::Cuda(index), Some(count)) = (device, cuda_devices) {
             check(
@@ -886,6 +912,8 @@ fn parse_table(text: &str) -> Result<toml::Table, ConfigError> {
 pub const FINE_TUNABLE: &[&str] = &[
     "device",
     "precision",
+    "sync_timings",
+    "metrics_every",
     "model_opt.",
     "actor_opt.",
     "critic_opt.",

@@ -17,7 +17,7 @@ use crate::checkpoint::{self, optimizer_tensors, prefixed, Checkpointed, Decoded
 use crate::config::{AgentConfig, Precision};
 use crate::error::AgentError;
 use crate::freeze::FreezeMask;
-use crate::metrics::{Metrics, ScalarLog};
+use crate::metrics::{MetricWindow, Metrics, ScalarLog};
 use crate::noise::Noise;
 use crate::optim::Adam;
 use crate::world_model::WorldModel;
@@ -33,6 +33,8 @@ pub struct DreamerV3 {
     critic_opt: Adam,
     step: u64,
     act_noise: Mutex<Noise>,
+    /// The updates' scalars, read every `metrics_every` updates.
+    metric_window: Mutex<MetricWindow>,
 }
 
 impl DreamerV3 {
@@ -43,6 +45,7 @@ impl DreamerV3 {
         let mut init = Noise::for_init(config.seed);
         let wm = WorldModel::new(&config, &mut init);
         let ac = ActorCritic::new(&config, wm.rssm.feat_size(), &mut init);
+        let metrics_every = config.metrics_every;
         Ok(DreamerV3 {
             wm_opt: Adam::new(&config.model_opt, &wm.params),
             actor_opt: Adam::new(&config.actor_opt, &ac.actor.params),
@@ -54,6 +57,7 @@ impl DreamerV3 {
             wm,
             ac,
             step: 0,
+            metric_window: Mutex::new(MetricWindow::new(metrics_every)),
         })
     }
 }
@@ -111,14 +115,14 @@ impl Checkpointed for DreamerV3 {
             ("step".to_string(), self.step.to_string()),
             ("seed".to_string(), self.config.seed.to_string()),
             ("act_noise_position".to_string(), position.to_string()),
-            ("opt/wm/step".to_string(), self.wm_opt.step.to_string()),
+            ("opt/wm/step".to_string(), self.wm_opt.steps().to_string()),
             (
                 "opt/actor/step".to_string(),
-                self.actor_opt.step.to_string(),
+                self.actor_opt.steps().to_string(),
             ),
             (
                 "opt/critic/step".to_string(),
-                self.critic_opt.step.to_string(),
+                self.critic_opt.steps().to_string(),
             ),
             (
                 "critic_updates".to_string(),
@@ -145,9 +149,9 @@ impl Checkpointed for DreamerV3 {
         self.step = step;
         self.config.seed = seed;
         *self.act_noise.lock().expect("acting noise lock") = Noise::for_acting(seed, position);
-        self.wm_opt.step = opt_steps[0];
-        self.actor_opt.step = opt_steps[1];
-        self.critic_opt.step = opt_steps[2];
+        self.wm_opt.set_steps(opt_steps[0]);
+        self.actor_opt.set_steps(opt_steps[1]);
+        self.critic_opt.set_steps(opt_steps[2]);
         self.ac.critic_updates = critic_updates;
         Ok(())
     }
@@ -176,6 +180,7 @@ impl Agent for DreamerV3 {
             log.append(out.metrics);
             out.post.detach()
         };
+        crate::metrics::phase_done(self.device, self.config.sync_timings);
         timings.push(("time_world_model_ms", started.elapsed()));
 
         let train_actor = !self.freeze.is_frozen("actor");
@@ -197,15 +202,22 @@ impl Agent for DreamerV3 {
                 &mut log,
             );
             grad_norms.extend(norms);
+            crate::metrics::phase_done(self.device, self.config.sync_timings);
             timings.push(("time_actor_critic_ms", started.elapsed()));
         }
         self.step += 1;
         let mut metrics = Metrics::new();
-        log.write_into(&mut metrics);
         for (name, norm) in grad_norms {
-            metrics.insert(name.to_string(), norm);
+            log.mean(name, &norm);
         }
-        // Each phase ends by reading its gradient norm, so these are device times too.
+        // The update's only read from the device, every `metrics_every` updates: every
+        // scalar at once.
+        self.metric_window
+            .get_mut()
+            .expect("metric window lock")
+            .add(log, self.step, &mut metrics);
+        // Host times of each phase: device times on a CPU, and on a GPU with
+        // `sync_timings` (`metrics::phase_done`).
         for (name, elapsed) in timings {
             metrics.insert(name.to_string(), elapsed.as_secs_f64() * 1e3);
         }

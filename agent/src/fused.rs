@@ -15,22 +15,22 @@ extern "C" {
         exp_avgs: *const *const c_void,
         exp_avg_sqs: *const *const c_void,
         n: usize,
-        step: i64,
+        steps: *const c_void,
         lr: f64,
         beta1: f64,
         beta2: f64,
         eps: f64,
         clip: f64,
-        grad_norm: *mut f64,
+        grad_norm: *const c_void,
+        applied: *const c_void,
         err: *mut c_char,
         err_len: usize,
     ) -> c_int;
 }
 
-/// Settings of one Adam step (the bias-correction `step` counts from 1).
+/// Settings of one Adam step.
 #[derive(Debug, Clone, Copy)]
 pub struct AdamStep {
-    pub step: u64,
     pub lr: f64,
     pub beta1: f64,
     pub beta2: f64,
@@ -39,12 +39,13 @@ pub struct AdamStep {
     pub clip: f64,
 }
 
-/// What `adam_step` did: the global gradient norm before clipping, and whether the update
-/// was applied (false when that norm was not finite: nothing was changed).
-#[derive(Debug, Clone, Copy)]
+/// What `adam_step` did, as scalar tensors on the parameters' device (nothing is read back
+/// to the host): the global gradient norm before clipping (float), and whether the update
+/// was applied (bool; false when that norm was not finite: nothing was changed).
+#[derive(Debug)]
 pub struct AdamOutcome {
-    pub grad_norm: f64,
-    pub applied: bool,
+    pub grad_norm: Tensor,
+    pub applied: Tensor,
 }
 
 fn pointers(tensors: &[Tensor]) -> Vec<*const c_void> {
@@ -57,7 +58,9 @@ fn pointers(tensors: &[Tensor]) -> Vec<*const c_void> {
 /// One clipped Adam update of `params` in place with libtorch's fused kernel
 /// (`torch._fused_adam_`), the moments `m` and `v` updated in place too. `grads` are scaled
 /// in place when clipped. All lists have the same length, and matching tensors the same
-/// shape, dtype and device.
+/// shape, dtype and device. `steps` (a float64 scalar on that device) counts the updates
+/// applied: it is incremented on the device when this one is, and its new value is the
+/// bias-correction step. Nothing waits for the device, so on a GPU the host runs ahead.
 ///
 /// Panics if libtorch refuses the tensors (a programming error, as with tch's own
 /// operations), with libtorch's message.
@@ -66,6 +69,7 @@ pub fn adam_step(
     grads: &[Tensor],
     m: &[Tensor],
     v: &[Tensor],
+    steps: &Tensor,
     s: AdamStep,
 ) -> AdamOutcome {
     let n = params.len();
@@ -76,12 +80,14 @@ pub fn adam_step(
         m.len(),
         v.len()
     );
+    let device = steps.device();
+    let grad_norm = Tensor::zeros([], (tch::Kind::Float, device));
+    let applied = Tensor::zeros([], (tch::Kind::Bool, device));
     let (p, g, m, v) = (pointers(params), pointers(grads), pointers(m), pointers(v));
-    let mut grad_norm = 0.0f64;
     let mut err = vec![0 as c_char; 1024];
-    // SAFETY: every pointer is a live `torch::Tensor*` owned by the slices borrowed for this
-    // call; the shim copies the handles, catches every C++ exception and writes at most
-    // `err.len()` bytes (NUL-terminated) into `err`.
+    // SAFETY: every pointer is a live `torch::Tensor*` owned by the slices and tensors
+    // borrowed for this call; the shim copies the handles, catches every C++ exception and
+    // writes at most `err.len()` bytes (NUL-terminated) into `err`.
     let status = unsafe {
         hrl_fused_adam_step(
             p.as_ptr(),
@@ -89,31 +95,20 @@ pub fn adam_step(
             m.as_ptr(),
             v.as_ptr(),
             n,
-            s.step as i64,
+            steps.as_ptr() as *const c_void,
             s.lr,
             s.beta1,
             s.beta2,
             s.eps,
             s.clip,
-            &mut grad_norm,
+            grad_norm.as_ptr() as *const c_void,
+            applied.as_ptr() as *const c_void,
             err.as_mut_ptr(),
             err.len(),
         )
     };
-    match status {
-        0 => AdamOutcome {
-            grad_norm,
-            applied: true,
-        },
-        1 => AdamOutcome {
-            grad_norm,
-            applied: false,
-        },
-        _ => {
-            check(status, &err, "fused Adam step");
-            unreachable!("check panics on a non-zero status")
-        }
-    }
+    check(status, &err, "fused Adam step");
+    AdamOutcome { grad_norm, applied }
 }
 
 extern "C" {

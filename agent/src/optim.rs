@@ -19,16 +19,31 @@ pub struct Adam {
     pub m: Vec<Tensor>,
     /// Second moments, one per parameter.
     pub v: Vec<Tensor>,
-    /// Updates applied (the bias-correction step).
-    pub step: u64,
+    /// Updates applied (the bias-correction step): a float64 scalar on the parameters'
+    /// device, counted there, so that an update never waits to learn whether it was applied.
+    steps: Tensor,
 }
 
-/// What one `minimize` call did.
+/// What one `minimize` call did, as scalar tensors on the parameters' device: reading them
+/// (`grad_norm_value`, `was_applied`) waits for the device, logging them (`ScalarLog`) does
+/// not until the log is read.
 pub struct Step {
-    /// Global norm of the gradients before clipping.
-    pub grad_norm: f64,
-    /// False when the norm was not finite and the update was skipped.
-    pub applied: bool,
+    /// Global norm of the gradients before clipping (float).
+    pub grad_norm: Tensor,
+    /// False when the norm was not finite and the update was skipped (bool).
+    pub applied: Tensor,
+}
+
+impl Step {
+    /// The gradient norm, read from the device.
+    pub fn grad_norm_value(&self) -> f64 {
+        self.grad_norm.double_value(&[])
+    }
+
+    /// Whether the update was applied, read from the device.
+    pub fn was_applied(&self) -> bool {
+        self.applied.int64_value(&[]) != 0
+    }
 }
 
 impl Adam {
@@ -40,13 +55,25 @@ impl Adam {
                 .map(|p| p.zeros_like().detach())
                 .collect::<Vec<_>>()
         };
+        let device = params.first().map_or(tch::Device::Cpu, Tensor::device);
         Adam {
             config: config.clone(),
             m: zeros(),
             v: zeros(),
+            steps: Tensor::zeros([], (tch::Kind::Double, device)),
             params,
-            step: 0,
         }
+    }
+
+    /// Updates applied so far (reads the counter from the device: for checkpoints and
+    /// tests, not for the update loop).
+    pub fn steps(&self) -> u64 {
+        self.steps.double_value(&[]) as u64
+    }
+
+    /// Sets the count of updates applied (a checkpoint restored).
+    pub fn set_steps(&mut self, steps: u64) {
+        let _ = self.steps.fill_(steps as f64);
     }
 
     /// Gradients of `loss` with respect to this optimizer's parameters (zeros for those the
@@ -70,8 +97,8 @@ impl Adam {
 
     /// One clipped Adam update with libtorch's fused kernel (`crate::fused::adam_step`): the
     /// global norm, the clip and the update of every tensor in one call, instead of eight
-    /// small operations per tensor. The arithmetic is the reference's:
-    /// `m += (1 - b1)(g - m)`, `v = b2 v + (1 - b2) g^2`,
+    /// small operations per tensor, and nothing read back to the host. The arithmetic is the
+    /// reference's: `m += (1 - b1)(g - m)`, `v = b2 v + (1 - b2) g^2`,
     /// `p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
     fn apply(&mut self, grads: &[Tensor]) -> Step {
         let c = &self.config;
@@ -80,8 +107,8 @@ impl Adam {
             grads,
             &self.m,
             &self.v,
+            &self.steps,
             crate::fused::AdamStep {
-                step: self.step + 1,
                 lr: c.lr,
                 beta1: c.beta1,
                 beta2: c.beta2,
@@ -89,9 +116,6 @@ impl Adam {
                 clip: c.clip,
             },
         );
-        if outcome.applied {
-            self.step += 1;
-        }
         Step {
             grad_norm: outcome.grad_norm,
             applied: outcome.applied,
@@ -125,15 +149,15 @@ mod tests {
         let target = Tensor::from_slice(&[1.0f32, -2.0, 0.0]);
         let loss = (&w - &target).square().sum(Kind::Float);
         let step = adam.minimize(&loss, false);
-        assert!(step.applied);
-        assert!((step.grad_norm - (4.0f64 + 16.0).sqrt()).abs() < 1e-5);
+        assert!(step.was_applied());
+        assert!((step.grad_norm_value() - (4.0f64 + 16.0).sqrt()).abs() < 1e-5);
         // m_hat / sqrt(v_hat) = sign(g) on the first step; a zero gradient stays put.
         let moved = Vec::<f32>::try_from(&w.detach()).unwrap();
         assert!(
             (moved[0] - 0.1).abs() < 1e-5 && (moved[1] + 0.1).abs() < 1e-5 && moved[2] == 0.0,
             "{moved:?}"
         );
-        assert_eq!(adam.step, 1);
+        assert_eq!(adam.steps(), 1);
     }
 
     #[test]
@@ -196,9 +220,21 @@ mod tests {
         let mut adam = Adam::new(&config(0.0), &params);
         let loss = (&w * f64::NAN).sum(Kind::Float);
         let step = adam.minimize(&loss, false);
-        assert!(!step.applied);
-        assert_eq!(adam.step, 0);
+        assert!(!step.was_applied());
+        assert!(step.grad_norm_value().is_nan());
+        assert_eq!(adam.steps(), 0);
         assert_eq!(w.double_value(&[0]), 0.0);
+        // The skipped update did not count: the next finite one is the first Adam step
+        // (m_hat / sqrt(v_hat) = sign(g), a move of lr), and the moments are untouched.
+        let loss = (&w - 1.0).square().sum(Kind::Float);
+        let step = adam.minimize(&loss, false);
+        assert!(step.was_applied());
+        assert_eq!(adam.steps(), 1);
+        assert!(
+            (w.double_value(&[0]) - 0.1).abs() < 1e-5,
+            "{}",
+            w.double_value(&[0])
+        );
     }
 
     #[test]
@@ -226,9 +262,9 @@ mod tests {
                 .sum::<f64>()
                 .sqrt();
             assert!(
-                (step.grad_norm - norm).abs() < 1e-4 * norm,
+                (step.grad_norm_value() - norm).abs() < 1e-4 * norm,
                 "{} vs {norm}",
-                step.grad_norm
+                step.grad_norm_value()
             );
             let scale = if norm > c.clip { c.clip / norm } else { 1.0 };
             for i in 0..2 {
@@ -240,7 +276,7 @@ mod tests {
                 expect[i] = &expect[i] - m_hat / (v_hat.sqrt() + c.eps) * c.lr;
             }
         }
-        assert_eq!(adam.step, 4);
+        assert_eq!(adam.steps(), 4);
         for (got, want) in [&a, &b].into_iter().zip(&expect) {
             let diff = (got.detach() - want).abs().max().double_value(&[]);
             assert!(

@@ -402,3 +402,58 @@ fn train_reports_losses_and_counts_updates() {
     // The critic and reward head start at zero output, the return scale at its floor.
     assert_eq!(metrics["return_scale"], 1.0);
 }
+
+#[test]
+fn metrics_every_3_reads_the_scalars_once_per_3_updates_as_their_means() {
+    // Two agents of one seed on the same batches train identically (metrics are not
+    // inputs); one reads its scalars every update, the other every third.
+    let mut every_update = agent(&[]);
+    let mut every_third = agent(&["metrics_every=3"]);
+    let mut per_update = Vec::new();
+    for i in 0..6usize {
+        let b = batch(2, 8, i as u32);
+        per_update.push(every_update.train(&b).unwrap());
+        let m = every_third.train(&b).unwrap();
+        if (i + 1) % 3 != 0 {
+            // Between reads only the host's phase times come back.
+            assert!(
+                m.keys().all(|k| k.starts_with("time_")),
+                "update {}: {:?}",
+                i + 1,
+                m.keys().collect::<Vec<_>>()
+            );
+            assert!(m.contains_key("time_world_model_ms"));
+            continue;
+        }
+        let window = &per_update[i - 2..=i];
+        for key in [
+            "model_loss",
+            "image_loss",
+            "model_grad_norm",
+            "actor_loss",
+            "critic_grad_norm",
+            "return_scale",
+        ] {
+            let mean = window.iter().map(|w| w[key]).sum::<f64>() / 3.0;
+            let got = m[key];
+            assert!(
+                (got - mean).abs() <= 1e-5 * mean.abs().max(1.0),
+                "update {}: {key} = {got}, the mean of its window is {mean}",
+                i + 1
+            );
+        }
+        let scalars = |m: &hrl_agent::Metrics| {
+            m.keys()
+                .filter(|k| !k.starts_with("time_"))
+                .cloned()
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(scalars(&m), scalars(&per_update[i]));
+    }
+    let bad = AgentConfig::preset("tiny", &["action_size=2", "metrics_every=0"])
+        .unwrap()
+        .validate()
+        .unwrap_err()
+        .to_string();
+    assert!(bad.contains("metrics_every"), "{bad}");
+}

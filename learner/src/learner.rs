@@ -133,7 +133,12 @@ impl Learner {
         if config.torch_threads > 0 {
             tch::set_num_threads(config.torch_threads as i32);
         }
-        let mut agent = build(config.agent.agent_config()?)?;
+        let mut agent_config = config.agent.agent_config()?;
+        // A metrics record is written every `log_every` updates: the agent reads its scalars
+        // from the device that often (on a GPU the updates between wait for nothing), and
+        // the record holds their means over those updates, as before.
+        agent_config.metrics_every = config.log_every;
+        let mut agent = build(agent_config)?;
         let checkpoints =
             CheckpointDir::open(&config.run_dir.join("checkpoints"), config.checkpoint.keep)?;
         let resume_from = match checkpoints.latest()? {

@@ -74,7 +74,7 @@ impl Manager {
         discount: f64,
         lambda: f64,
         log: &mut ScalarLog,
-    ) -> Vec<(&'static str, f64)> {
+    ) -> Vec<(&'static str, Tensor)> {
         let traj = &rollout.traj;
         let blocks = &rollout.blocks;
         let m = blocks.len() as i64;
@@ -141,8 +141,14 @@ impl Manager {
         let step = self.policy_opt.minimize(&policy_loss, false);
         vec![
             ("manager_policy_grad_norm", step.grad_norm),
-            ("manager_extrinsic_critic_grad_norm", norms[0]),
-            ("manager_exploration_critic_grad_norm", norms[1]),
+            (
+                "manager_extrinsic_critic_grad_norm",
+                norms[0].shallow_clone(),
+            ),
+            (
+                "manager_exploration_critic_grad_norm",
+                norms[1].shallow_clone(),
+            ),
         ]
     }
 }

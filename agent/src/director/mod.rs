@@ -33,7 +33,7 @@ use crate::checkpoint::{self, optimizer_tensors, prefixed, Checkpointed, Decoded
 use crate::config::{AgentConfig, Precision};
 use crate::error::{AgentError, BatchError};
 use crate::freeze::FreezeMask;
-use crate::metrics::{Metrics, ScalarLog};
+use crate::metrics::{MetricWindow, Metrics, ScalarLog};
 use crate::noise::Noise;
 use crate::optim::Adam;
 use crate::returns::AdvantageNorm;
@@ -58,6 +58,8 @@ pub struct Director {
     worker: Worker,
     step: u64,
     act_noise: Mutex<Noise>,
+    /// The updates' scalars, read every `metrics_every` updates.
+    metric_window: Mutex<MetricWindow>,
 }
 
 fn value_tensors(prefix: &str, stream: &ValueStream) -> Vec<(String, Tensor)> {
@@ -111,6 +113,7 @@ impl Director {
         let vae = GoalVae::new(&config, deter, &mut init, device);
         let manager = Manager::new(&config, feat, &mut init, device);
         let worker = Worker::new(&config, feat, deter, &mut init, device);
+        let metrics_every = config.metrics_every;
         Ok(Director {
             wm_opt: Adam::new(&config.model_opt, &wm.params),
             vae_opt: Adam::new(&config.director.vae_opt, &vae.params),
@@ -123,6 +126,7 @@ impl Director {
             manager,
             worker,
             step: 0,
+            metric_window: Mutex::new(MetricWindow::new(metrics_every)),
         })
     }
 
@@ -130,13 +134,13 @@ impl Director {
         let (m, w) = (&self.manager, &self.worker);
         vec![
             ("step", self.step),
-            ("opt/wm/step", self.wm_opt.step),
-            ("opt/vae/step", self.vae_opt.step),
-            ("opt/manager/policy/step", m.policy_opt.step),
-            ("opt/manager/extrinsic/step", m.extrinsic.opt.step),
-            ("opt/manager/exploration/step", m.exploration.opt.step),
-            ("opt/worker/actor/step", w.actor_opt.step),
-            ("opt/worker/goal/step", w.value.opt.step),
+            ("opt/wm/step", self.wm_opt.steps()),
+            ("opt/vae/step", self.vae_opt.steps()),
+            ("opt/manager/policy/step", m.policy_opt.steps()),
+            ("opt/manager/extrinsic/step", m.extrinsic.opt.steps()),
+            ("opt/manager/exploration/step", m.exploration.opt.steps()),
+            ("opt/worker/actor/step", w.actor_opt.steps()),
+            ("opt/worker/goal/step", w.value.opt.steps()),
             ("manager/extrinsic/critic_updates", m.extrinsic.updates),
             ("manager/exploration/critic_updates", m.exploration.updates),
             ("worker/goal/critic_updates", w.value.updates),
@@ -249,22 +253,29 @@ impl Checkpointed for Director {
         let position: u128 = decoded.number("act_noise_position")?;
         // Everything checked: from here on nothing fails.
         decoded.copy_into(&tensors);
+        // In `counters` order: the agent's step, the optimisers' steps (counted on the
+        // device), then the critics' update counts.
         let (m, w) = (&mut self.manager, &mut self.worker);
-        let slots: [&mut u64; 11] = [
-            &mut self.step,
-            &mut self.wm_opt.step,
-            &mut self.vae_opt.step,
-            &mut m.policy_opt.step,
-            &mut m.extrinsic.opt.step,
-            &mut m.exploration.opt.step,
-            &mut w.actor_opt.step,
-            &mut w.value.opt.step,
+        self.step = values[0];
+        let optimisers: [&mut Adam; 7] = [
+            &mut self.wm_opt,
+            &mut self.vae_opt,
+            &mut m.policy_opt,
+            &mut m.extrinsic.opt,
+            &mut m.exploration.opt,
+            &mut w.actor_opt,
+            &mut w.value.opt,
+        ];
+        for (opt, value) in optimisers.into_iter().zip(&values[1..8]) {
+            opt.set_steps(*value);
+        }
+        let slots: [&mut u64; 3] = [
             &mut m.extrinsic.updates,
             &mut m.exploration.updates,
             &mut w.value.updates,
         ];
-        for (slot, value) in slots.into_iter().zip(values) {
-            *slot = value;
+        for (slot, value) in slots.into_iter().zip(&values[8..]) {
+            *slot = *value;
         }
         self.config.seed = seed;
         *self.act_noise.lock().expect("acting noise lock") = Noise::for_acting(seed, position);
@@ -304,6 +315,7 @@ impl Agent for Director {
             log.append(out.metrics);
             out.post.detach()
         };
+        crate::metrics::phase_done(self.device, self.config.sync_timings);
         timings.push(("time_world_model_ms", started.elapsed()));
 
         let (vae_goal, vae_context) = self
@@ -319,6 +331,7 @@ impl Agent for Director {
                 .loss(&vae_goal, &vae_context, &vae_uniform, &mut log);
             let step = self.vae_opt.minimize(&loss, false);
             grad_norms.push(("vae_grad_norm", step.grad_norm));
+            crate::metrics::phase_done(self.device, self.config.sync_timings);
             timings.push(("time_goal_vae_ms", started.elapsed()));
         }
 
@@ -349,10 +362,12 @@ impl Agent for Director {
             });
             log.mean("imag_extrinsic_reward", &rewards.extrinsic);
             log.mean("imag_exploration_reward", &rewards.exploration);
+            crate::metrics::phase_done(self.device, self.config.sync_timings);
             timings.push(("time_imagination_ms", started.elapsed()));
             if train_worker {
                 let started = std::time::Instant::now();
                 grad_norms.extend(self.worker.train(&rollout, d.discount, d.lambda, &mut log));
+                crate::metrics::phase_done(self.device, self.config.sync_timings);
                 timings.push(("time_worker_ms", started.elapsed()));
             }
             if train_manager {
@@ -361,16 +376,23 @@ impl Agent for Director {
                     self.manager
                         .train(&rollout, &rewards, d.discount, d.lambda, &mut log),
                 );
+                crate::metrics::phase_done(self.device, self.config.sync_timings);
                 timings.push(("time_manager_ms", started.elapsed()));
             }
         }
         self.step += 1;
         let mut metrics = Metrics::new();
-        log.write_into(&mut metrics);
         for (name, norm) in grad_norms {
-            metrics.insert(name.to_string(), norm);
+            log.mean(name, &norm);
         }
-        // Each phase ends by reading its gradient norm, so these are device times too.
+        // The update's only read from the device, every `metrics_every` updates: every
+        // scalar at once.
+        self.metric_window
+            .get_mut()
+            .expect("metric window lock")
+            .add(log, self.step, &mut metrics);
+        // Host times of each phase: device times on a CPU, and on a GPU with
+        // `sync_timings` (`metrics::phase_done`).
         for (name, elapsed) in timings {
             metrics.insert(name.to_string(), elapsed.as_secs_f64() * 1e3);
         }

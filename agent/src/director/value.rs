@@ -53,7 +53,7 @@ impl ValueStream {
         states: &Tensor,
         ret: &Tensor,
         weight: &Tensor,
-    ) -> (Tensor, f64) {
+    ) -> (Tensor, Tensor) {
         let loss = critic_loss(
             &self.critic,
             &self.slow_critic,

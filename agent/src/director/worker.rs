@@ -95,7 +95,7 @@ impl Worker {
         discount: f64,
         lambda: f64,
         log: &mut ScalarLog,
-    ) -> Vec<(&'static str, f64)> {
+    ) -> Vec<(&'static str, Tensor)> {
         let traj = &rollout.traj;
         let deter = traj.deter();
         let (mut rets, mut values, mut logits, mut inputs, mut rewards) =
