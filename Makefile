@@ -11,7 +11,7 @@ help:
 	@echo "make task-pictures  redraw docs/tasks/*.png (top views and 64x64 views)"
 	@echo "make bench-envvec   env steps/s: Rust EnvVec vs a bare Python loop"
 	@echo "make bench-vs BASE=REV  agent update time, this checkout vs REV, built side by side, interleaved"
-	@echo "make demo           train Director and DreamerV3 to a corridor goal from pixels (~12 min); success vs untrained, plots"
+	@echo "make demo           train Director and DreamerV3 to a corridor goal from pixels (~20 min); success vs untrained, plots"
 	@echo "make learning-curves  3 seeds x 2 agents on the random-target point reach: docs/learning/ (resumable)"
 	@echo "make fault-suite    as root: SIGKILL loop (HRL_FAULT_KILLS, HRL_FAULT_SEED), network cut, disk full, failed fsync, bad inputs"
 	@echo "make fuzz           cargo fuzz on replay's chunk and batch decoders, FUZZ_SECONDS (300) per target"

@@ -3,7 +3,7 @@
 # orchestrator, as a user would run it: Director and DreamerV3 (tiny) train to drive the
 # point disc to a goal in a short corridor from pixels; they and their untrained selves are
 # evaluated greedily; the success table and the trajectories from above are printed and
-# drawn. About 12 minutes on 2 cores with the binaries built (683 s in session 19).
+# drawn. About 20 minutes on 2 cores with the binaries built (1164 s in session 20).
 #
 # Knobs (environment): HRL_DEMO_OUT (default demo-out), HRL_DEMO_SCALE (real, or smoke: the
 # file's [smoke] budgets, a minute or two).
