@@ -34,7 +34,7 @@ pub struct DreamerV3 {
     step: u64,
     act_noise: Mutex<Noise>,
     /// The updates' scalars, read every `metrics_every` updates.
-    metric_window: Mutex<MetricWindow>,
+    metric_window: MetricWindow,
 }
 
 impl DreamerV3 {
@@ -57,7 +57,7 @@ impl DreamerV3 {
             wm,
             ac,
             step: 0,
-            metric_window: Mutex::new(MetricWindow::new(metrics_every)),
+            metric_window: MetricWindow::new(metrics_every),
         })
     }
 }
@@ -212,10 +212,7 @@ impl Agent for DreamerV3 {
         }
         // The update's only read from the device, every `metrics_every` updates: every
         // scalar at once.
-        self.metric_window
-            .get_mut()
-            .expect("metric window lock")
-            .add(log, self.step, &mut metrics);
+        self.metric_window.add(log, self.step, &mut metrics);
         // Host times of each phase: device times on a CPU, and on a GPU with
         // `sync_timings` (`metrics::phase_done`).
         for (name, elapsed) in timings {
