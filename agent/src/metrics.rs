@@ -47,13 +47,11 @@ impl ScalarLog {
 
     /// Reads every recorded scalar into `metrics`.
     pub fn write_into(self, metrics: &mut Metrics) {
-        if self.entries.is_empty() {
+        let Some((names, values)) = self.stacked() else {
             return;
-        }
-        let values: Vec<&Tensor> = self.entries.iter().map(|(_, t)| t).collect();
-        let values = Tensor::stack(&values, 0).to_device(Device::Cpu);
-        let values = Vec::<f32>::try_from(values).expect("scalars are f32");
-        for ((name, _), value) in self.entries.into_iter().zip(values) {
+        };
+        let values = Vec::<f32>::try_from(values.to_device(Device::Cpu)).expect("scalars are f32");
+        for (name, value) in names.into_iter().zip(values) {
             metrics.insert(name, value as f64);
         }
     }
