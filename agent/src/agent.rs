@@ -148,6 +148,11 @@ pub trait Agent: Send {
 
     /// Replaces the freeze mask by exactly these components (see `FreezeMask`).
     fn set_freeze_mask(&mut self, components: &[&str]) -> Result<(), AgentError>;
+
+    /// The means of the scalars of the updates since the metrics were last read (`train`
+    /// reads them every `metrics_every` updates); empty when there are none. For a run that
+    /// ends between two reads: the learner calls it after its last update.
+    fn close_metric_window(&mut self) -> Metrics;
 }
 
 /// Builds the agent a config names (validating the config first).

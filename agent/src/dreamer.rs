@@ -296,4 +296,10 @@ impl Agent for DreamerV3 {
         self.freeze = mask;
         Ok(())
     }
+
+    fn close_metric_window(&mut self) -> Metrics {
+        let mut metrics = Metrics::new();
+        self.metric_window.close(&mut metrics);
+        metrics
+    }
 }

@@ -105,10 +105,16 @@ impl MetricWindow {
             }
         }
         if step % self.every == 0 {
-            self.flush();
-            for (name, (sum, count)) in std::mem::take(&mut self.read) {
-                metrics.insert(name, sum / count as f64);
-            }
+            self.close(metrics);
+        }
+    }
+
+    /// Reads the window now, whatever the step, and writes the means of what it holds into
+    /// `metrics` (nothing when no update was added since the last read).
+    pub fn close(&mut self, metrics: &mut Metrics) {
+        self.flush();
+        for (name, (sum, count)) in std::mem::take(&mut self.read) {
+            metrics.insert(name, sum / count as f64);
         }
     }
 

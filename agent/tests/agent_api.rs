@@ -450,6 +450,24 @@ fn metrics_every_3_reads_the_scalars_once_per_3_updates_as_their_means() {
         };
         assert_eq!(scalars(&m), scalars(&per_update[i]));
     }
+    // A window closed early (a run that ends between two reads): the means of the two
+    // updates since the last read; then nothing is left to read.
+    assert!(every_third.close_metric_window().is_empty(), "read at update 6");
+    for i in 6..8usize {
+        let b = batch(2, 8, i as u32);
+        per_update.push(every_update.train(&b).unwrap());
+        every_third.train(&b).unwrap();
+    }
+    let closed = every_third.close_metric_window();
+    for key in ["model_loss", "actor_loss", "model_grad_norm"] {
+        let mean = (per_update[6][key] + per_update[7][key]) / 2.0;
+        assert!(
+            (closed[key] - mean).abs() <= 1e-5 * mean.abs().max(1.0),
+            "{key} = {}, the mean of updates 7 and 8 is {mean}",
+            closed[key]
+        );
+    }
+    assert!(every_third.close_metric_window().is_empty());
     let bad = AgentConfig::preset("tiny", &["action_size=2", "metrics_every=0"])
         .unwrap()
         .validate()

@@ -328,13 +328,20 @@ impl Learner {
                 }
             };
             let step = self.agent.step();
+            // The last update writes a record too, with the agent's scalars since its last
+            // read: a run of fewer than `log_every` updates (or one that ends between two
+            // records) still reports its final step and losses.
+            let last = max > 0 && step >= max;
+            if last && step % self.config.log_every != 0 {
+                metrics.extend(self.agent.close_metric_window());
+            }
             // Time the loop stood waiting for this batch (the last wait of an idle spell).
             metrics.insert("time_batch_wait_ms".into(), waited_ms);
             window.add(&metrics, steps);
             if step % self.config.params.publish_every == 0 {
                 self.publish()?;
             }
-            if step % self.config.log_every == 0 {
+            if step % self.config.log_every == 0 || last {
                 let mut record = window.take(step);
                 record.push(("params_version".into(), self.params_version as f64));
                 record.push(("train_errors".into(), train_errors as f64));

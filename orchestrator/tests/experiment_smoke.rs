@@ -71,6 +71,9 @@ samples_per_insert = 4.0
 tolerance = 512.0
 min_size = 128
 publish_every = 5
+# Not a divisor of the smoke scale's 4 updates: the learner's last update writes a record of
+# its own.
+log_every = 3
 "#,
             data = dir.join("data").display(),
             bins = bin_dir().display(),
@@ -196,6 +199,30 @@ fn the_proxy_table1_smoke_run_trains_evaluates_and_reports_through_a_real_orches
         }
     }
     assert_eq!(evaluators, 6);
+
+    // Each learner wrote a record every 3 updates and one at its last (4), with the agent's
+    // losses of the updates since the record before, so the job's step is its budget.
+    let mut learners = 0;
+    for entry in std::fs::read_dir(tmp.path().join("data/jobs")).unwrap() {
+        let path = entry.unwrap().path().join("learner/metrics.jsonl");
+        let Ok(text) = std::fs::read_to_string(&path) else {
+            continue;
+        };
+        learners += 1;
+        let records: Vec<serde_json::Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        let steps: Vec<u64> = records.iter().map(|r| r["step"].as_u64().unwrap()).collect();
+        assert_eq!(steps, [3, 4], "{}", path.display());
+        let last = records.last().unwrap();
+        assert!(
+            last["model_loss"].as_f64().is_some_and(f64::is_finite),
+            "{}: {last}",
+            path.display()
+        );
+    }
+    assert_eq!(learners, 2);
 
     // `tensorboard --logdir <data dir>` sees every train job's learner and actor, with the
     // learner's losses and the actors' episode scores (the tensorboard package's reader).

@@ -503,6 +503,12 @@ impl Agent for Director {
         self.freeze = mask;
         Ok(())
     }
+
+    fn close_metric_window(&mut self) -> Metrics {
+        let mut metrics = Metrics::new();
+        self.metric_window.close(&mut metrics);
+        metrics
+    }
 }
 
 #[cfg(test)]
