@@ -84,6 +84,14 @@ pub struct AgentConfig {
     /// The learner sets it to its `log_every`, the updates between two metric records.
     #[serde(default = "one")]
     pub metrics_every: u64,
+    /// Compute each update's random numbers on the training device (a counter-based hash
+    /// keyed by the update's ChaCha stream; `noise::Noise::on_device`) instead of drawing
+    /// them on the host and copying them. Still a function of (seed, update index), so
+    /// resume stays exact; a different sequence of values than the host draw. For a GPU;
+    /// off (the default), because on a CPU the host draw is faster. Acting noise stays on
+    /// the host (its actions are read back anyway).
+    #[serde(default)]
+    pub noise_on_device: bool,
     pub seed: u64,
     pub task_conditioning: TaskConditioning,
     /// Length of the proprio vector (0: images only).
@@ -400,6 +408,7 @@ impl Default for AgentConfig {
             precision: Precision::Fp32,
             sync_timings: false,
             metrics_every: 1,
+            noise_on_device: false,
             seed: 0,
             task_conditioning: TaskConditioning::Reward,
             proprio_size: 0,
@@ -914,6 +923,7 @@ pub const FINE_TUNABLE: &[&str] = &[
     "precision",
     "sync_timings",
     "metrics_every",
+    "noise_on_device",
     "model_opt.",
     "actor_opt.",
     "critic_opt.",

@@ -128,6 +128,39 @@ fn resume_from_checkpoint_gives_the_same_next_losses_as_the_uninterrupted_run() 
 }
 
 #[test]
+fn noise_on_device_resumes_exactly_and_draws_other_values_than_the_host() {
+    let dir = TempDir::new("device-noise");
+    for (kind, ret, loss) in [
+        ("dreamerv3", "imag_return", "actor_loss"),
+        ("director", "worker_return", "worker_actor_loss"),
+    ] {
+        let agent_kind = format!("agent=\"{kind}\"");
+        let on = [agent_kind.as_str(), "noise_on_device=true"];
+        let path = dir.path(&format!("{kind}.ckpt"));
+        let mut run = agent(&on);
+        let mut host = agent(&[agent_kind.as_str()]);
+        let first = run.train(&batch(2, 8, 0)).unwrap();
+        let first_host = host.train(&batch(2, 8, 0)).unwrap();
+        // Same weights and batch, other random numbers: the posterior samples differ, and so
+        // does the imagined return.
+        assert_ne!(first[ret], first_host[ret], "{kind}");
+        run.train(&batch(2, 8, 1)).unwrap();
+        run.save(&path).unwrap();
+        let next = run.train(&batch(2, 8, 2)).unwrap();
+        let after = run.train(&batch(2, 8, 3)).unwrap();
+        let mut resumed = agent(&on);
+        resumed.load(&path).unwrap();
+        let next2 = resumed.train(&batch(2, 8, 2)).unwrap();
+        let after2 = resumed.train(&batch(2, 8, 3)).unwrap();
+        for key in ["model_loss", "image_loss", loss, ret] {
+            assert!(next[key].is_finite(), "{kind} {key} = {}", next[key]);
+            assert_eq!(next[key], next2[key], "{kind} {key} after resume");
+            assert_eq!(after[key], after2[key], "{kind} {key} two updates after resume");
+        }
+    }
+}
+
+#[test]
 fn bad_batches_are_typed_errors_and_change_nothing() {
     let dir = TempDir::new("bad-batch");
     let mut agent = agent(&[]);

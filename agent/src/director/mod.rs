@@ -298,7 +298,8 @@ impl Agent for Director {
         let data = batch.to_tensors(self.device);
         let _autocast = (self.config.precision == Precision::Bf16)
             .then(|| crate::fused::Autocast::enter(self.device, true));
-        let mut noise = Noise::for_update(self.config.seed, self.step);
+        let mut noise =
+            Noise::for_update(self.config.seed, self.step).on_device(self.config.noise_on_device);
         let mut log = ScalarLog::default();
         let mut grad_norms = Vec::new();
         let mut timings = Vec::new();
