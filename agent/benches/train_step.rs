@@ -6,7 +6,8 @@
 //!
 //! `cargo bench -p hrl-agent --bench train_step [-- PRESET... [--updates N] [--batch BxT]
 //! [--agent dreamerv3|director]]` (presets default to `tiny small`, both agents;
-//! `HRL_BENCH_DEVICE=cuda:0` for a GPU).
+//! `HRL_BENCH_DEVICE=cuda:0` for a GPU; `HRL_BENCH_SET="noise_on_device=true
+//! precision=\"bf16\""`: config overrides, separated by spaces, for every agent timed).
 //!
 //! FLOPs count matmuls and convolutions only (2 per multiply-add); norms, activations and
 //! losses are left out. A trained layer's backward pass is counted as twice its forward
@@ -197,6 +198,15 @@ fn main() {
     }
 }
 
+/// The overrides of `HRL_BENCH_SET` (space-separated `key=value`), after the bench's own.
+fn bench_set() -> Vec<String> {
+    std::env::var("HRL_BENCH_SET")
+        .unwrap_or_default()
+        .split_whitespace()
+        .map(str::to_string)
+        .collect()
+}
+
 fn flat_table(presets: &[String], device: &str, updates: usize, b: usize, t: usize, peak: f64) {
     println!(
         "| preset | world model ms | actor-critic ms | update ms | GFLOP/update (wm + ac) | GFLOP/s | of matmul peak |"
@@ -209,7 +219,10 @@ fn flat_table(presets: &[String], device: &str, updates: usize, b: usize, t: usi
                 "action_size=6".to_string(),
                 format!("device={device}"),
                 "sync_timings=true".to_string(),
-            ],
+            ]
+            .into_iter()
+            .chain(bench_set())
+            .collect::<Vec<_>>(),
         )
         .unwrap();
         let (wm_flops, ac_flops) = flops_per_update(&config, b, t);
@@ -261,7 +274,10 @@ fn director_table(presets: &[String], device: &str, updates: usize, b: usize, t:
                 "action_size=6".to_string(),
                 format!("device={device}"),
                 "sync_timings=true".to_string(),
-            ],
+            ]
+            .into_iter()
+            .chain(bench_set())
+            .collect::<Vec<_>>(),
         )
         .unwrap();
         let mut agent = build(config).unwrap();
