@@ -44,8 +44,13 @@ fn hash32(x: &Tensor) -> Tensor {
 impl Noise {
     /// The noise of training update `update` (0-based) of a run seeded with `seed`.
     pub fn for_update(seed: u64, update: u64) -> Noise {
+        Noise::stream(seed, update + 1)
+    }
+
+    /// Stream `stream` of `seed`, at its start, drawn on the host.
+    fn stream(seed: u64, stream: u64) -> Noise {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        rng.set_stream(update + 1);
+        rng.set_stream(stream);
         Noise {
             rng,
             on_device: false,
@@ -54,23 +59,14 @@ impl Noise {
 
     /// The acting stream of `seed`, at `position` (words drawn so far).
     pub fn for_acting(seed: u64, position: u128) -> Noise {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        rng.set_stream(ACT_STREAM);
-        rng.set_word_pos(position);
-        Noise {
-            rng,
-            on_device: false,
-        }
+        let mut noise = Noise::stream(seed, ACT_STREAM);
+        noise.rng.set_word_pos(position);
+        noise
     }
 
     /// The stream that initialises the parameters of an agent seeded with `seed`.
     pub fn for_init(seed: u64) -> Noise {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        rng.set_stream(INIT_STREAM);
-        Noise {
-            rng,
-            on_device: false,
-        }
+        Noise::stream(seed, INIT_STREAM)
     }
 
     /// With `on_device`, `uniform` and `normal` compute their values on the tensor's device
