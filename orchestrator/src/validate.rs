@@ -167,6 +167,13 @@ pub fn validate_with(
 }
 
 /// The full agent-config check of a config a job would build, and the size cap.
+/// For [`checked_config`] of a checkpoint's own config: the device's form is checked, not
+/// whether this machine has it.
+const DEVICE_FORM_ONLY: Admission = Admission {
+    data_dir: None,
+    cuda_devices: None,
+};
+
 fn checked_config(
     field: &str,
     config: &AgentConfig,
@@ -306,11 +313,7 @@ fn validate_finetune(
     let config = &checkpoint.config;
     // The device the checkpoint was trained on need not exist on this machine: a FineTune
     // may move it (`device=cpu`), and the tuned config is checked against this machine below.
-    let form_only = Admission {
-        data_dir: None,
-        cuda_devices: None,
-    };
-    checked_config("finetune.checkpoint", config, &form_only)?;
+    checked_config("finetune.checkpoint", config, &DEVICE_FORM_ONLY)?;
     check_shapes("finetune.task", task, config)?;
     let components = config.agent.components();
     for name in &finetune.freeze {
@@ -351,7 +354,7 @@ fn validate_finetune(
     let tuned = config
         .with_fine_tune_overrides(&finetune.overrides)
         .map_err(|e| ValidationError::invalid("finetune.overrides", e.to_string()))?;
-    checked_config("finetune.overrides", &tuned, &form_only)?;
+    checked_config("finetune.overrides", &tuned, &DEVICE_FORM_ONLY)?;
     // Only the device's presence is left to check; its place is where the device came from.
     if tuned.device == config.device {
         checked_config("finetune.checkpoint", &tuned, admission).map_err(|e| match e {
@@ -393,7 +396,10 @@ fn validate_evaluate(
     admission: &Admission,
 ) -> Result<EvalPlan, ValidationError> {
     let checkpoint = Checkpoint::read("evaluate.checkpoint", &evaluate.checkpoint, admission)?;
-    checked_config("evaluate.checkpoint", &checkpoint.config, admission)?;
+    // The evaluator acts on the CPU whatever device the checkpoint was trained on
+    // (`hrl-eval`), so a checkpoint trained on a GPU evaluates on a CPU-only machine: only the
+    // device's form is checked.
+    checked_config("evaluate.checkpoint", &checkpoint.config, &DEVICE_FORM_ONLY)?;
     let Some(task) = catalog::task(&evaluate.suite) else {
         return Err(ValidationError::invalid(
             "evaluate.suite",
@@ -1059,6 +1065,57 @@ mod tests {
         );
         let planned = AgentConfig::preset(&plan.preset, &plan.overrides).unwrap();
         assert_eq!(planned.device, "cpu");
+    }
+
+    #[test]
+    fn a_checkpoint_trained_on_a_gpu_is_evaluated_on_a_cpu_machine() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("step-0.ckpt");
+        let config =
+            AgentConfig::preset("tiny", &["action_size=6", "proprio_size=0", "seed=2"]).unwrap();
+        hrl_agent::build(config).unwrap().save(&path).unwrap();
+        let cpu_only = Admission {
+            data_dir: None,
+            cuda_devices: Some(0),
+        };
+        // A copy of the checkpoint whose header says it was written on `device`.
+        let evaluate = |device: &str| {
+            let checkpoint = dir.path().join(format!("{device}.ckpt"));
+            std::fs::copy(&path, &checkpoint).unwrap();
+            set_checkpoint_device(&checkpoint, device);
+            pb::EvaluateJob {
+                checkpoint: checkpoint.display().to_string(),
+                suite: "walker_speed".into(),
+                episodes: 1,
+                ..Default::default()
+            }
+        };
+        let plan = validate_with(
+            Some(&spec(pb::job_spec::Kind::Evaluate(evaluate("cuda:0")))),
+            &cpu_only,
+        )
+        .unwrap();
+        let JobPlan::Evaluate(plan) = plan else {
+            panic!("an Evaluate job plans an evaluation: {plan:?}")
+        };
+        // What hrl-eval then does: the checkpoint's config on the CPU, its weights loaded.
+        let mut config = hrl_agent::read_checkpoint_config(&plan.checkpoint).unwrap();
+        assert_eq!(config.device, "cuda:0");
+        config.device = "cpu".into();
+        let mut agent = hrl_agent::build(config).unwrap();
+        agent.load(&plan.checkpoint).unwrap();
+        assert_eq!(agent.step(), 0);
+        // A device that is no device at all is still refused, naming the field.
+        let e = validate_with(
+            Some(&spec(pb::job_spec::Kind::Evaluate(evaluate("tpu:0")))),
+            &cpu_only,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("evaluate.checkpoint: config field 'device' = 'tpu:0' is invalid"),
+            "{e}"
+        );
     }
 
     #[test]
