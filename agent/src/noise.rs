@@ -102,11 +102,17 @@ impl Noise {
     /// `n` uniform values in (0, 1) computed on `device`: element i is two keyed rounds of
     /// `hash32` of i, its top 24 bits centred in their cell (as `open_unit`).
     fn device_uniform(&mut self, n: i64, device: Device) -> Tensor {
-        assert!(n < 1 << 32, "{n} values: more than one 32-bit counter space");
+        assert!(
+            n < 1 << 32,
+            "{n} values: more than one 32-bit counter space"
+        );
         let (k1, k2) = (self.rng.next_u32() as i64, self.rng.next_u32() as i64);
         let index = Tensor::arange(n, (Kind::Int64, device));
         let bits = hash32(&(hash32(&index.bitwise_xor(k1)).bitwise_xor(k2)));
-        (bits.bitwise_right_shift_tensor_scalar(8).to_kind(Kind::Float) + 0.5)
+        (bits
+            .bitwise_right_shift_tensor_scalar(8)
+            .to_kind(Kind::Float)
+            + 0.5)
             * (1.0 / (1u32 << 24) as f64)
     }
 
@@ -181,10 +187,19 @@ mod tests {
             x = x.wrapping_mul(0x846c_a68b);
             x ^ (x >> 16)
         }
-        let inputs: Vec<u32> = [0u32, 1, 2, 0xffff, 0x1_0000, 0x7fff_ffff, 0x8000_0000, u32::MAX]
-            .into_iter()
-            .chain((0..1000u32).map(|i| i.wrapping_mul(0x9e37_79b9)))
-            .collect();
+        let inputs: Vec<u32> = [
+            0u32,
+            1,
+            2,
+            0xffff,
+            0x1_0000,
+            0x7fff_ffff,
+            0x8000_0000,
+            u32::MAX,
+        ]
+        .into_iter()
+        .chain((0..1000u32).map(|i| i.wrapping_mul(0x9e37_79b9)))
+        .collect();
         let tensor = Tensor::from_slice(&inputs.iter().map(|&x| x as i64).collect::<Vec<_>>());
         let got = Vec::<i64>::try_from(hash32(&tensor)).unwrap();
         let want: Vec<i64> = inputs.iter().map(|&x| lowbias32(x) as i64).collect();
@@ -212,7 +227,10 @@ mod tests {
         let flat = u.flatten(0, -1);
         assert!((value(flat.mean(Kind::Float)) - 0.5).abs() < 0.005);
         assert!((value(flat.var(true)) - 1.0 / 12.0).abs() < 0.003);
-        let deciles = (&flat * 10.0).floor().to_kind(Kind::Int64).bincount::<Tensor>(None, 10);
+        let deciles = (&flat * 10.0)
+            .floor()
+            .to_kind(Kind::Int64)
+            .bincount::<Tensor>(None, 10);
         let counts = Vec::<i64>::try_from(deciles).unwrap();
         assert!(counts.iter().all(|c| (c - 5000).abs() < 300), "{counts:?}");
         let a = flat.narrow(0, 0, 49_999) - 0.5;

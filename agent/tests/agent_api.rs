@@ -155,7 +155,10 @@ fn noise_on_device_resumes_exactly_and_draws_other_values_than_the_host() {
         for key in ["model_loss", "image_loss", loss, ret] {
             assert!(next[key].is_finite(), "{kind} {key} = {}", next[key]);
             assert_eq!(next[key], next2[key], "{kind} {key} after resume");
-            assert_eq!(after[key], after2[key], "{kind} {key} two updates after resume");
+            assert_eq!(
+                after[key], after2[key],
+                "{kind} {key} two updates after resume"
+            );
         }
     }
 }
@@ -485,7 +488,10 @@ fn metrics_every_3_reads_the_scalars_once_per_3_updates_as_their_means() {
     }
     // A window closed early (a run that ends between two reads): the means of the two
     // updates since the last read; then nothing is left to read.
-    assert!(every_third.close_metric_window().is_empty(), "read at update 6");
+    assert!(
+        every_third.close_metric_window().is_empty(),
+        "read at update 6"
+    );
     for i in 6..8usize {
         let b = batch(2, 8, i as u32);
         per_update.push(every_update.train(&b).unwrap());

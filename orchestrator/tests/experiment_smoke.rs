@@ -145,6 +145,16 @@ fn the_proxy_table1_smoke_run_trains_evaluates_and_reports_through_a_real_orches
     let (status, stdout, stderr) = run("run-1.log");
     assert!(status.success(), "{status}\n{stderr}");
     let dir = results.join("proxy_table1-smoke");
+    // The report is rewritten as each job ends (7 of the 8 leave others unfinished), and the
+    // last one, with every job done, says nothing of being part way.
+    let part_way = stderr
+        .lines()
+        .filter(|l| l.contains("proxy_table1: report so far in"))
+        .count();
+    assert_eq!(part_way, 7, "{stderr}");
+    assert!(stderr.contains("(1 of 8 jobs finished)"), "{stderr}");
+    let readme = std::fs::read_to_string(dir.join("README.md")).unwrap();
+    assert!(!readme.contains("Written part way"), "{readme}");
     let state: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("state.json")).unwrap()).unwrap();
     let jobs = state["jobs"].as_object().unwrap();
@@ -213,7 +223,10 @@ fn the_proxy_table1_smoke_run_trains_evaluates_and_reports_through_a_real_orches
             .lines()
             .map(|l| serde_json::from_str(l).unwrap())
             .collect();
-        let steps: Vec<u64> = records.iter().map(|r| r["step"].as_u64().unwrap()).collect();
+        let steps: Vec<u64> = records
+            .iter()
+            .map(|r| r["step"].as_u64().unwrap())
+            .collect();
         assert_eq!(steps, [3, 4], "{}", path.display());
         let last = records.last().unwrap();
         assert!(

@@ -42,6 +42,8 @@ pub struct Outcome {
     /// A navigation evaluation's episodes seen from above.
     pub top_down: Vec<pb::TopDownView>,
     pub metrics: Vec<pb::MetricRow>,
+    /// Not finished yet (running, or waiting to be submitted): a report written part way.
+    pub pending: bool,
 }
 
 /// How many of `outcomes` ended SUCCEEDED.
@@ -580,6 +582,7 @@ pub fn jobs_csv(plan: &[PlannedJob], outcomes: &[Outcome]) -> String {
                 state_name(j.state).to_string(),
                 j.reason.clone(),
             ),
+            None if outcome.pending => (String::new(), "WAITING".into(), String::new()),
             None => (String::new(), "NOT_RUN".into(), String::new()),
         };
         let reason = outcome
@@ -900,6 +903,15 @@ fn readme(
         succeeded,
         plan.len()
     );
+    let pending = outcomes.iter().filter(|o| o.pending).count();
+    if pending > 0 {
+        out.push_str(&format!(
+            "Written part way: {pending} of {} jobs are still running or waiting, and their \
+             rows are not in the tables yet. `hrl experiment run` rewrites this report as \
+             each job ends; on the same file it resumes a stopped run.\n\n",
+            plan.len()
+        ));
+    }
     out.push_str("Files:\n\n");
     for path in written {
         if let Some(name) = path.file_name() {
@@ -932,6 +944,13 @@ fn readme(
         .zip(outcomes)
         .filter_map(|(job, o)| match &o.job {
             Some(j) if j.state == pb::JobState::Succeeded as i32 => None,
+            Some(j) if o.pending => Some(format!(
+                "- {} ({}): {}, not finished yet",
+                job.key,
+                j.id,
+                state_name(j.state)
+            )),
+            None if o.pending => Some(format!("- {}: waiting, not submitted yet", job.key)),
             Some(j) => Some(format!(
                 "- {} ({}): {} {}",
                 job.key,
@@ -947,7 +966,9 @@ fn readme(
         })
         .collect();
     if !not_done.is_empty() {
-        out.push_str("\nJobs that did not succeed (their rows are missing from the tables):\n\n");
+        out.push_str(
+            "\nJobs that have not succeeded (their rows are missing from the tables):\n\n",
+        );
         out.push_str(&not_done.join("\n"));
         out.push('\n');
     }
@@ -1156,5 +1177,60 @@ mod tests {
             readme.contains("scale smoke: 7 of 8 jobs succeeded"),
             "{readme}"
         );
+        assert!(!readme.contains("Written part way"), "{readme}");
+    }
+
+    #[test]
+    fn a_report_written_part_way_lists_the_running_and_waiting_jobs() {
+        let dir = tempfile::tempdir().unwrap();
+        let experiment = parse(Path::new("experiments/good.toml"), GOOD).unwrap();
+        let plan = plan(&experiment, Scale::Smoke);
+        let mut outcomes = outcomes(&plan);
+        let finetunes: Vec<usize> = (0..plan.len())
+            .filter(|&i| plan[i].kind == JobKind::Finetune)
+            .collect();
+        assert_eq!(finetunes.len(), 2);
+        // The first fine-tuning runs; the second waits.
+        outcomes[finetunes[0]] = Outcome {
+            job: Some(pb::Job {
+                id: "job-9".into(),
+                state: pb::JobState::Running as i32,
+                ..Default::default()
+            }),
+            pending: true,
+            ..Outcome::default()
+        };
+        outcomes[finetunes[1]] = Outcome {
+            note: Some("not submitted yet".into()),
+            pending: true,
+            ..Outcome::default()
+        };
+        write(dir.path(), &experiment, Scale::Smoke, &plan, &outcomes).unwrap();
+        let readme = std::fs::read_to_string(dir.path().join("README.md")).unwrap();
+        assert!(
+            readme.contains("scale smoke: 6 of 8 jobs succeeded")
+                && readme.contains("Written part way: 2 of 8 jobs are still running or waiting"),
+            "{readme}"
+        );
+        let (running, waiting) = (&plan[finetunes[0]].key, &plan[finetunes[1]].key);
+        assert!(
+            readme.contains(&format!("- {running} (job-9): RUNNING, not finished yet"))
+                && readme.contains(&format!("- {waiting}: waiting, not submitted yet")),
+            "{readme}"
+        );
+        let jobs = std::fs::read_to_string(dir.path().join("jobs.csv")).unwrap();
+        assert!(
+            jobs.contains(&format!("{running},finetune,job-9,RUNNING,\n"))
+                && jobs.contains(&format!("{waiting},finetune,,WAITING,not submitted yet\n")),
+            "{jobs}"
+        );
+        // Only finished jobs give rows: no fine-tuning curve, no seed solved yet (the
+        // finished report above has the fine-tuning curve and a 1/1).
+        assert!(!dir
+            .path()
+            .join("learning-curves-finetune-smaze.png")
+            .exists());
+        let training = std::fs::read_to_string(dir.path().join("training.md")).unwrap();
+        assert!(!training.contains("1/1"), "{training}");
     }
 }

@@ -2,8 +2,8 @@
 //! first and each evaluation or fine-tuning once the Train job whose final checkpoint it
 //! starts from has SUCCEEDED, at most `max_running` at a time; follows them on a
 //! [`Board`]; records every submission in `state.json` at once (so a stop loses nothing: a
-//! rerun follows what still runs and submits only what is missing or failed); and writes
-//! the report once nothing more can run.
+//! rerun follows what still runs and submits only what is missing or failed); writes the
+//! report so far each time a job ends, and the whole report once nothing more can run.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -108,6 +108,8 @@ pub async fn run(
             }
         });
     }
+    // Finished jobs' outcomes, fetched once each.
+    let mut fetched: Vec<Option<Outcome>> = vec![None; plan.len()];
     let reused = slots.iter().filter(|s| matches!(s, Slot::Done(_))).count();
     if reused > 0 {
         board.say(&format!(
@@ -170,21 +172,28 @@ pub async fn run(
                 state_name(job.state)
             ));
             slots[index] = Slot::Done(Box::new(job));
+            // The report so far, so that a long run stopped part way leaves its finished
+            // jobs' tables and curves (the rest listed as running or waiting).
+            let outcomes = outcomes(client, &plan, &slots, &mut fetched).await?;
+            if outcomes.iter().any(|o| o.pending) {
+                report::write(&dir, experiment, options.scale, &plan, &outcomes)?;
+                board.say(&format!(
+                    "{}: report so far in {} ({} of {} jobs finished)",
+                    experiment.name,
+                    dir.display(),
+                    outcomes.iter().filter(|o| !o.pending).count(),
+                    plan.len()
+                ));
+            }
         }
         draw(&mut board, experiment, &slots, changed);
     }
     draw(&mut board, experiment, &slots, true);
-    let mut outcomes = Vec::with_capacity(plan.len());
-    for (job, slot) in plan.iter().zip(slots) {
-        outcomes.push(match slot {
-            Slot::Done(done) => outcome(client, job, *done).await?,
-            Slot::NotRun(why) => Outcome {
-                note: Some(why),
-                ..Outcome::default()
-            },
-            Slot::Waiting | Slot::Active(_) => unreachable!("the loop ends when none is left"),
-        });
-    }
+    let outcomes = outcomes(client, &plan, &slots, &mut fetched).await?;
+    debug_assert!(
+        outcomes.iter().all(|o| !o.pending),
+        "the loop ends when none is left"
+    );
     let (written, notes) = report::write(&dir, experiment, options.scale, &plan, &outcomes)?;
     let succeeded = report::succeeded(&outcomes);
     Ok(RunReport {
@@ -229,6 +238,45 @@ async fn outcome(
     }
     outcome.job = Some(job);
     Ok(outcome)
+}
+
+/// Every planned job's outcome as things stand: a finished job's with its rows (fetched into
+/// `fetched` the first time), a running one as last reported and a waiting one, both
+/// `pending`, and one that cannot run with why.
+async fn outcomes(
+    client: &mut Jobs,
+    plan: &[PlannedJob],
+    slots: &[Slot],
+    fetched: &mut [Option<Outcome>],
+) -> Result<Vec<Outcome>, CliError> {
+    let mut outcomes = Vec::with_capacity(plan.len());
+    for (index, (job, slot)) in plan.iter().zip(slots).enumerate() {
+        outcomes.push(match slot {
+            Slot::Done(done) => match &fetched[index] {
+                Some(known) => known.clone(),
+                None => {
+                    let known = outcome(client, job, (**done).clone()).await?;
+                    fetched[index] = Some(known.clone());
+                    known
+                }
+            },
+            Slot::NotRun(why) => Outcome {
+                note: Some(why.clone()),
+                ..Outcome::default()
+            },
+            Slot::Active(progress) => Outcome {
+                job: Some(progress.job.clone()),
+                pending: true,
+                ..Outcome::default()
+            },
+            Slot::Waiting => Outcome {
+                note: Some("not submitted yet".into()),
+                pending: true,
+                ..Outcome::default()
+            },
+        });
+    }
+    Ok(outcomes)
 }
 
 fn draw(board: &mut Board, experiment: &Experiment, slots: &[Slot], force: bool) {
