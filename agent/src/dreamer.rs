@@ -299,8 +299,6 @@ impl Agent for DreamerV3 {
     }
 
     fn close_metric_window(&mut self) -> Metrics {
-        let mut metrics = Metrics::new();
-        self.metric_window.close(&mut metrics);
-        metrics
+        self.metric_window.take()
     }
 }

@@ -8,6 +8,8 @@ use std::ffi::{c_char, c_int, c_void, CStr};
 
 use tch::Tensor;
 
+use crate::optim::Step;
+
 extern "C" {
     fn hrl_fused_adam_step(
         params: *const *const c_void,
@@ -39,15 +41,6 @@ pub struct AdamStep {
     pub clip: f64,
 }
 
-/// What `adam_step` did, as scalar tensors on the parameters' device (nothing is read back
-/// to the host): the global gradient norm before clipping (float), and whether the update
-/// was applied (bool; false when that norm was not finite: nothing was changed).
-#[derive(Debug)]
-pub struct AdamOutcome {
-    pub grad_norm: Tensor,
-    pub applied: Tensor,
-}
-
 fn pointers(tensors: &[Tensor]) -> Vec<*const c_void> {
     tensors
         .iter()
@@ -71,7 +64,7 @@ pub fn adam_step(
     v: &[Tensor],
     steps: &Tensor,
     s: AdamStep,
-) -> AdamOutcome {
+) -> Step {
     let n = params.len();
     assert!(
         grads.len() == n && m.len() == n && v.len() == n,
@@ -108,7 +101,7 @@ pub fn adam_step(
         )
     };
     check(status, &err, "fused Adam step");
-    AdamOutcome { grad_norm, applied }
+    Step { grad_norm, applied }
 }
 
 extern "C" {

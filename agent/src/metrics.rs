@@ -118,6 +118,13 @@ impl MetricWindow {
         }
     }
 
+    /// [`close`](Self::close) into a fresh `Metrics` (`Agent::close_metric_window`).
+    pub fn take(&mut self) -> Metrics {
+        let mut metrics = Metrics::new();
+        self.close(&mut metrics);
+        metrics
+    }
+
     /// Reads the pending sums from the device into `read`.
     fn flush(&mut self) {
         let Some((names, sum, count)) = self.pending.take() else {

@@ -102,7 +102,7 @@ impl Adam {
     /// `p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
     fn apply(&mut self, grads: &[Tensor]) -> Step {
         let c = &self.config;
-        let outcome = crate::fused::adam_step(
+        crate::fused::adam_step(
             &self.params,
             grads,
             &self.m,
@@ -115,11 +115,7 @@ impl Adam {
                 eps: c.eps,
                 clip: c.clip,
             },
-        );
-        Step {
-            grad_norm: outcome.grad_norm,
-            applied: outcome.applied,
-        }
+        )
     }
 }
 

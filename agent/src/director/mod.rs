@@ -506,9 +506,7 @@ impl Agent for Director {
     }
 
     fn close_metric_window(&mut self) -> Metrics {
-        let mut metrics = Metrics::new();
-        self.metric_window.close(&mut metrics);
-        metrics
+        self.metric_window.take()
     }
 }
 
