@@ -3,7 +3,7 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 PY := .venv/bin/python
 
-.PHONY: help setup test test-rust test-envs task-pictures bench-envvec bench-vs demo learning-curves fuzz fault-suite
+.PHONY: help setup test test-rust test-envs task-pictures bench-envvec bench-vs device-bench-prep demo learning-curves fuzz fault-suite
 
 help:
 	@echo "make setup          idempotent: Debian packages, venv (~/.cache/hrl), build env"
@@ -11,6 +11,7 @@ help:
 	@echo "make task-pictures  redraw docs/tasks/*.png (top views and 64x64 views)"
 	@echo "make bench-envvec   env steps/s: Rust EnvVec vs a bare Python loop"
 	@echo "make bench-vs BASE=REV  agent update time, this checkout vs REV, built side by side, interleaved"
+	@echo "make device-bench-prep  the train_step bench for the GPU run (scripts/device_bench.sh)"
 	@echo "make demo           train Director and DreamerV3 to a corridor goal from pixels (~20 min); success vs untrained, plots"
 	@echo "make learning-curves  3 seeds x 2 agents on the random-target point reach: docs/learning/ (resumable)"
 	@echo "make fault-suite    as root: SIGKILL loop (HRL_FAULT_KILLS, HRL_FAULT_SEED), network cut, disk full, failed fsync, bad inputs"
@@ -41,6 +42,15 @@ bench-vs: setup
 	$(PY) scripts/bench_vs.py $(BASE) --presets "$(or $(PRESETS),tiny small)" \
 	  --agents "$(or $(AGENTS),dreamerv3 director)" --rounds $(or $(ROUNDS),3) \
 	  --updates $(or $(UPDATES),3) --batch $(or $(BATCH),16x64)
+
+# The train_step bench in release, stripped, in .device/ for the GPU run of issue 13
+# (scripts/device_bench.sh, on the device machine with .device carried).
+device-bench-prep: setup
+	$(PY) -c 'import sys; sys.path.insert(0, "scripts"); import bench_vs, shutil, pathlib; \
+	  p = pathlib.Path(".device"); p.mkdir(exist_ok=True); \
+	  shutil.copy(bench_vs.build_bench(pathlib.Path(".")), p / "train_step")'
+	strip .device/train_step
+	ls -la .device/train_step
 
 demo: setup
 	cargo build --workspace --bins
