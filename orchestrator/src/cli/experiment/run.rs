@@ -174,14 +174,14 @@ pub async fn run(
             slots[index] = Slot::Done(Box::new(job));
             // The report so far, so that a long run stopped part way leaves its finished
             // jobs' tables and curves (the rest listed as running or waiting).
-            let outcomes = outcomes(client, &plan, &slots, &mut fetched).await?;
-            if outcomes.iter().any(|o| o.pending) {
-                report::write(&dir, experiment, options.scale, &plan, &outcomes)?;
+            let so_far = outcomes(client, &plan, &slots, &mut fetched).await?;
+            if so_far.iter().any(|o| o.pending) {
+                report::write(&dir, experiment, options.scale, &plan, &so_far)?;
                 board.say(&format!(
                     "{}: report so far in {} ({} of {} jobs finished)",
                     experiment.name,
                     dir.display(),
-                    outcomes.iter().filter(|o| !o.pending).count(),
+                    so_far.iter().filter(|o| !o.pending).count(),
                     plan.len()
                 ));
             }
