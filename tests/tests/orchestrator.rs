@@ -451,6 +451,15 @@ fn train_scale_cancel_and_evaluate_through_the_grpc_api() {
     );
 }
 
+/// How the first orchestrator of [`a_stopped_orchestrators_job_resumes`] stops.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Stop {
+    /// SIGKILL: it dies at once, its job's processes get SIGTERM (`PR_SET_PDEATHSIG`).
+    Kill,
+    /// SIGTERM: it stops on purpose, stopping its job's processes itself.
+    Terminate,
+}
+
 /// The orchestrator killed with SIGKILL while a job trains. Its job's processes get SIGTERM
 /// (`PR_SET_PDEATHSIG`) and stop gracefully, the learner writing a checkpoint. A new
 /// orchestrator on the same data directory resumes the job (before, it marked it FAILED):
@@ -458,6 +467,20 @@ fn train_scale_cancel_and_evaluate_through_the_grpc_api() {
 /// sequence of it, and the job ends SUCCEEDED with one metric row per update.
 #[test]
 fn a_killed_orchestrators_job_resumes_from_its_checkpoint_under_the_next_one() {
+    a_stopped_orchestrators_job_resumes(Stop::Kill);
+}
+
+/// The same with a graceful stop (SIGTERM, as `hrl up`'s Ctrl-C sends): the orchestrator
+/// exits 0 after stopping the job's processes, and the job is not failed (before, it ended
+/// FAILED "orchestrator stopped while the job ran" and an experiment reran it from the
+/// start). It gets one `interrupted` event, then the next orchestrator resumes it from the
+/// checkpoint its learner wrote on SIGTERM, as above.
+#[test]
+fn a_gracefully_stopped_orchestrators_job_resumes_from_its_checkpoint_under_the_next_one() {
+    a_stopped_orchestrators_job_resumes(Stop::Terminate);
+}
+
+fn a_stopped_orchestrators_job_resumes(stop: Stop) {
     let tmp = tempfile::tempdir().unwrap();
     let mut orchestrator = start_orchestrator(tmp.path());
     let address = orchestrator.address("hrl-orchestrator");
@@ -474,7 +497,7 @@ fn a_killed_orchestrators_job_resumes_from_its_checkpoint_under_the_next_one() {
         })
         .await
     });
-    assert!(midway.step < steps, "finished before the kill: {midway:?}");
+    assert!(midway.step < steps, "finished before the stop: {midway:?}");
     let pids: Vec<i64> = midway
         .processes
         .iter()
@@ -482,7 +505,19 @@ fn a_killed_orchestrators_job_resumes_from_its_checkpoint_under_the_next_one() {
         .map(|p| p.pid)
         .collect();
     assert_eq!(pids.len(), 3, "{midway:?}");
-    orchestrator.kill9();
+    match stop {
+        Stop::Kill => orchestrator.kill9(),
+        Stop::Terminate => {
+            let status = orchestrator.terminate(LONG);
+            assert!(status.success(), "{status:?}: {}", orchestrator.log_text());
+            // It stopped them itself before exiting.
+            assert!(
+                pids.iter().all(|&pid| !hrl_e2e::running(pid)),
+                "{pids:?}: {}",
+                orchestrator.log_text()
+            );
+        }
+    }
     hrl_e2e::eventually(
         "the job's processes stop with their orchestrator",
         LONG,
@@ -500,13 +535,47 @@ fn a_killed_orchestrators_job_resumes_from_its_checkpoint_under_the_next_one() {
 
     let mut orchestrator = start_orchestrator_named(tmp.path(), "orchestrator-2");
     let address = orchestrator.address("hrl-orchestrator");
-    let done = runtime().block_on(async {
+    let (done, events) = runtime().block_on(async {
         let mut jobs = client(&connect(&address).await, TOKEN);
-        finished(&mut jobs, &midway.id).await
+        let done = finished(&mut jobs, &midway.id).await;
+        let mut stream = jobs
+            .watch_job(pb::WatchJobRequest {
+                job_id: midway.id.clone(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut events = Vec::new();
+        while let Some(update) = stream.message().await.unwrap() {
+            if let Some(pb::job_update::Update::Event(event)) = update.update {
+                events.push((event.kind, event.message));
+            }
+        }
+        (done, events)
     });
     assert_eq!(state(&done), pb::JobState::Succeeded, "{done:?}");
     assert_eq!(done.step, steps);
     assert_eq!(done.metric_rows, steps, "{done:?}");
+    let kinds: Vec<&str> = events.iter().map(|(kind, _)| kind.as_str()).collect();
+    let interrupted = kinds.iter().filter(|k| **k == "interrupted").count();
+    assert_eq!(
+        interrupted,
+        usize::from(stop == Stop::Terminate),
+        "{events:?}"
+    );
+    let resumed_at = kinds.iter().position(|k| *k == "resumed");
+    assert!(resumed_at.is_some(), "{events:?}");
+    if stop == Stop::Terminate {
+        let at = kinds.iter().position(|k| *k == "interrupted").unwrap();
+        assert!(at < resumed_at.unwrap(), "{events:?}");
+        assert!(events[at].1.contains("resumes"), "{events:?}");
+    }
+    assert!(
+        !events
+            .iter()
+            .any(|(kind, message)| kind == "state" && message.contains("FAILED")),
+        "{events:?}"
+    );
     let learner_log = std::fs::read_to_string(logs.join("learner.log")).unwrap();
     let resumed = hrl_e2e::last_field(&learner_log, "resumed from checkpoint", "step");
     assert_eq!(resumed, Some(saved), "{learner_log}");

@@ -8,8 +8,10 @@
 //! spec no longer passes admission), then prints `hrl-orchestrator listening on <address>`
 //! (the real port when the config says port 0). SIGINT or SIGTERM stop it
 //! gracefully: the server stops accepting calls, every running job's processes get SIGTERM
-//! (with `launcher = "kubernetes"`: its objects are deleted) and the jobs are marked FAILED
-//! with the reason, exit 0.
+//! and stop as they do on a kill (the learner writes a checkpoint, replay syncs its log;
+//! with `launcher = "kubernetes"` the job's objects are left running), and each unfinished
+//! job stays PENDING or RUNNING with an `interrupted` event, so the next start on this data
+//! directory resumes it; exit 0. To end a job for good, cancel it.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -28,7 +30,8 @@ use hrl_orchestrator::{
 use hrl_proto::logging::LogFormat;
 use tracing::info;
 
-const SHUTDOWN_REASON: &str = "orchestrator stopped while the job ran";
+const SHUTDOWN_REASON: &str =
+    "the orchestrator stopped while the job ran; its next start on this data directory resumes the job";
 
 /// Orchestrator for hrl: serves JobService and runs the jobs' processes.
 #[derive(Parser, Debug)]

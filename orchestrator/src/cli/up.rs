@@ -3,7 +3,8 @@
 //! from the directory of the `hrl` executable with the token in `HRL_TOKEN` (the one set, or
 //! a fresh random one, printed as an `export` line; never written to the file), waits for its
 //! `hrl-orchestrator listening on ADDR` line, prints the address, and runs until Ctrl-C or
-//! SIGTERM, which it forwards as SIGTERM: the orchestrator then stops its jobs' processes.
+//! SIGTERM, which it forwards as SIGTERM: the orchestrator then stops its jobs' processes and
+//! leaves the jobs to resume at the next `hrl up` on the same data directory.
 //!
 //! The orchestrator runs in its own process group, so a terminal's Ctrl-C reaches only `hrl`,
 //! and it gets SIGTERM if `hrl` dies (`PR_SET_PDEATHSIG`).
@@ -162,7 +163,9 @@ pub async fn up(args: &UpArgs, token: Option<String>) -> Result<u8, CliError> {
 
     tokio::select! {
         name = stop_signal() => {
-            eprintln!("hrl up: {name}: stopping the orchestrator and its jobs");
+            eprintln!(
+                "hrl up: {name}: stopping the orchestrator; its unfinished jobs resume at the next `hrl up` on this data directory"
+            );
             // SAFETY: plain kill(2) of our own child, which is not reaped until `exited`.
             unsafe { libc::kill(pid, libc::SIGTERM) };
             let status = exited.await;

@@ -596,8 +596,9 @@ impl Launcher for KubernetesLauncher {
         Ok(())
     }
 
-    /// Deletes every job's objects (each job FAILED with `reason`) and waits for that. Call it
-    /// outside any async runtime, like [`KubernetesLauncher::new`].
+    /// Stops supervising every job, leaving its objects (each job stays RUNNING with an
+    /// `interrupted` event), and waits for that. Call it outside any async runtime, like
+    /// [`KubernetesLauncher::new`].
     fn shutdown(&self, reason: &str) {
         let handles: Vec<JobHandle> = {
             let mut jobs = self.jobs.lock().unwrap_or_else(|e| e.into_inner());
@@ -650,7 +651,11 @@ impl Supervisor {
             other => other,
         };
         self.tail_metrics();
-        self.delete_all().await;
+        // An interrupted job's objects stay: its pods run on, and the next orchestrator
+        // adopts them.
+        if !matches!(outcome, Outcome::Interrupted(_)) {
+            self.delete_all().await;
+        }
         outcome.finish(&self.store, &self.job);
     }
 
@@ -744,7 +749,7 @@ impl Supervisor {
             {
                 return match request {
                     StopRequest::Cancel => Outcome::Cancelled,
-                    StopRequest::Shutdown(reason) => Outcome::Failed(reason),
+                    StopRequest::Shutdown(reason) => Outcome::Interrupted(reason),
                 };
             }
             self.apply_scale().await;

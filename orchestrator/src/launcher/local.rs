@@ -477,7 +477,7 @@ impl Supervisor {
             if let Some(request) = self.stop.lock().unwrap_or_else(|e| e.into_inner()).clone() {
                 return match request {
                     StopRequest::Cancel => Outcome::Cancelled,
-                    StopRequest::Shutdown(reason) => Outcome::Failed(reason),
+                    StopRequest::Shutdown(reason) => Outcome::Interrupted(reason),
                 };
             }
             if let Err(reason) = self.apply_scale() {

@@ -71,7 +71,12 @@ pub trait Launcher: Send + Sync {
     /// fresh ids; surplus ones (highest ids first) stop gracefully. Returns at once.
     fn scale(&self, job: &str, actors: u32) -> Result<(), LaunchError>;
 
-    /// Stops every job this launcher runs (each FAILED with `reason`) and waits for them.
+    /// The orchestrator is stopping on purpose: stops supervising every job this launcher
+    /// runs and waits for that, leaving each job PENDING or RUNNING in the store with an
+    /// `interrupted` event carrying `reason`, so that the next orchestrator on this data
+    /// directory resumes it ([`Launcher::resume`]). Local: the job's processes are stopped
+    /// gracefully (the learner writes a checkpoint, replay syncs its log). Kubernetes: the
+    /// job's objects are left as they are (its pods run on and are adopted on restart).
     fn shutdown(&self, reason: &str);
 }
 
@@ -81,15 +86,26 @@ enum Outcome {
     Succeeded,
     Failed(String),
     Cancelled,
+    /// Not over: the orchestrator stopped on purpose (the reason). The job keeps its state,
+    /// and the next orchestrator on the data directory resumes it.
+    Interrupted(String),
 }
 
 impl Outcome {
-    /// Records the job's final state and reason.
+    /// Records the job's final state and reason; for `Interrupted`, an `interrupted` event
+    /// and no state change.
     fn finish(self, store: &Store, job: &str) {
         let (state, reason) = match self {
             Outcome::Succeeded => (pb::JobState::Succeeded, String::new()),
             Outcome::Failed(reason) => (pb::JobState::Failed, reason),
             Outcome::Cancelled => (pb::JobState::Cancelled, "cancelled by request".to_string()),
+            Outcome::Interrupted(reason) => {
+                info!(%reason, "job interrupted; the next orchestrator run resumes it");
+                record(store, job, |store, job| {
+                    store.add_event(job, "interrupted", &reason).map(drop)
+                });
+                return;
+            }
         };
         info!(?state, %reason, "job finished");
         record(store, job, |store, job| {

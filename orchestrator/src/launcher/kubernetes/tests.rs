@@ -819,6 +819,50 @@ fn a_resumed_job_adopts_the_objects_that_ran_on_and_creates_the_missing_ones() {
     );
 }
 
+/// The orchestrator stops on purpose (SIGTERM): `shutdown` deletes nothing, the job stays
+/// RUNNING with an `interrupted` event carrying the reason, and its objects are left for
+/// the next orchestrator to adopt.
+#[test]
+fn a_graceful_shutdown_leaves_the_jobs_objects_and_its_state_for_the_next_run() {
+    let mock = Mock::default();
+    let url = start_mock(mock.clone());
+    let data = tempfile::tempdir().unwrap();
+    let (store, job) = store_with_job(data.path(), train_kind());
+    let launcher = KubernetesLauncher::new(
+        store.clone(),
+        kube_config(&url),
+        RunShape::default(),
+        data.path().to_path_buf(),
+    )
+    .unwrap();
+    launcher.launch(&job, train_plan(2)).unwrap();
+    let deployment = format!("/apis/apps/v1/namespaces/{NAMESPACE}/deployments/hrl-job-1-actor");
+    wait_for("RUNNING with every object", || {
+        job_state(&store, &job) == pb::JobState::Running
+            && mock.state().objects.contains_key(&deployment)
+    });
+    let before: Vec<String> = mock.state().objects.keys().cloned().collect();
+    launcher.shutdown("stopping for the test");
+    assert_eq!(job_state(&store, &job), pb::JobState::Running);
+    let deletes: Vec<String> = mock
+        .requests()
+        .into_iter()
+        .filter(|r| r.method == "DELETE")
+        .map(|r| r.path)
+        .collect();
+    assert!(deletes.is_empty(), "{deletes:?}");
+    let after: Vec<String> = mock.state().objects.keys().cloned().collect();
+    assert_eq!(after, before);
+    let interrupted: Vec<String> = store
+        .events_after(&job, 0)
+        .unwrap()
+        .into_iter()
+        .filter(|e| e.kind == "interrupted")
+        .map(|e| e.message)
+        .collect();
+    assert_eq!(interrupted, ["stopping for the test"]);
+}
+
 #[test]
 fn the_job_succeeds_when_the_learner_job_succeeds_and_fails_with_its_reason() {
     let mock = Mock::default();
