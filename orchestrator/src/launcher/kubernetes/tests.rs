@@ -373,8 +373,17 @@ fn assert_labels(object: &Value, job: &str, component: &str) {
     assert_eq!(labels[COMPONENT_LABEL], component, "{object}");
 }
 
-#[test]
-fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
+/// A mock API server, a store with one Train job and a launcher that has launched it with
+/// `actors` actors and recorded it RUNNING. The tempdir is the data directory.
+fn running_train_job(
+    actors: i32,
+) -> (
+    Mock,
+    tempfile::TempDir,
+    Arc<Store>,
+    String,
+    KubernetesLauncher,
+) {
     let mock = Mock::default();
     let url = start_mock(mock.clone());
     let data = tempfile::tempdir().unwrap();
@@ -386,10 +395,16 @@ fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
         data.path().to_path_buf(),
     )
     .unwrap();
-    launcher.launch(&job, train_plan(3)).unwrap();
+    launcher.launch(&job, train_plan(actors)).unwrap();
     wait_for("RUNNING", || {
         job_state(&store, &job) == pb::JobState::Running
     });
+    (mock, data, store, job, launcher)
+}
+
+#[test]
+fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
+    let (mock, data, store, job, launcher) = running_train_job(3);
 
     let posts = posts(&mock);
     let created: Vec<(&str, &str, &str)> = posts
@@ -824,22 +839,10 @@ fn a_resumed_job_adopts_the_objects_that_ran_on_and_creates_the_missing_ones() {
 /// the next orchestrator to adopt.
 #[test]
 fn a_graceful_shutdown_leaves_the_jobs_objects_and_its_state_for_the_next_run() {
-    let mock = Mock::default();
-    let url = start_mock(mock.clone());
-    let data = tempfile::tempdir().unwrap();
-    let (store, job) = store_with_job(data.path(), train_kind());
-    let launcher = KubernetesLauncher::new(
-        store.clone(),
-        kube_config(&url),
-        RunShape::default(),
-        data.path().to_path_buf(),
-    )
-    .unwrap();
-    launcher.launch(&job, train_plan(2)).unwrap();
+    let (mock, _data, store, job, launcher) = running_train_job(2);
     let deployment = format!("/apis/apps/v1/namespaces/{NAMESPACE}/deployments/hrl-job-1-actor");
-    wait_for("RUNNING with every object", || {
-        job_state(&store, &job) == pb::JobState::Running
-            && mock.state().objects.contains_key(&deployment)
+    wait_for("every object created", || {
+        mock.state().objects.contains_key(&deployment)
     });
     let before: Vec<String> = mock.state().objects.keys().cloned().collect();
     launcher.shutdown("stopping for the test");
