@@ -404,7 +404,7 @@ fn running_train_job(
 
 #[test]
 fn a_train_job_creates_its_objects_with_labels_replicas_and_grpc_addresses() {
-    let (mock, data, store, job, launcher) = running_train_job(3);
+    let (mock, data, _store, job, launcher) = running_train_job(3);
 
     let posts = posts(&mock);
     let created: Vec<(&str, &str, &str)> = posts
