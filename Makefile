@@ -7,7 +7,7 @@ PY := .venv/bin/python
 
 help:
 	@echo "make setup          idempotent: Debian packages, venv (~/.cache/hrl), build env"
-	@echo "make test           setup, then cargo nextest (workspace) and pytest envs/"
+	@echo "make test           setup, then cargo nextest (workspace), pytest envs/ and scripts/tests/"
 	@echo "make task-pictures  redraw docs/tasks/*.png (top views and 64x64 views)"
 	@echo "make bench-envvec   env steps/s: Rust EnvVec vs a bare Python loop"
 	@echo "make bench-vs BASE=REV  agent update time, this checkout vs REV, built side by side, interleaved"
@@ -27,6 +27,7 @@ test: setup
 	cargo build --workspace --bins --tests
 	cargo nextest run --workspace --no-fail-fast
 	MUJOCO_GL=egl $(PY) -m pytest -q envs/
+	$(PY) -m pytest -q -p no:cacheprovider scripts/tests/
 
 test-envs: setup
 	MUJOCO_GL=egl $(PY) -m pytest -q envs/
