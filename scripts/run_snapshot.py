@@ -1,7 +1,7 @@
 """Carry a long experiment run from one machine to the next.
 
 usage:
-  run_snapshot.py save DATA_DIR SNAPSHOT_DIR
+  run_snapshot.py save [--replace] DATA_DIR SNAPSHOT_DIR
   run_snapshot.py restore SNAPSHOT_DIR DATA_DIR
 
 A run of `hrl experiment run` is resumable while the orchestrator's data directory lives:
@@ -14,6 +14,10 @@ machine. `save` copies, from a data directory (its orchestrator may be running):
 - of each SUCCEEDED Train job, its final checkpoint (the one later jobs start from),
   `learner/metrics.jsonl` and every `actor-*/episodes.jsonl`;
 - `MANIFEST.json`: the data directory it came from, the files with their sizes and SHA-256.
+
+`save` refuses a SNAPSHOT_DIR that is not empty; with `--replace` it writes the new snapshot
+beside it and then puts it in its place, so that a snapshot taken again and again (and
+committed each time) is never half written.
 
 Replay logs and the intermediate checkpoints stay behind (hundreds of MB per job), so a job
 that had not finished cannot go on from a snapshot. `restore` therefore writes a new data
@@ -122,6 +126,22 @@ def save(data_dir, out):
     return manifest
 
 
+def save_replacing(data_dir, out):
+    """`save` into a sibling directory, then swap it in for `out` (which may not exist)."""
+    out = out.rstrip("/")
+    new, old = out + ".new", out + ".old"
+    for leftover in (new, old):
+        if os.path.exists(leftover):
+            shutil.rmtree(leftover)
+    manifest = save(data_dir, new)
+    if os.path.exists(out):
+        os.rename(out, old)
+    os.rename(new, out)
+    if os.path.exists(old):
+        shutil.rmtree(old)
+    return manifest
+
+
 def restore(snapshot, data_dir):
     with open(os.path.join(snapshot, MANIFEST)) as f:
         manifest = json.load(f)
@@ -176,12 +196,15 @@ def restore(snapshot, data_dir):
 
 
 def main(argv):
+    replace = argv[1:3] == ["save", "--replace"]
+    if replace:
+        argv = argv[:2] + argv[3:]
     if len(argv) != 4 or argv[1] not in ("save", "restore"):
         print(__doc__.split("\n\n")[1], file=sys.stderr)
         return 2
     try:
         if argv[1] == "save":
-            m = save(argv[2], argv[3])
+            m = (save_replacing if replace else save)(argv[2], argv[3])
             size = sum(f["bytes"] for f in m["files"].values())
             print(
                 f"saved {len(m['jobs'])} jobs ({', '.join(f'{j} {s}' for j, s in m['jobs'].items())}); "

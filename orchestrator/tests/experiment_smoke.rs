@@ -247,18 +247,13 @@ fn the_proxy_table1_smoke_run_trains_evaluates_and_reports_through_a_real_orches
                   m.AddRunsFromDirectory(sys.argv[1])\n\
                   m.Reload()\n\
                   print(json.dumps({run: sorted(tags['scalars']) for run, tags in m.Runs().items()}))\n";
-    let output = Command::new(python)
-        .args(["-c", script])
-        .arg(tmp.path().join("data"))
-        .output()
-        .unwrap();
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
+    let output = stdout_of(
+        Command::new(python)
+            .args(["-c", script])
+            .arg(tmp.path().join("data")),
     );
     let runs: std::collections::BTreeMap<String, Vec<String>> =
-        serde_json::from_slice(&output.stdout).unwrap();
+        serde_json::from_slice(&output).unwrap();
     let learners: Vec<_> = runs.keys().filter(|r| r.ends_with("/learner")).collect();
     let actors: Vec<_> = runs.keys().filter(|r| r.ends_with("/actor-1")).collect();
     assert_eq!((learners.len(), actors.len()), (2, 2), "{runs:?}");
@@ -286,4 +281,187 @@ fn the_proxy_table1_smoke_run_trains_evaluates_and_reports_through_a_real_orches
         std::fs::read_to_string(dir.join("zero-shot.md")).unwrap(),
         zero_shot
     );
+}
+
+/// `hrl experiment run FILE --scale smoke --results RESULTS` against `address`, its stderr
+/// into `log`.
+fn spawn_run(file: &Path, results: &Path, address: &str, max_running: u32, log: &Path) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_hrl"))
+        .args(["experiment", "run"])
+        .arg(file)
+        .args(["--scale", "smoke", "--max-running"])
+        .arg(max_running.to_string())
+        .arg("--results")
+        .arg(results)
+        .env("HRL_ADDRESS", address)
+        .env("HRL_TOKEN", TOKEN)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(log).unwrap())
+        .spawn()
+        .unwrap()
+}
+
+/// The stdout of `command`, which must exit 0 (else its stderr is the panic).
+fn stdout_of(command: &mut Command) -> Vec<u8> {
+    let output = command.output().unwrap();
+    assert!(
+        output.status.success(),
+        "{command:?}: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    output.stdout
+}
+
+fn run_snapshot(args: &[&Path]) -> String {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/run_snapshot.py");
+    String::from_utf8(stdout_of(Command::new("python3").arg(script).args(args))).unwrap()
+}
+
+fn key_to_job(results: &Path) -> serde_json::Map<String, serde_json::Value> {
+    let path = results.join("proxy_table2-smoke/state.json");
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    state["jobs"].as_object().unwrap().clone()
+}
+
+/// The run of a machine that is lost, carried to the next one by `scripts/run_snapshot.py`:
+/// Table 2's smoke run is snapshotted while its orchestrator runs, after the pretraining job
+/// ended and the next job was just submitted; the snapshot is restored into a data directory
+/// at another path under a second orchestrator, and the same `hrl experiment run` line
+/// finishes the run there: the pretraining job is reused (the five fine-tuning jobs start
+/// from its restored checkpoint), the job that had not finished is FAILED "lost with its
+/// machine" and runs again under a new id.
+#[test]
+fn a_snapshotted_run_goes_on_under_an_orchestrator_on_a_restored_data_directory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    std::fs::create_dir_all(&a).unwrap();
+    std::fs::create_dir_all(&b).unwrap();
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/proxy_table2.toml");
+    let results = tmp.path().join("results");
+    let snapshot = tmp.path().join("snapshot");
+
+    let first = start_orchestrator(&a);
+    // One job at a time, in the plan's order: the pretraining job is job-1, the Director
+    // from scratch job-2, submitted once job-1 has ended.
+    let log = tmp.path().join("run-1.log");
+    let mut client = spawn_run(&file, &results, &first.address, 1, &log);
+    let started = Instant::now();
+    let second_submitted = "train/smaze_scratch/director/seed0: submitted job-2";
+    loop {
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        if text.contains(second_submitted) {
+            assert!(
+                text.contains("train/box5/director/seed0: submitted job-1"),
+                "{text}"
+            );
+            break;
+        }
+        assert!(
+            client.try_wait().unwrap().is_none(),
+            "the run ended early: {text}"
+        );
+        assert!(started.elapsed() < LIMIT, "job-2 not submitted: {text}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let saved = run_snapshot(&[Path::new("save"), &a.join("data"), &snapshot]);
+    let _ = client.kill();
+    let _ = client.wait();
+    drop(first);
+    assert!(saved.contains("job-1 SUCCEEDED"), "{saved}");
+    assert!(saved.contains("checkpoints of job-1;"), "{saved}");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(snapshot.join("MANIFEST.json")).unwrap())
+            .unwrap();
+    assert!(
+        manifest["files"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .all(|f| f == "orchestrator.sqlite" || f.starts_with("jobs/job-1/")),
+        "{manifest}"
+    );
+    // job-2 had just been submitted: its processes were still starting (seconds before a
+    // 4-update job can end), so the snapshot has it unfinished.
+    let job2 = manifest["jobs"]["job-2"].as_str().unwrap();
+    assert!(matches!(job2, "PENDING" | "RUNNING"), "{manifest}");
+    let before = key_to_job(&results);
+    assert_eq!(before.len(), 2, "{before:?}");
+
+    let restored = run_snapshot(&[Path::new("restore"), &snapshot, &b.join("data")]);
+    assert!(
+        restored.contains("FAILED as lost (they run again): job-2"),
+        "{restored}"
+    );
+    let second = start_orchestrator(&b);
+    let log = tmp.path().join("run-2.log");
+    let mut client = spawn_run(&file, &results, &second.address, 2, &log);
+    let status = loop {
+        if let Some(status) = client.try_wait().unwrap() {
+            break status;
+        }
+        assert!(
+            started.elapsed() < LIMIT,
+            "the run did not end within {LIMIT:?}"
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    let stderr = std::fs::read_to_string(&log).unwrap();
+    assert!(status.success(), "{status}\n{stderr}");
+
+    let after = key_to_job(&results);
+    assert_eq!(after.len(), 8, "{after:?}");
+    assert_eq!(after["train/box5/director/seed0"], "job-1", "{after:?}");
+    let rerun = after["train/smaze_scratch/director/seed0"]
+        .as_str()
+        .unwrap();
+    assert_ne!(rerun, "job-2", "{after:?}");
+    assert!(
+        !stderr.contains("train/box5/director/seed0: submitted"),
+        "{stderr}"
+    );
+    let csv = std::fs::read_to_string(results.join("proxy_table2-smoke/jobs.csv")).unwrap();
+    assert_eq!(
+        csv.lines()
+            .skip(1)
+            .filter(|l| l.contains(",SUCCEEDED,"))
+            .count(),
+        8,
+        "{csv}"
+    );
+
+    // The lost job says why under the second orchestrator.
+    let store = rusqlite::Connection::open(b.join("data/orchestrator.sqlite")).unwrap();
+    let (state, reason): (String, String) = store
+        .query_row("SELECT state, reason FROM jobs WHERE id = 2", [], |r| {
+            Ok((r.get(0)?, r.get(1)?))
+        })
+        .unwrap();
+    assert_eq!(state, "FAILED");
+    assert!(reason.contains("lost with its machine"), "{reason}");
+
+    // Each fine-tuning job started from job-1's final checkpoint, restored under b.
+    // (The data directory's canonical path: the orchestrator resolves it so.)
+    let restored_checkpoint = std::fs::canonicalize(b.join("data"))
+        .unwrap()
+        .join("jobs/job-1/learner/checkpoints/step-0000000004.ckpt");
+    assert!(restored_checkpoint.is_file());
+    let finetunes: Vec<&str> = after
+        .iter()
+        .filter(|(key, _)| key.starts_with("finetune/"))
+        .map(|(_, id)| id.as_str().unwrap())
+        .collect();
+    assert_eq!(finetunes.len(), 5);
+    for id in finetunes {
+        let config = b.join("data/jobs").join(id).join("configs/learner.toml");
+        let text = std::fs::read_to_string(&config).unwrap();
+        assert!(
+            text.contains(&format!(
+                "init_checkpoint = \"{}\"",
+                restored_checkpoint.display()
+            )),
+            "{}: {text}",
+            config.display()
+        );
+    }
 }

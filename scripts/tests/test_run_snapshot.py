@@ -136,3 +136,20 @@ def test_save_of_a_directory_without_a_store_is_a_clear_error(tmp_path):
         run_snapshot.save(str(tmp_path), str(tmp_path / "snap"))
     assert run_snapshot.main(["run_snapshot.py", "save", str(tmp_path), str(tmp_path / "s")]) == 1
     assert run_snapshot.main(["run_snapshot.py", "copy"]) == 2
+
+
+def test_save_replace_swaps_in_a_new_snapshot_for_the_old_one(data_dir, tmp_path):
+    snap = tmp_path / "snap"
+    assert run_snapshot.main(["run_snapshot.py", "save", "--replace", str(data_dir), str(snap)]) == 0
+    first = json.loads((snap / "MANIFEST.json").read_text())
+    assert first["jobs"]["job-2"] == "RUNNING"
+    db = sqlite3.connect(data_dir / "orchestrator.sqlite")
+    db.execute("UPDATE jobs SET state = 'SUCCEEDED' WHERE id = 2")
+    db.commit()
+    db.close()
+    assert run_snapshot.main(["run_snapshot.py", "save", "--replace", str(data_dir), str(snap)]) == 0
+    second = json.loads((snap / "MANIFEST.json").read_text())
+    assert second["jobs"]["job-2"] == "SUCCEEDED"
+    assert second["checkpoints_of"] == ["job-1", "job-2"]
+    assert (snap / "jobs/job-2/learner/checkpoints/step-0000000100.ckpt").read_bytes() == b"early 2"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data", "snap"]
