@@ -159,15 +159,7 @@ fn the_proxy_table1_smoke_run_trains_evaluates_and_reports_through_a_real_orches
         serde_json::from_str(&std::fs::read_to_string(dir.join("state.json")).unwrap()).unwrap();
     let jobs = state["jobs"].as_object().unwrap();
     assert_eq!(jobs.len(), 8, "2 trains and 6 evaluations: {jobs:?}");
-    let csv = std::fs::read_to_string(dir.join("jobs.csv")).unwrap();
-    assert_eq!(
-        csv.lines()
-            .skip(1)
-            .filter(|l| l.contains(",SUCCEEDED,"))
-            .count(),
-        8,
-        "{csv}"
-    );
+    assert_eq!(succeeded_in(&dir.join("jobs.csv")), 8);
     for name in [
         "zero-shot.md",
         "zero-shot.csv",
@@ -281,6 +273,18 @@ fn the_proxy_table1_smoke_run_trains_evaluates_and_reports_through_a_real_orches
         std::fs::read_to_string(dir.join("zero-shot.md")).unwrap(),
         zero_shot
     );
+}
+
+/// The SUCCEEDED rows of a report's `jobs.csv`.
+fn succeeded_in(jobs_csv: &Path) -> usize {
+    let csv = std::fs::read_to_string(jobs_csv).unwrap();
+    let count = csv
+        .lines()
+        .skip(1)
+        .filter(|l| l.contains(",SUCCEEDED,"))
+        .count();
+    eprintln!("{}:\n{csv}", jobs_csv.display());
+    count
 }
 
 /// `hrl experiment run FILE --scale smoke --results RESULTS` against `address`, its stderr
@@ -420,14 +424,9 @@ fn a_snapshotted_run_goes_on_under_an_orchestrator_on_a_restored_data_directory(
         !stderr.contains("train/box5/director/seed0: submitted"),
         "{stderr}"
     );
-    let csv = std::fs::read_to_string(results.join("proxy_table2-smoke/jobs.csv")).unwrap();
     assert_eq!(
-        csv.lines()
-            .skip(1)
-            .filter(|l| l.contains(",SUCCEEDED,"))
-            .count(),
-        8,
-        "{csv}"
+        succeeded_in(&results.join("proxy_table2-smoke/jobs.csv")),
+        8
     );
 
     // The lost job says why under the second orchestrator.
