@@ -23,6 +23,15 @@ pub const MAX_PAGE_SIZE: usize = 1000;
 /// How often WatchJob looks for new rows.
 const WATCH_POLL: Duration = Duration::from_millis(250);
 
+/// How long, once shutdown begins, [`serve`] waits for calls still in flight (a CancelJob
+/// waiting for its job) before it returns without them.
+pub const SHUTDOWN_DRAIN: Duration = Duration::from_secs(10);
+
+/// What a WatchJob stream ends with when the orchestrator shuts down.
+const SHUTTING_DOWN: &str = "the orchestrator is shutting down: its running jobs stop \
+    (their learners write a checkpoint) and resume when it starts again; watch them again \
+    then (`hrl experiment run` reuses the jobs that finished)";
+
 impl From<StoreError> for Status {
     fn from(e: StoreError) -> Status {
         Status::internal(e.to_string())
@@ -48,6 +57,11 @@ pub struct JobService {
     cancel_wait: Duration,
     /// What SubmitJob's checks need: the data directory, the learners' CUDA devices.
     admission: Admission,
+    /// Set once shutdown begins: every WatchJob stream then ends with UNAVAILABLE. A
+    /// stream follows its job until the job finishes, and the jobs are stopped only after
+    /// the server has drained, so without this a client that follows a running job
+    /// (`hrl experiment run`, `hrl status --wait`) held a graceful stop forever.
+    stopping: Arc<tokio::sync::watch::Sender<bool>>,
 }
 
 impl JobService {
@@ -64,6 +78,7 @@ impl JobService {
             jobs_dir,
             cancel_wait,
             admission,
+            stopping: Arc::new(tokio::sync::watch::channel(false).0),
         }
     }
 
@@ -186,7 +201,9 @@ impl pb::job_service_server::JobService for JobService {
         let first = self.job(&id)?;
         let store = self.store.clone();
         let (sender, receiver) = tokio::sync::mpsc::channel(64);
-        tokio::spawn(async move {
+        let mut stopping = self.stopping.subscribe();
+        let last_word = sender.clone();
+        let follow = async move {
             use pb::job_update::Update;
             let send = |update| {
                 sender.send(Ok(pb::JobUpdate {
@@ -238,6 +255,21 @@ impl pb::job_service_server::JobService for JobService {
                     }
                 }
                 tokio::time::sleep(WATCH_POLL).await;
+            }
+        };
+        tokio::spawn(async move {
+            tokio::select! {
+                () = follow => {}
+                () = async {
+                    let _ = stopping.wait_for(|stopping| *stopping).await;
+                } => {
+                    // Bounded: a client that reads nothing must not hold the stream open.
+                    let _ = tokio::time::timeout(
+                        Duration::from_secs(1),
+                        last_word.send(Err(Status::unavailable(SHUTTING_DOWN))),
+                    )
+                    .await;
+                }
             }
         });
         Ok(Response::new(ReceiverStream::new(receiver)))
@@ -332,27 +364,61 @@ impl pb::health_server::Health for Health {
 }
 
 /// Serves JobService (behind the bearer token) and Health on `listener` until `shutdown`
-/// completes.
+/// completes. Then Health answers NOT_SERVING, no new call is taken, every WatchJob stream
+/// ends with UNAVAILABLE, and the calls still in flight get [`SHUTDOWN_DRAIN`] to finish
+/// before this returns without them (the caller stops the jobs next, so nothing a client
+/// holds open may keep it waiting).
 pub async fn serve(
     listener: tokio::net::TcpListener,
     service: JobService,
     token: &str,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<(), tonic::transport::Error> {
+    serve_draining(listener, service, token, shutdown, SHUTDOWN_DRAIN).await
+}
+
+/// [`serve`] with the drain bound given (tests shorten it).
+pub(crate) async fn serve_draining(
+    listener: tokio::net::TcpListener,
+    service: JobService,
+    token: &str,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+    drain: Duration,
+) -> Result<(), tonic::transport::Error> {
     let stopping = Arc::new(AtomicBool::new(false));
     let health = Health {
         stopping: stopping.clone(),
     };
+    let watches = service.stopping.clone();
+    let (began, shutdown_began) = tokio::sync::oneshot::channel::<()>();
     let job_service =
         pb::job_service_server::JobServiceServer::with_interceptor(service, BearerAuth::new(token));
-    tonic::transport::Server::builder()
+    let server = tonic::transport::Server::builder()
         .add_service(pb::health_server::HealthServer::new(health))
         .add_service(job_service)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async move {
             shutdown.await;
             stopping.store(true, Ordering::SeqCst);
-        })
-        .await
+            watches.send_replace(true);
+            let _ = began.send(());
+        });
+    tokio::pin!(server);
+    tokio::select! {
+        served = &mut server => served,
+        () = async {
+            if shutdown_began.await.is_err() {
+                // The server ended (and dropped its shutdown future) without one.
+                std::future::pending::<()>().await;
+            }
+            tokio::time::sleep(drain).await;
+        } => {
+            warn!(
+                drain_seconds = drain.as_secs_f64(),
+                "calls still in flight after shutdown began; stopping without them"
+            );
+            Ok(())
+        }
+    }
 }
 
 #[cfg(test)]
@@ -578,5 +644,135 @@ mod tests {
                 .collect::<Vec<_>>(),
             ["job-1"]
         );
+    }
+
+    /// A JobService on 127.0.0.1:0 whose shutdown the test fires, with `drain` as the bound
+    /// on calls in flight and `cancel_wait` as CancelJob's wait.
+    async fn stoppable(
+        drain: Duration,
+        cancel_wait: Duration,
+    ) -> (
+        Channel,
+        Arc<crate::launcher::recording::RecordingLauncher>,
+        tokio::sync::oneshot::Sender<()>,
+        tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+    ) {
+        let launcher = Arc::new(crate::launcher::recording::RecordingLauncher::default());
+        let service = JobService::new(
+            Arc::new(Store::in_memory().unwrap()),
+            launcher.clone(),
+            "/data/jobs".into(),
+            cancel_wait,
+            Admission::default(),
+        );
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let address = listener.local_addr().unwrap();
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let served = tokio::spawn(serve_draining(
+            listener,
+            service,
+            TOKEN,
+            async {
+                let _ = stopped.await;
+            },
+            drain,
+        ));
+        let channel = Channel::from_shared(format!("http://{address}"))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        (channel, launcher, stop, served)
+    }
+
+    /// A client following a running job (as `hrl experiment run` does) does not hold a
+    /// graceful stop: its stream ends with UNAVAILABLE saying why, and the server returns at
+    /// once, well before the drain bound (before, it waited for the job to finish, which
+    /// could not happen: the jobs are stopped after the server returns).
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn shutdown_ends_every_watch_stream_and_serve_returns_without_waiting_for_the_jobs() {
+        let (channel, _launcher, stop, served) =
+            stoppable(Duration::from_secs(120), Duration::from_secs(1)).await;
+        let mut c = client(&channel, TOKEN);
+        let job = c.submit_job(train(10)).await.unwrap().into_inner();
+        let mut streams = Vec::new();
+        for _ in 0..2 {
+            let mut stream = c
+                .watch_job(pb::WatchJobRequest {
+                    job_id: job.id.clone(),
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            let first = stream.message().await.unwrap().unwrap();
+            assert!(
+                matches!(first.update, Some(pb::job_update::Update::Job(ref j)) if j.id == job.id),
+                "{first:?}"
+            );
+            streams.push(stream);
+        }
+        stop.send(()).unwrap();
+        for mut stream in streams {
+            let ended = tokio::time::timeout(Duration::from_secs(10), async {
+                loop {
+                    match stream.message().await {
+                        Ok(Some(_)) => continue,
+                        other => return other,
+                    }
+                }
+            })
+            .await
+            .expect("the watch stream did not end within 10 s of shutdown");
+            let status = ended.unwrap_err();
+            assert_eq!(status.code(), tonic::Code::Unavailable, "{status:?}");
+            assert!(status.message().contains("shutting down"), "{status:?}");
+        }
+        let started = std::time::Instant::now();
+        tokio::time::timeout(Duration::from_secs(10), served)
+            .await
+            .expect("serve did not return within 10 s of shutdown (the drain bound is 120 s)")
+            .unwrap()
+            .unwrap();
+        assert!(started.elapsed() < Duration::from_secs(10));
+        // A new call after shutdown is not served.
+        let refused = tokio::time::timeout(
+            Duration::from_secs(10),
+            client(&channel, TOKEN).get_job(pb::GetJobRequest { job_id: job.id }),
+        )
+        .await
+        .expect("a call after shutdown hung");
+        assert!(refused.is_err(), "{refused:?}");
+    }
+
+    /// A call that would outlast the stop (a CancelJob waiting for a job that does not stop)
+    /// holds serve no longer than the drain bound.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_call_still_in_flight_holds_shutdown_only_as_long_as_the_drain_bound() {
+        let drain = Duration::from_millis(500);
+        let (channel, launcher, stop, served) = stoppable(drain, Duration::from_secs(300)).await;
+        launcher
+            .holds_jobs
+            .store(true, std::sync::atomic::Ordering::SeqCst);
+        let mut c = client(&channel, TOKEN);
+        let job = c.submit_job(train(10)).await.unwrap().into_inner();
+        let mut cancelling = client(&channel, TOKEN);
+        let cancel = tokio::spawn(async move {
+            cancelling
+                .cancel_job(pb::CancelJobRequest { job_id: job.id })
+                .await
+        });
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        assert!(!cancel.is_finished(), "CancelJob should wait for its job");
+        let started = std::time::Instant::now();
+        stop.send(()).unwrap();
+        tokio::time::timeout(Duration::from_secs(20), served)
+            .await
+            .expect("serve did not return within 20 s of shutdown (the drain bound is 0.5 s)")
+            .unwrap()
+            .unwrap();
+        let took = started.elapsed();
+        assert!(took >= drain, "returned before the drain bound: {took:?}");
+        assert!(took < Duration::from_secs(20), "{took:?}");
+        cancel.abort();
     }
 }

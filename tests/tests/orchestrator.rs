@@ -485,7 +485,8 @@ fn a_stopped_orchestrators_job_resumes(stop: Stop) {
     let mut orchestrator = start_orchestrator(tmp.path());
     let address = orchestrator.address("hrl-orchestrator");
     let steps = 30;
-    let midway = runtime().block_on(async {
+    let rt = runtime();
+    let midway = rt.block_on(async {
         let mut jobs = client(&connect(&address).await, TOKEN);
         let job = jobs
             .submit_job(train("walker_speed", steps))
@@ -508,8 +509,34 @@ fn a_stopped_orchestrators_job_resumes(stop: Stop) {
     match stop {
         Stop::Kill => orchestrator.kill9(),
         Stop::Terminate => {
+            // A client follows the job through the stop, as `hrl experiment run` and `hrl
+            // status --wait` do (before, its open stream held the stop forever: the server
+            // waited for it, and it waited for the job, which is stopped after the server).
+            let mut following = rt.block_on(async {
+                let mut jobs = client(&connect(&address).await, TOKEN);
+                let mut stream = jobs
+                    .watch_job(pb::WatchJobRequest {
+                        job_id: midway.id.clone(),
+                    })
+                    .await
+                    .unwrap()
+                    .into_inner();
+                assert!(stream.message().await.unwrap().is_some());
+                stream
+            });
             let status = orchestrator.terminate(LONG);
             assert!(status.success(), "{status:?}: {}", orchestrator.log_text());
+            let ended = rt.block_on(async {
+                loop {
+                    match following.message().await {
+                        Ok(Some(_)) => continue,
+                        other => return other,
+                    }
+                }
+            });
+            let ended = ended.unwrap_err();
+            assert_eq!(ended.code(), tonic::Code::Unavailable, "{ended:?}");
+            assert!(ended.message().contains("shutting down"), "{ended:?}");
             // It stopped them itself before exiting.
             assert!(
                 pids.iter().all(|&pid| !hrl_e2e::running(pid)),

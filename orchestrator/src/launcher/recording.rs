@@ -15,6 +15,8 @@ use crate::validate::JobPlan;
 pub struct RecordingLauncher {
     pub launched: Mutex<Vec<(String, JobPlan)>>,
     pub resumed: Mutex<Vec<(String, JobPlan)>>,
+    /// Answer CancelJob as though a supervisor held every job (and it never stops).
+    pub holds_jobs: std::sync::atomic::AtomicBool,
 }
 
 impl Launcher for RecordingLauncher {
@@ -27,7 +29,7 @@ impl Launcher for RecordingLauncher {
         Ok(())
     }
     fn cancel(&self, _job: &str) -> bool {
-        false
+        self.holds_jobs.load(std::sync::atomic::Ordering::SeqCst)
     }
     fn scale(&self, job: &str, _actors: u32) -> Result<(), LaunchError> {
         Err(LaunchError::NotRunning(job.to_string()))
