@@ -131,3 +131,48 @@ fn the_table_files_plan_the_jobs_of_the_study() {
         ]
     );
 }
+
+/// The proxy goal-horizon sweep's K = 8 entry is Director's default horizon, and its jobs
+/// are the very requests of the proxy Table 2's pretraining, so that a sweep run with
+/// `--reuse-from results/proxy_table2` takes those finished jobs; the other entries differ
+/// from them only in their horizon.
+#[test]
+fn the_proxy_sweeps_default_horizon_is_table_2s_pretraining() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+    let trains = |file: &str| {
+        let experiment = experiment::open(&dir.join(file)).unwrap();
+        experiment::plan::plan(&experiment, Scale::Real)
+            .into_iter()
+            .filter(|j| j.kind == JobKind::Train)
+            .map(|j| (j.key.clone(), j.spec(None)))
+            .collect::<Vec<_>>()
+    };
+    let sweep = trains("proxy_goal_horizon.toml");
+    let pretraining: Vec<_> = trains("proxy_table2.toml")
+        .into_iter()
+        .filter(|(key, _)| key.starts_with("train/box5/"))
+        .map(|(_, spec)| spec)
+        .collect();
+    assert_eq!(pretraining.len(), 3);
+    let k8: Vec<_> = sweep
+        .iter()
+        .filter(|(key, _)| key.starts_with("train/k8/"))
+        .map(|(_, spec)| spec.clone())
+        .collect();
+    assert_eq!(k8, pretraining);
+    let overrides = |spec: &hrl_proto::v1::JobSpec| match &spec.kind {
+        Some(hrl_proto::v1::job_spec::Kind::Train(t)) => t.overrides.clone(),
+        other => panic!("not a train job: {other:?}"),
+    };
+    let default = hrl_agent::AgentConfig::preset("tiny", &overrides(&k8[0])).unwrap();
+    assert_eq!(default.director.goal_horizon, 8);
+    for (key, spec) in &sweep {
+        let k: usize = key
+            .strip_prefix("train/k")
+            .and_then(|rest| rest.split('/').next())
+            .and_then(|k| k.parse().ok())
+            .unwrap_or_else(|| panic!("{key}"));
+        let config = hrl_agent::AgentConfig::preset("tiny", &overrides(spec)).unwrap();
+        assert_eq!(config.director.goal_horizon, k, "{key}");
+    }
+}

@@ -149,6 +149,11 @@ pub enum ExperimentCommand {
         /// Jobs running at once.
         #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..).map(|n| n as usize))]
         max_running: usize,
+        /// The report directory of another experiment's run (its state.json), repeatable:
+        /// a planned job with no job of its own takes that run's SUCCEEDED job with the very
+        /// same request (same orchestrator) instead of training it again.
+        #[arg(long = "reuse-from", value_name = "DIR")]
+        reuse_from: Vec<PathBuf>,
     },
 }
 

@@ -115,6 +115,7 @@ async fn dispatch(cli: &Cli) -> Result<u8, CliError> {
                     scale,
                     results,
                     max_running,
+                    reuse_from,
                 },
         } => {
             let options = experiment::run::RunOptions {
@@ -122,6 +123,7 @@ async fn dispatch(cli: &Cli) -> Result<u8, CliError> {
                 results: results.clone(),
                 max_running: *max_running,
                 terminal,
+                reuse_from: reuse_from.clone(),
             };
             experiment_run(&mut client, file, &options).await
         }

@@ -4,6 +4,10 @@
 //! (with its checkpoint), a PENDING or RUNNING one is followed, and a FAILED, CANCELLED,
 //! unknown or different one (another orchestrator's job of that id, or a file whose budget
 //! changed) is submitted again, with every job that starts from its checkpoint.
+//!
+//! `--reuse-from DIR` offers another experiment's run (its `state.json`) besides: [`adopt`]
+//! gives a planned job that has no usable job of its own a SUCCEEDED job of that run whose
+//! request is identical (a goal-horizon sweep's default-K entry is Table 2's pretraining).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -63,6 +67,37 @@ impl State {
         Ok(state)
     }
 
+    /// The state file of another experiment's run at `path` (`--reuse-from`): any
+    /// experiment, the same `scale` (a smoke job is not a real one); it must exist.
+    pub fn load_other(path: &Path, scale: &str) -> Result<State, CliError> {
+        if !path.is_file() {
+            return Err(CliError::Invalid(format!(
+                "--reuse-from: {} does not exist (give the report directory of an \
+                 experiment run, the one that holds its state.json)",
+                path.display()
+            )));
+        }
+        let text = std::fs::read_to_string(path).map_err(|source| CliError::Io {
+            what: "reading",
+            path: path.into(),
+            source,
+        })?;
+        let state: State = serde_json::from_str(&text).map_err(|e| {
+            CliError::Invalid(format!(
+                "--reuse-from: {} is not an experiment state file ({e})",
+                path.display()
+            ))
+        })?;
+        if state.scale != scale {
+            return Err(CliError::Invalid(format!(
+                "--reuse-from: {} is a run at scale {}, not {scale}",
+                path.display(),
+                state.scale
+            )));
+        }
+        Ok(state)
+    }
+
     /// Writes the state to `path` atomically (a temporary file renamed over it).
     pub fn save(&self, path: &Path) -> Result<(), CliError> {
         let io = |what, source| CliError::Io {
@@ -87,6 +122,79 @@ pub enum Decision {
     /// Submit it (once the job it starts from has succeeded); `why` says why a recorded job
     /// is not used.
     Submit { why: Option<String> },
+}
+
+/// A SUCCEEDED job of another experiment's run, offered by `--reuse-from`.
+#[derive(Clone, Debug)]
+pub struct Offered {
+    pub job: pb::Job,
+    /// Where it comes from, for the board: `<experiment>'s <key>`.
+    pub from: String,
+}
+
+/// One job [`adopt`] took: the planned key, the job id, where it came from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Adopted {
+    pub key: String,
+    pub id: String,
+    pub from: String,
+}
+
+/// Gives each job of `plan` (in order) that has no usable recorded job (none, one the
+/// orchestrator does not know, or one that ended FAILED or CANCELLED) an `offered` job
+/// whose request is identical to the planned one: the same kind, agent, task, preset,
+/// overrides, budget, seed and layout, and for a job that starts from a checkpoint the same
+/// checkpoint (so it starts from the job this plan uses, adopted or its own). Each one
+/// taken is recorded in `recorded` and `found`; an offered job serves at most one key.
+pub fn adopt(
+    plan: &[PlannedJob],
+    recorded: &mut BTreeMap<String, String>,
+    found: &mut BTreeMap<String, pb::Job>,
+    offered: &[Offered],
+) -> Vec<Adopted> {
+    let mut adopted = Vec::new();
+    for job in plan {
+        let checkpoint = match &job.after {
+            None => None,
+            Some(from) => match recorded.get(from).and_then(|id| found.get(id)) {
+                Some(from) => final_checkpoint(from),
+                None => continue,
+            },
+        };
+        if job.after.is_some() && checkpoint.is_none() {
+            continue;
+        }
+        let expected = job.spec(checkpoint.as_deref());
+        let usable = recorded
+            .get(&job.key)
+            .and_then(|id| found.get(id))
+            .is_some_and(|j| {
+                j.spec.as_ref() == Some(&expected)
+                    && !matches!(
+                        pb::JobState::try_from(j.state),
+                        Ok(pb::JobState::Failed | pb::JobState::Cancelled)
+                    )
+            });
+        if usable {
+            continue;
+        }
+        let taken = |id: &str| recorded.values().any(|r| r == id);
+        let Some(offer) = offered.iter().find(|o| {
+            o.job.state == pb::JobState::Succeeded as i32
+                && o.job.spec.as_ref() == Some(&expected)
+                && !taken(&o.job.id)
+        }) else {
+            continue;
+        };
+        recorded.insert(job.key.clone(), offer.job.id.clone());
+        found.insert(offer.job.id.clone(), offer.job.clone());
+        adopted.push(Adopted {
+            key: job.key.clone(),
+            id: offer.job.id.clone(),
+            from: offer.from.clone(),
+        });
+    }
+    adopted
 }
 
 /// The decision for each job of `plan` (in order), given the state's `recorded` ids and
@@ -261,5 +369,96 @@ mod tests {
             e.contains("belongs to experiment 'demo' at scale smoke"),
             "{e}"
         );
+    }
+
+    /// Another experiment's run offers its jobs: a planned job with the very same request
+    /// is adopted (and what starts from it, when its request is the same too); one whose
+    /// request differs in anything is not; a job of this run's own that is usable stays.
+    #[test]
+    fn adopt_takes_only_succeeded_jobs_with_the_very_same_request() {
+        let experiment = parse(std::path::Path::new("x.toml"), GOOD).unwrap();
+        let plan = plan(&experiment, Scale::Smoke);
+        // plan: 0 train director s0, 1 train dreamerv3 s0, 2..3 evals of 0, 4..5 evals of 1,
+        // 6..7 fine-tunes of 0.
+        let director = job(&plan[0], "job-1", None, pb::JobState::Succeeded);
+        let mut dreamer = job(&plan[1], "job-2", None, pb::JobState::Succeeded);
+        if let Some(pb::job_spec::Kind::Train(t)) =
+            dreamer.spec.as_mut().and_then(|s| s.kind.as_mut())
+        {
+            t.overrides.push("model_opt.lr=1e-3".into());
+        }
+        let eval = job(&plan[2], "job-3", Some(&director), pb::JobState::Succeeded);
+        let failed_tune = job(&plan[6], "job-4", Some(&director), pb::JobState::Failed);
+        let offered: Vec<Offered> = [director, dreamer, eval, failed_tune]
+            .into_iter()
+            .map(|job| Offered {
+                from: format!("other's {}", job.id),
+                job,
+            })
+            .collect();
+        let mut recorded = BTreeMap::new();
+        let mut found = BTreeMap::new();
+        let adopted = adopt(&plan, &mut recorded, &mut found, &offered);
+        let taken: Vec<(&str, &str)> = adopted
+            .iter()
+            .map(|a| (a.key.as_str(), a.id.as_str()))
+            .collect();
+        assert_eq!(
+            taken,
+            [
+                (plan[0].key.as_str(), "job-1"),
+                (plan[2].key.as_str(), "job-3")
+            ]
+        );
+        assert_eq!(adopted[0].from, "other's job-1");
+        assert_eq!(recorded.len(), 2);
+        let decisions = triage(&plan, &recorded, &found);
+        assert_eq!(decisions[0], Decision::Reuse("job-1".into()));
+        assert_eq!(decisions[2], Decision::Reuse("job-3".into()));
+        assert_eq!(
+            decisions[1],
+            Decision::Submit { why: None },
+            "other overrides"
+        );
+        assert_eq!(
+            decisions[6],
+            Decision::Submit { why: None },
+            "offered one FAILED"
+        );
+
+        // A job of this run's own that is usable is kept; a failed one is replaced.
+        let own = job(&plan[0], "job-9", None, pb::JobState::Running);
+        let mut recorded = BTreeMap::from([(plan[0].key.clone(), "job-9".to_string())]);
+        let mut found = BTreeMap::from([("job-9".to_string(), own.clone())]);
+        let adopted = adopt(&plan, &mut recorded, &mut found, &offered);
+        assert!(adopted.iter().all(|a| a.key != plan[0].key), "{adopted:?}");
+        assert_eq!(recorded[&plan[0].key], "job-9");
+        // The evaluation offered starts from job-1's checkpoint, not job-9's: not the same.
+        assert!(adopted.iter().all(|a| a.key != plan[2].key), "{adopted:?}");
+        let mut failed = own;
+        failed.state = pb::JobState::Failed as i32;
+        let mut recorded = BTreeMap::from([(plan[0].key.clone(), "job-9".to_string())]);
+        let mut found = BTreeMap::from([("job-9".to_string(), failed)]);
+        let adopted = adopt(&plan, &mut recorded, &mut found, &offered);
+        assert_eq!(adopted.len(), 2, "{adopted:?}");
+        assert_eq!(recorded[&plan[0].key], "job-1");
+    }
+
+    #[test]
+    fn another_runs_state_file_must_exist_and_be_at_the_same_scale() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("state.json");
+        let e = State::load_other(&path, "real").unwrap_err().to_string();
+        assert!(e.contains("does not exist"), "{e}");
+        let mut state = State::load(&path, "table2", "smoke").unwrap();
+        state
+            .jobs
+            .insert("train/box5/director/seed0".into(), "job-1".into());
+        state.save(&path).unwrap();
+        assert_eq!(State::load_other(&path, "smoke").unwrap(), state);
+        let e = State::load_other(&path, "real").unwrap_err().to_string();
+        assert!(e.contains("is a run at scale smoke, not real"), "{e}");
+        std::fs::write(&path, "{").unwrap();
+        assert!(State::load_other(&path, "smoke").is_err());
     }
 }

@@ -15,7 +15,7 @@ use tokio_stream::{StreamExt, StreamMap};
 use super::file::Experiment;
 use super::plan::{final_checkpoint, plan, JobKind, PlannedJob, Scale};
 use super::report::{self, Outcome};
-use super::resume::{triage, Decision, State};
+use super::resume::{adopt, triage, Decision, Offered, State};
 use crate::cli::client::{CliError, Jobs};
 use crate::cli::commands::metric_rows;
 use crate::cli::progress::{is_final, state_name, Board, Progress};
@@ -31,6 +31,9 @@ pub struct RunOptions {
     pub max_running: usize,
     /// Draw the board in place (stderr is a terminal).
     pub terminal: bool,
+    /// Report directories of other experiments' runs (`--reuse-from`) whose SUCCEEDED jobs
+    /// this run takes for the planned jobs with the very same request.
+    pub reuse_from: Vec<PathBuf>,
 }
 
 /// `<results>/<name>` or `<results>/<name>-smoke`.
@@ -91,6 +94,17 @@ pub async fn run(
         }
     }
     let mut board = Board::new(options.terminal);
+    let offered = offered(client, &options.reuse_from, options.scale.name()).await?;
+    let adopted = adopt(&plan, &mut state.jobs, &mut found, &offered);
+    if !adopted.is_empty() {
+        state.save(&state_path)?;
+        for a in &adopted {
+            board.say(&format!(
+                "{}: reuses {} ({}): the same request",
+                a.key, a.id, a.from
+            ));
+        }
+    }
     let mut slots: Vec<Slot> = Vec::with_capacity(plan.len());
     let mut streams = StreamMap::new();
     for (index, decision) in triage(&plan, &state.jobs, &found).into_iter().enumerate() {
@@ -203,6 +217,36 @@ pub async fn run(
         succeeded,
         planned: plan.len(),
     })
+}
+
+/// The SUCCEEDED jobs of the runs in `dirs` (each one's `state.json`), as the orchestrator
+/// knows them now.
+async fn offered(
+    client: &mut Jobs,
+    dirs: &[PathBuf],
+    scale: &str,
+) -> Result<Vec<Offered>, CliError> {
+    let mut offered = Vec::new();
+    for dir in dirs {
+        let other = State::load_other(&dir.join("state.json"), scale)?;
+        for (key, id) in &other.jobs {
+            let job = match client
+                .get_job(pb::GetJobRequest { job_id: id.clone() })
+                .await
+            {
+                Ok(job) => job.into_inner(),
+                Err(status) if status.code() == tonic::Code::NotFound => continue,
+                Err(status) => return Err(status.into()),
+            };
+            if job.state == pb::JobState::Succeeded as i32 {
+                offered.push(Offered {
+                    job,
+                    from: format!("{}'s {key}", other.experiment),
+                });
+            }
+        }
+    }
+    Ok(offered)
 }
 
 async fn watch(client: &mut Jobs, id: &str) -> Result<tonic::Streaming<pb::JobUpdate>, CliError> {
@@ -511,6 +555,7 @@ mod tests {
             results: tmp.path().join("results"),
             max_running: 2,
             terminal: false,
+            reuse_from: Vec::new(),
         };
 
         let first = run(&mut client, &experiment, &options).await.unwrap();
@@ -583,6 +628,7 @@ mod tests {
             results: tmp.path().join("results"),
             max_running: 2,
             terminal: false,
+            reuse_from: Vec::new(),
         };
         play_jobs(&service, Arc::new(AtomicBool::new(false)));
         run(&mut client, &experiment, &options).await.unwrap();
@@ -599,5 +645,62 @@ mod tests {
             policies.iter().all(|p| *p == "sampled_goal_greedy_action"),
             "{policies:?}"
         );
+    }
+
+    /// `--reuse-from`: a second experiment that plans the same jobs as a finished one (but
+    /// for one fine-tuning mask) submits only that fine-tuning; the rest are the first run's
+    /// jobs, recorded in its own state file. A directory with no run is refused up front.
+    #[tokio::test]
+    async fn a_run_reuses_another_runs_jobs_that_have_the_very_same_request() {
+        let tmp = tempfile::tempdir().unwrap();
+        let service = InProcessService::start_in(TOKEN, tmp.path().join("jobs")).await;
+        play_jobs(&service, Arc::new(AtomicBool::new(false)));
+        let mut client = connect(&service.address.to_string(), Some(TOKEN))
+            .await
+            .unwrap();
+        let first = parse(Path::new("experiments/good.toml"), GOOD).unwrap();
+        let mut options = RunOptions {
+            scale: Scale::Smoke,
+            results: tmp.path().join("results"),
+            max_running: 2,
+            terminal: false,
+            reuse_from: Vec::new(),
+        };
+        let done = run(&mut client, &first, &options).await.unwrap();
+        assert_eq!((done.succeeded, done.planned), (8, 8));
+        assert_eq!(service.launcher.launched.lock().unwrap().len(), 8);
+
+        let text = GOOD.replace(
+            r#"freeze = ["wm+manager", "none"]"#,
+            r#"freeze = ["wm+manager", "wm"]"#,
+        );
+        let second = parse(Path::new("experiments/other.toml"), &text).unwrap();
+        options.reuse_from = vec![tmp.path().join("results/nothing-here")];
+        let e = run(&mut client, &second, &options).await.unwrap_err();
+        assert!(e.to_string().contains("does not exist"), "{e}");
+        assert_eq!(service.launcher.launched.lock().unwrap().len(), 8);
+
+        options.reuse_from = vec![done.dir.clone()];
+        let other = run(&mut client, &second, &options).await.unwrap();
+        assert_eq!((other.succeeded, other.planned), (8, 8));
+        let launched = service.launcher.launched.lock().unwrap().clone();
+        assert_eq!(
+            kinds(&launched[8..]),
+            ["finetune"],
+            "only the new mask runs"
+        );
+        let JobPlan::Train(tuned) = &launched[8].1 else {
+            panic!("a fine-tuning job")
+        };
+        assert_eq!(tuned.freeze, ["wm"]);
+        let mine = State::load(&other.dir.join("state.json"), "other", "smoke").unwrap();
+        let theirs = State::load(&done.dir.join("state.json"), "good", "smoke").unwrap();
+        assert_eq!(mine.jobs.len(), 8);
+        let shared = mine
+            .jobs
+            .iter()
+            .filter(|(key, id)| theirs.jobs.get(*key) == Some(*id))
+            .count();
+        assert_eq!(shared, 7, "{mine:?} / {theirs:?}");
     }
 }
