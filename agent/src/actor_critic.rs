@@ -12,7 +12,7 @@ use tch::{Kind, Tensor};
 
 use crate::config::{ActorConfig, AgentConfig, CriticConfig, ImaginationConfig};
 use crate::metrics::ScalarLog;
-use crate::nets::{Dense, Mlp, Post};
+use crate::nets::{Dense, Mlp, Post, SharedTail};
 use crate::noise::Noise;
 use crate::optim::Adam;
 use crate::params::{Init, ParamSet, WeightInit};
@@ -74,7 +74,20 @@ impl Actor {
 
     /// `(mean, std)` of the action distribution for features `[.., F]`.
     pub fn dist(&self, feat: &Tensor) -> (Tensor, Tensor) {
-        let hidden = self.mlp.forward(feat);
+        self.dist_of_hidden(&self.mlp.forward(feat))
+    }
+
+    /// See `Mlp::share_tail`: `tail` is the input from column `start` on.
+    pub fn share_tail(&self, tail: &Tensor, start: i64) -> SharedTail {
+        self.mlp.share_tail(tail, start)
+    }
+
+    /// `dist(cat([head, tail], -1))` with a shared tail (`Mlp::forward_shared`).
+    pub fn dist_shared(&self, head: &Tensor, tail: &SharedTail) -> (Tensor, Tensor) {
+        self.dist_of_hidden(&self.mlp.forward_shared(head, tail))
+    }
+
+    fn dist_of_hidden(&self, hidden: &Tensor) -> (Tensor, Tensor) {
         let (lo, hi) = (self.config.min_std, self.config.max_std);
         let std = (self.std.forward(&hidden) + 2.0).sigmoid() * (hi - lo) + lo;
         (self.mean.forward(&hidden).tanh(), std)
@@ -123,6 +136,16 @@ impl Critic {
 
     pub fn value(&self, feat: &Tensor) -> Tensor {
         self.bins.decode(&self.logits(feat))
+    }
+
+    /// See `Mlp::share_tail`: `tail` is the input from column `start` on.
+    pub fn share_tail(&self, tail: &Tensor, start: i64) -> SharedTail {
+        self.head.share_tail(tail, start)
+    }
+
+    /// `logits(cat([head, tail], -1))` with a shared tail (`Mlp::forward_shared`).
+    pub fn logits_shared(&self, head: &Tensor, tail: &SharedTail) -> Tensor {
+        self.head.forward_shared(head, tail)
     }
 }
 
@@ -287,8 +310,21 @@ pub fn critic_loss(
     slow_regularizer: f64,
 ) -> Tensor {
     let slow_mean = tch::no_grad(|| slow_critic.value(states));
+    critic_loss_against(critic, logits, &slow_mean, target, weight, slow_regularizer)
+}
+
+/// `critic_loss` with the slow critic's values of the states already computed.
+pub fn critic_loss_against(
+    critic: &Critic,
+    logits: &Tensor,
+    slow_mean: &Tensor,
+    target: &Tensor,
+    weight: &Tensor,
+    slow_regularizer: f64,
+) -> Tensor {
     let bins = &critic.bins;
     let target = target.detach();
+    let slow_mean = slow_mean.detach();
     let per_state = bins.loss(logits, &target) + bins.loss(logits, &slow_mean) * slow_regularizer;
     (per_state * weight.detach()).mean(Kind::Float)
 }

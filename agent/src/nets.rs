@@ -160,6 +160,49 @@ impl Mlp {
             .iter()
             .fold(x.shallow_clone(), |x, layer| layer.forward(&x))
     }
+
+    /// Prepares `tail` (`[N, G]`), the input columns `start .. start + G`, to be shared by
+    /// many inputs `[head, tail]` (`forward_shared`): the first layer's share of it is
+    /// computed here, once.
+    pub fn share_tail(&self, tail: &Tensor, start: i64) -> SharedTail {
+        let len = *tail.size().last().expect("a tail has a feature axis");
+        SharedTail {
+            tail: tail.shallow_clone(),
+            pre: self
+                .layers
+                .first()
+                .map(|first| first.project(tail, start, len)),
+        }
+    }
+
+    /// `forward(cat([head, tail], -1))` for `head` `[.., N, F]` and a `tail` shared along
+    /// `head`'s leading axes (a goal held over a block of states). The hidden layers are
+    /// normed and have no bias, so this is `forward` up to the order of summation in the
+    /// first layer, without building the concatenation or multiplying `tail` again per row.
+    pub fn forward_shared(&self, head: &Tensor, tail: &SharedTail) -> Tensor {
+        match (self.layers.split_first(), &tail.pre) {
+            (Some((first, rest)), Some(tail_pre)) => {
+                let f = *head.size().last().expect("a head has a feature axis");
+                let pre = first.project(head, 0, f) + tail_pre;
+                rest.iter()
+                    .fold(first.finish(&pre), |x, layer| layer.forward(&x))
+            }
+            _ => {
+                let mut shape = head.size();
+                *shape.last_mut().expect("a head has a feature axis") =
+                    *tail.tail.size().last().expect("a tail has a feature axis");
+                let tail = tail.tail.expand(shape.as_slice(), false);
+                self.forward(&Tensor::cat(&[head, &tail], -1))
+            }
+        }
+    }
+}
+
+/// An input part shared by many inputs of one `Mlp` (see `Mlp::share_tail`).
+pub struct SharedTail {
+    tail: Tensor,
+    /// `[N, units]`: the first layer's share of `tail` (none for an MLP without layers).
+    pre: Option<Tensor>,
 }
 
 /// Stride-2 stages that take `size` down to 4x4.
@@ -351,5 +394,45 @@ mod tests {
         let full = layer.forward(&Tensor::cat(&[&a, &b], -1));
         let split = layer.finish(&(layer.project(&a, 0, 2) + layer.project(&b, 2, 3)));
         assert!((full - split).abs().max().double_value(&[]) < 1e-5);
+    }
+
+    #[test]
+    fn a_shared_tail_gives_the_concatenated_inputs_outputs_and_gradients() {
+        for layers in [2, 0] {
+            let mut params = ParamSet::default();
+            let mut noise = Noise::for_init(2);
+            let mut init = Init::new(&mut params, &mut noise, Device::Cpu);
+            let mlp = Mlp::new(&mut init, 7, layers, 6);
+            // Four steps of three trajectories, one goal per trajectory for all four steps.
+            let head = Tensor::randn([4, 3, 5], (Kind::Float, Device::Cpu));
+            let tail = Tensor::randn([3, 2], (Kind::Float, Device::Cpu));
+            let tiled = tail.unsqueeze(0).expand([4, -1, -1], false);
+            let full = mlp.forward(&Tensor::cat(&[&head, &tiled], -1));
+            let shared = mlp.forward_shared(&head, &mlp.share_tail(&tail, 5));
+            assert_eq!(shared.size(), [4, 3, mlp.outputs(7)]);
+            let gap = (&full - &shared).abs().max().double_value(&[]);
+            assert!(gap < 1e-5, "{layers} layers: outputs differ by {gap}");
+            if layers == 0 {
+                continue;
+            }
+            // The same gradient reaches every weight, the tail's columns included.
+            let weights = params.tensors();
+            let grads = |out: &Tensor| {
+                Tensor::run_backward(&[(out * out).sum(Kind::Float)], &weights, false, false)
+            };
+            for (a, b) in grads(&full).iter().zip(grads(&shared).iter()) {
+                let gap = (a - b).abs().max().double_value(&[]);
+                assert!(gap < 1e-4, "gradients differ by {gap}");
+            }
+            // A tail that differs per trajectory changes each trajectory's outputs only.
+            let other = tail.copy();
+            let _ = other.get(1).fill_(3.0);
+            let moved = mlp.forward_shared(&head, &mlp.share_tail(&other, 5));
+            let per_traj = (&moved - &shared).abs().amax([0, 2], false).flatten(0, -1);
+            let per_traj = Vec::<f32>::try_from(per_traj).unwrap();
+            assert_eq!(per_traj[0], 0.0);
+            assert!(per_traj[1] > 1e-3, "{per_traj:?}");
+            assert_eq!(per_traj[2], 0.0);
+        }
     }
 }

@@ -13,7 +13,7 @@ use crate::batch::{BatchTensors, IMAGE_CHANNELS, IMAGE_SIZE};
 use crate::categorical::{classes_used, entropy, kl_balance};
 use crate::config::{AgentConfig, TaskConditioning};
 use crate::metrics::ScalarLog;
-use crate::nets::{ConvDecoder, ConvEncoder, Dense, Mlp, Post};
+use crate::nets::{ConvDecoder, ConvEncoder, Dense, Mlp, Post, SharedTail};
 use crate::noise::Noise;
 use crate::params::{Init, ParamSet, WeightInit};
 use crate::rssm::{Latent, Rssm};
@@ -42,6 +42,16 @@ impl Head {
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
         self.out.forward(&self.mlp.forward(x))
+    }
+
+    /// See `Mlp::share_tail`.
+    pub fn share_tail(&self, tail: &Tensor, start: i64) -> SharedTail {
+        self.mlp.share_tail(tail, start)
+    }
+
+    /// `forward(cat([head, tail], -1))` with a shared tail (`Mlp::forward_shared`).
+    pub fn forward_shared(&self, head: &Tensor, tail: &SharedTail) -> Tensor {
+        self.out.forward(&self.mlp.forward_shared(head, tail))
     }
 }
 

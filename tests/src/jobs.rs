@@ -126,6 +126,16 @@ pub async fn connect(address: &str) -> Channel {
         .unwrap()
 }
 
+/// Opens a WatchJob stream on job `id` (its history, then live updates).
+pub async fn watch(jobs: &mut Jobs, id: &str) -> tonic::Streaming<pb::JobUpdate> {
+    jobs.watch_job(pb::WatchJobRequest {
+        job_id: id.to_string(),
+    })
+    .await
+    .unwrap()
+    .into_inner()
+}
+
 pub async fn finished(jobs: &mut Jobs, id: &str) -> pb::Job {
     until(jobs, id, "the job finishes", |j| {
         ![pb::JobState::Pending, pb::JobState::Running].contains(&state(j))

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use hrl_e2e::jobs::{
     client, connect, finished, get, start_orchestrator, start_orchestrator_named, state, train,
-    until, Jobs, LONG, TOKEN,
+    until, watch, Jobs, LONG, TOKEN,
 };
 use hrl_proto::v1 as pb;
 use pb::job_service_client::JobServiceClient;
@@ -514,13 +514,7 @@ fn a_stopped_orchestrators_job_resumes(stop: Stop) {
             // waited for it, and it waited for the job, which is stopped after the server).
             let mut following = rt.block_on(async {
                 let mut jobs = client(&connect(&address).await, TOKEN);
-                let mut stream = jobs
-                    .watch_job(pb::WatchJobRequest {
-                        job_id: midway.id.clone(),
-                    })
-                    .await
-                    .unwrap()
-                    .into_inner();
+                let mut stream = watch(&mut jobs, &midway.id).await;
                 assert!(stream.message().await.unwrap().is_some());
                 stream
             });
@@ -565,13 +559,7 @@ fn a_stopped_orchestrators_job_resumes(stop: Stop) {
     let (done, events) = runtime().block_on(async {
         let mut jobs = client(&connect(&address).await, TOKEN);
         let done = finished(&mut jobs, &midway.id).await;
-        let mut stream = jobs
-            .watch_job(pb::WatchJobRequest {
-                job_id: midway.id.clone(),
-            })
-            .await
-            .unwrap()
-            .into_inner();
+        let mut stream = watch(&mut jobs, &midway.id).await;
         let mut events = Vec::new();
         while let Some(update) = stream.message().await.unwrap() {
             if let Some(pb::job_update::Update::Event(event)) = update.update {

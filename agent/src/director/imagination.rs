@@ -78,6 +78,7 @@ impl Imagine<'_> {
 
         let (mut goals, mut skills, mut stds) = (Vec::new(), Vec::new(), Vec::new());
         let mut goal = Tensor::zeros([n, self.wm.rssm.deter_size()], (Kind::Float, device));
+        let mut held = None;
         let mut policy = |s: &Latent| {
             let t = stds.len() as i64;
             let feat = s.feat().detach();
@@ -85,10 +86,12 @@ impl Imagine<'_> {
                 let uniform = skill_uniform.get(skills.len() as i64);
                 let skill = self.manager.act(&feat, &uniform, false);
                 goal = tch::no_grad(|| self.vae.decode(&skill, &s.deter));
+                held = Some(self.worker.hold_goal(&goal));
                 skills.push(skill);
             }
             goals.push(goal.shallow_clone());
-            let (mean, std) = self.worker.dist(&feat, &goal);
+            let held = held.as_ref().expect("the manager decides at step 0");
+            let (mean, std) = self.worker.dist_toward(&feat, held);
             let action = &mean + &std * normal.get(t);
             stds.push(std);
             action

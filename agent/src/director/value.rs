@@ -5,7 +5,7 @@
 
 use tch::Tensor;
 
-use crate::actor_critic::{critic_loss, follow_critic, Critic};
+use crate::actor_critic::{critic_loss_against, follow_critic, Critic};
 use crate::config::{AgentConfig, CriticConfig};
 use crate::noise::Noise;
 use crate::optim::Adam;
@@ -54,11 +54,23 @@ impl ValueStream {
         ret: &Tensor,
         weight: &Tensor,
     ) -> (Tensor, Tensor) {
-        let loss = critic_loss(
+        let slow_mean = tch::no_grad(|| self.slow_critic.value(&states.detach()));
+        self.train_against(logits, &slow_mean, ret, weight)
+    }
+
+    /// `train` with the slow critic's values of the states already computed (`slow_mean`,
+    /// `[T, N]`).
+    pub fn train_against(
+        &mut self,
+        logits: &Tensor,
+        slow_mean: &Tensor,
+        ret: &Tensor,
+        weight: &Tensor,
+    ) -> (Tensor, Tensor) {
+        let loss = critic_loss_against(
             &self.critic,
-            &self.slow_critic,
             logits,
-            &states.detach(),
+            slow_mean,
             ret,
             weight,
             self.config.slow_regularizer,

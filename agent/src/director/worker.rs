@@ -16,6 +16,7 @@ use crate::director::cosine::cosine_max;
 use crate::director::imagination::HierarchyRollout;
 use crate::director::value::ValueStream;
 use crate::metrics::ScalarLog;
+use crate::nets::SharedTail;
 use crate::noise::Noise;
 use crate::optim::Adam;
 use crate::returns::{lambda_returns, AdvantageNorm};
@@ -27,6 +28,9 @@ pub struct Worker {
     /// `director.adapt_worker_entropy`: one weight per action dimension.
     pub entropy_weight: Option<AutoAdapt>,
     action_size: i64,
+    /// Width of `[deter, stoch]`: the goal's columns of the actor's and critic's inputs start
+    /// here.
+    feat_size: i64,
     pub actor: Actor,
     pub actor_opt: Adam,
     /// The goal-reward critic on `[deter, stoch, goal]`.
@@ -65,6 +69,7 @@ impl Worker {
                 )
             }),
             action_size: config.action_size as i64,
+            feat_size,
             actor_opt: Adam::new(&config.actor_opt, &actor.params),
             value: ValueStream::new(config, inputs, noise, device),
             advantage_norm: AdvantageNorm::new(
@@ -87,6 +92,18 @@ impl Worker {
             .dist(&Tensor::cat(&[feat.detach(), goal.detach()], -1))
     }
 
+    /// A goal `[N, D]` held over several steps, prepared for `dist_toward` (no gradient
+    /// flows into it).
+    pub fn hold_goal(&self, goal: &Tensor) -> SharedTail {
+        self.actor.share_tail(&goal.detach(), self.feat_size)
+    }
+
+    /// `dist(feat, goal)` for a goal prepared by `hold_goal`: the actor's first layer
+    /// multiplies the goal once per goal, not once per step.
+    pub fn dist_toward(&self, feat: &Tensor, goal: &SharedTail) -> (Tensor, Tensor) {
+        self.actor.dist_shared(&feat.detach(), goal)
+    }
+
     /// One actor and one critic update on a rollout whose graph reaches the worker's
     /// actions (the rollout ran with gradients). Returns the gradient norms.
     pub fn train(
@@ -98,24 +115,32 @@ impl Worker {
     ) -> Vec<(&'static str, Tensor)> {
         let traj = &rollout.traj;
         let deter = traj.deter();
-        let (mut rets, mut values, mut logits, mut inputs, mut rewards) =
+        let (mut rets, mut values, mut logits, mut slow_values, mut rewards) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for &(start, len) in &rollout.blocks {
-            let goal = rollout.goals.get(start);
+            // The critic's inputs are `[feat, goal]` with one goal per block: its first
+            // layer multiplies the goal once (`Mlp::forward_shared`).
+            let goal = rollout.goals.get(start).detach();
             let feat = traj.feat.narrow(0, start, len + 1);
-            let goal_tiled = goal.unsqueeze(0).expand([len + 1, -1, -1], false);
-            let block_inputs = Tensor::cat(&[&feat, &goal_tiled], -1);
-            let block_logits = self.value.critic.logits(&block_inputs);
-            let value = self.value.critic.bins.decode(&block_logits);
+            let critic = &self.value.critic;
+            let block_logits =
+                critic.logits_shared(&feat, &critic.share_tail(&goal, self.feat_size));
+            let value = critic.bins.decode(&block_logits);
             let reward = cosine_max(
-                &goal_tiled.narrow(0, 1, len),
+                &goal.unsqueeze(0).expand([len, -1, -1], false),
                 &deter.narrow(0, start + 1, len),
             );
             let disc = traj.cont.narrow(0, start + 1, len) * discount;
             rets.push(lambda_returns(&reward, &value, &disc, lambda));
             values.push(value.narrow(0, 0, len));
             logits.push(block_logits.narrow(0, 0, len));
-            inputs.push(block_inputs.narrow(0, 0, len).detach());
+            slow_values.push(tch::no_grad(|| {
+                let slow = &self.value.slow_critic;
+                slow.bins.decode(&slow.logits_shared(
+                    &feat.narrow(0, 0, len).detach(),
+                    &slow.share_tail(&goal, self.feat_size),
+                ))
+            }));
             rewards.push(reward);
         }
         let horizon = traj.feat.size()[0] - 1;
@@ -148,9 +173,9 @@ impl Worker {
         log.mean_std("worker_advantage", &advantage);
         log.mean("worker_actor_loss", &actor_loss);
         let actor_step = self.actor_opt.minimize(&actor_loss, true);
-        let (critic_loss, critic_norm) = self.value.train(
+        let (critic_loss, critic_norm) = self.value.train_against(
             &Tensor::cat(&logits, 0),
-            &Tensor::cat(&inputs, 0),
+            &Tensor::cat(&slow_values, 0),
             &ret,
             &weight,
         );

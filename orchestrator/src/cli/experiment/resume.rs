@@ -154,16 +154,19 @@ pub fn adopt(
 ) -> Vec<Adopted> {
     let mut adopted = Vec::new();
     for job in plan {
+        // A job that starts from another needs that job's final checkpoint to know its
+        // request; without one it cannot be matched yet.
         let checkpoint = match &job.after {
             None => None,
-            Some(from) => match recorded.get(from).and_then(|id| found.get(id)) {
-                Some(from) => final_checkpoint(from),
+            Some(from) => match recorded
+                .get(from)
+                .and_then(|id| found.get(id))
+                .and_then(final_checkpoint)
+            {
+                Some(checkpoint) => Some(checkpoint),
                 None => continue,
             },
         };
-        if job.after.is_some() && checkpoint.is_none() {
-            continue;
-        }
         let expected = job.spec(checkpoint.as_deref());
         let usable = recorded
             .get(&job.key)
