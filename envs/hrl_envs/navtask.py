@@ -40,6 +40,7 @@ class NavTask(base.Env):
         self._scale = grid.CELL_SIZE
         self._respawn = spec.respawn
         self._eval_reward = not (mode == "train" and spec.respawn)
+        self._touch_bonus = 0.0 if self._eval_reward else spec.touch_bonus
         self._wall_boxes = grid.world_wall_boxes(self.layout, self._scale)
         self._wall_box_array = np.array(self._wall_boxes, dtype=np.float64)
         self._free_cells = sorted(self.layout.free)
@@ -147,7 +148,7 @@ class NavTask(base.Env):
         if self._eval_reward:
             reward = specs.NAV_EVAL_NEAR_REWARD if touching else specs.NAV_EVAL_FAR_REWARD
         else:
-            reward = -dist
+            reward = -dist + (self._touch_bonus if touching else 0.0)
         self._return += reward
         if touching:
             if self._first_reach < 0:

@@ -24,6 +24,13 @@ TARGET_RADIUS = 0.6  # green sphere, resting on the floor (centre at z = radius)
 TARGET_EPSILON = 0.9
 NAV_EVAL_FAR_REWARD = -8.0
 NAV_EVAL_NEAR_REWARD = -0.5
+# The `*_box5_touch` variants' training reward adds this once per touch (each touch
+# re-spawns the target). Under the plain -distance reward, touching a target is punished:
+# it re-spawns at least 2 m away and the distance closed is given back, so the best policy
+# waits beside the target (docs/learning/point_box5_oracle/). With 50 per touch the
+# reaching oracle scores +75 per point_box5 episode against -210 for waiting beside it
+# and -482 for staying at the centre (scripts/nav_oracle.py --touch-bonus 50).
+NAV_TOUCH_BONUS = 50.0
 NAV_PHYSICS_TIMESTEP = 0.005
 NAV_CONTROL_TIMESTEP = 0.02  # 50 Hz; 3000 env steps = 60 s
 
@@ -77,6 +84,7 @@ class TaskSpec:
     notes: str = ""
     layout: Optional[str] = None  # nav: layout file name
     respawn: bool = False  # nav: target re-spawns when touched
+    touch_bonus: float = 0.0  # nav train mode: added to the reward on each touch
 
 
 def _speed_spec(name, body, camera_desc, v_expr, train, evalr, step, suite,
@@ -187,7 +195,7 @@ _POINT_BODY = NavBody(
 )
 
 
-def _nav_spec(name, layout, modes, respawn, desc, body: NavBody):
+def _nav_spec(name, layout, modes, respawn, desc, body: NavBody, touch_bonus=0.0):
     far, near, eps = NAV_EVAL_FAR_REWARD, NAV_EVAL_NEAR_REWARD, TARGET_EPSILON
     eval_reward = (f"{far} per env step unless touching the target "
                    f"({body.xy_name} within {eps} of the target xy), then {near}")
@@ -203,6 +211,9 @@ def _nav_spec(name, layout, modes, respawn, desc, body: NavBody):
     if "train" in modes:
         if respawn:
             rewards["train"] = f"-||xy - xy_target|| per env step ({body.xy_name})"
+            if touch_bonus:
+                rewards["train"] += (f", plus {touch_bonus:g} on each env step that "
+                                     "touches the target (which then re-spawns)")
             steps["train"] = body.train_steps
         else:
             rewards["train"] = eval_reward + " (train mode is for fine-tuning: it uses the eval reward)"
@@ -216,13 +227,14 @@ def _nav_spec(name, layout, modes, respawn, desc, body: NavBody):
         episode_env_steps=steps, control_timestep=body.control_timestep,
         eval_suite=({},), reward=rewards, observation=body.observation,
         notes=desc + " " + notes, layout=layout, respawn=respawn,
+        touch_bonus=touch_bonus,
     )
 
 
+_BOX5 = ("5x5 open box, four wall colours; start at the centre; a green "
+         "target at a random free position re-spawns elsewhere when touched.")
 _NAV_TASKS = (  # (suffix, layout, modes, target re-spawns, description)
-    ("box5", "box5", ("train", "eval"), True,
-     "5x5 open box, four wall colours; start at the centre; a green "
-     "target at a random free position re-spawns elsewhere when touched."),
+    ("box5", "box5", ("train", "eval"), True, _BOX5),
     ("box9", "box9", ("eval",), True,
      "9x9 open box, the same four wall colours; start at the centre; "
      "the target re-spawns when touched."),
@@ -235,6 +247,10 @@ _NAV_TASKS = (  # (suffix, layout, modes, target re-spawns, description)
      "fixed target at the corridor-centre cell furthest by path; the "
      "target does not re-spawn."),
 )
+# box5 with a training reward that pays for reaching (NAV_TOUCH_BONUS per touch); the
+# same layout, eval mode and metrics as box5.
+_TOUCH_VARIANT = ("box5_touch", "box5", ("train", "eval"), True,
+                  _BOX5 + f" Train reward: box5's plus {NAV_TOUCH_BONUS:g} per touch.")
 
 _SPECS = (
     _speed_spec("walker_speed", "walker (walker-walk physics)", "camera 0 ('side')",
@@ -246,6 +262,9 @@ _SPECS = (
                 action_size=12, control_timestep=0.02),
     *(_nav_spec(f"ant_{suffix}", *rest, body=_ANT_BODY) for suffix, *rest in _NAV_TASKS),
     *(_nav_spec(f"point_{suffix}", *rest, body=_POINT_BODY) for suffix, *rest in _NAV_TASKS),
+    *(_nav_spec(f"{family}_{_TOUCH_VARIANT[0]}", *_TOUCH_VARIANT[1:], body=body,
+                touch_bonus=NAV_TOUCH_BONUS)
+      for family, body in (("ant", _ANT_BODY), ("point", _POINT_BODY))),
 )
 
 SPECS: Dict[str, TaskSpec] = {s.name: s for s in _SPECS}
@@ -386,6 +405,7 @@ def describe(name) -> dict:
         out["target_radius"] = TARGET_RADIUS
         out["layout"] = spec.layout
         out["target_respawns"] = spec.respawn
+        out["train_touch_bonus"] = spec.touch_bonus
     if spec.kind == "point":
         out["dynamics"] = dataclasses.asdict(POINT_DYNAMICS)
         out["proprio_layout"] = [list(item) for item in POINT_PROPRIO_LAYOUT]

@@ -215,6 +215,46 @@ def test_box_target_respawns_when_the_scripted_controller_touches_it():
     assert [tuple(p) for p in obs["top_down"]["targets"]] == [tuple(p) for p in targets]
 
 
+@pytest.mark.parametrize("repeat", [1, 2])
+def test_touch_variant_pays_the_bonus_per_touch_and_is_point_box5_otherwise(repeat):
+    """point_box5_touch = point_box5 plus NAV_TOUCH_BONUS on each touching env step in train
+    mode: same targets, path and metrics under the same actions; eval mode unchanged."""
+    plain = hrl_envs.make("point_box5", mode="train", seed=3, action_repeat=repeat)
+    touch = hrl_envs.make("point_box5_touch", mode="train", seed=3, action_repeat=repeat)
+    plain.reset(), touch.reset()
+    bonus_steps = 0
+    while True:
+        act = steer(plain, plain.target_xy)
+        a, b = plain.step(act), touch.step(act)
+        assert np.array_equal(plain.agent_xy(), touch.agent_xy())
+        assert a["task"]["params"] == b["task"]["params"]
+        assert np.array_equal(a["image"], b["image"])
+        extra = b["reward"] - a["reward"]
+        n = round(extra / specs.NAV_TOUCH_BONUS)
+        assert extra == pytest.approx(n * specs.NAV_TOUCH_BONUS, abs=1e-9)
+        bonus_steps += n
+        if a["is_last"]:
+            break
+    assert a["metrics"]["targets_reached"] == b["metrics"]["targets_reached"] >= 4
+    assert bonus_steps == b["metrics"]["targets_reached"]  # one bonus per touch, no more
+    assert b["metrics"]["return"] == pytest.approx(
+        a["metrics"]["return"] + specs.NAV_TOUCH_BONUS * bonus_steps)
+    ev_plain = hrl_envs.make("point_box5", mode="eval", seed=3)
+    ev_touch = hrl_envs.make("point_box5_touch", mode="eval", seed=3)
+    ev_plain.reset(), ev_touch.reset()
+    touched_eval = 0
+    for _ in range(300):
+        act = steer(ev_plain, ev_plain.target_xy)
+        a, b = ev_plain.step(act), ev_touch.step(act)
+        assert a["reward"] == b["reward"] and a["metrics"] == b["metrics"]
+        touched_eval = b["metrics"]["targets_reached"]
+    assert touched_eval >= 4  # the eval comparison did cover touches
+    assert "plus 50 on each env step that touches" in hrl_envs.describe(
+        "point_box5_touch")["reward"]["train"]
+    assert hrl_envs.describe("point_box5_touch")["train_touch_bonus"] == 50.0
+    assert hrl_envs.describe("point_box5")["train_touch_bonus"] == 0.0
+
+
 @pytest.mark.parametrize("name,mode", [("point_lmaze", "eval"), ("point_smaze", "eval"),
                                        ("point_smaze", "train")])
 def test_maze_goal_is_fixed_and_success_is_measured(name, mode):

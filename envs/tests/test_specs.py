@@ -8,7 +8,8 @@ import hrl_envs
 from hrl_envs import specs
 
 ALL = ("walker_speed", "quadruped_speed", "ant_box5", "ant_box9", "ant_lmaze", "ant_smaze",
-       "point_box5", "point_box9", "point_lmaze", "point_smaze")
+       "point_box5", "point_box9", "point_lmaze", "point_smaze", "ant_box5_touch",
+       "point_box5_touch")
 
 
 def test_task_names():
@@ -24,8 +25,8 @@ def test_eval_suites_exact():
         {"v_target": 0.0}, {"v_target": 0.5}, {"v_target": 1.0}, {"v_target": 1.5},
         {"v_target": 2.0}, {"v_target": 2.5}, {"v_target": 3.0}, {"v_target": 3.5},
         {"v_target": 4.0}, {"v_target": 4.5}, {"v_target": 5.0}]
-    for name in ("ant_box5", "ant_box9", "ant_lmaze", "ant_smaze",
-                 "point_box5", "point_box9", "point_lmaze", "point_smaze"):
+    for name in ("ant_box5", "ant_box9", "ant_lmaze", "ant_smaze", "ant_box5_touch",
+                 "point_box5", "point_box9", "point_lmaze", "point_smaze", "point_box5_touch"):
         assert hrl_envs.eval_suite(name) == [{}]
     # callers get copies
     hrl_envs.eval_suite("walker_speed")[0]["v_target"] = 99.0

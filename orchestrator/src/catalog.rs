@@ -148,6 +148,10 @@ pub const TASKS: &[TaskInfo] = &[
         true,
         Some(POINT_NAV_EPISODE_ENV_STEPS),
     ),
+    // box5 whose training reward also pays `hrl_envs.specs.NAV_TOUCH_BONUS` per touch
+    // (docs/learning/point_box5_oracle/: the plain reward punishes touching).
+    nav("ant_box5_touch", TaskKind::Box, ANT, true, None),
+    nav("point_box5_touch", TaskKind::Box, POINT, true, None),
 ];
 
 pub fn task(name: &str) -> Option<&'static TaskInfo> {
