@@ -227,8 +227,8 @@ impl ActorCritic {
 
         let mut stds = Vec::with_capacity(horizon + 1);
         let actor = &self.actor;
-        let mut policy = |s: &Latent| {
-            let (mean, std) = actor.dist(&s.feat().detach());
+        let mut policy = |_: &Latent, feat: &Tensor| {
+            let (mean, std) = actor.dist(&feat.detach());
             let action = &mean + &std * normal.get(stds.len() as i64);
             stds.push(std);
             action

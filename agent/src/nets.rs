@@ -168,6 +168,7 @@ impl Mlp {
         let len = *tail.size().last().expect("a tail has a feature axis");
         SharedTail {
             tail: tail.shallow_clone(),
+            start,
             pre: self
                 .layers
                 .first()
@@ -180,9 +181,13 @@ impl Mlp {
     /// normed and have no bias, so this is `forward` up to the order of summation in the
     /// first layer, without building the concatenation or multiplying `tail` again per row.
     pub fn forward_shared(&self, head: &Tensor, tail: &SharedTail) -> Tensor {
+        let f = *head.size().last().expect("a head has a feature axis");
+        assert_eq!(
+            f, tail.start,
+            "the head's width must be the column at which the shared tail starts"
+        );
         match (self.layers.split_first(), &tail.pre) {
             (Some((first, rest)), Some(tail_pre)) => {
-                let f = *head.size().last().expect("a head has a feature axis");
                 let pre = first.project(head, 0, f) + tail_pre;
                 rest.iter()
                     .fold(first.finish(&pre), |x, layer| layer.forward(&x))
@@ -201,6 +206,8 @@ impl Mlp {
 /// An input part shared by many inputs of one `Mlp` (see `Mlp::share_tail`).
 pub struct SharedTail {
     tail: Tensor,
+    /// The input column at which `tail` starts: the width `forward_shared`'s head must have.
+    start: i64,
     /// `[N, units]`: the first layer's share of `tail` (none for an MLP without layers).
     pre: Option<Tensor>,
 }
@@ -434,5 +441,17 @@ mod tests {
             assert!(per_traj[1] > 1e-3, "{per_traj:?}");
             assert_eq!(per_traj[2], 0.0);
         }
+    }
+
+    #[test]
+    #[should_panic(expected = "the head's width must be the column at which the shared tail")]
+    fn a_shared_tail_refuses_a_head_narrower_than_its_start_column() {
+        let mut params = ParamSet::default();
+        let mut noise = Noise::for_init(2);
+        let mut init = Init::new(&mut params, &mut noise, Device::Cpu);
+        let mlp = Mlp::new(&mut init, 7, 2, 6);
+        let tail = mlp.share_tail(&Tensor::randn([3, 2], (Kind::Float, Device::Cpu)), 5);
+        // A 4-wide head would meet the tail's weights at the wrong columns.
+        let _ = mlp.forward_shared(&Tensor::randn([4, 3, 4], (Kind::Float, Device::Cpu)), &tail);
     }
 }

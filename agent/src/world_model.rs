@@ -245,12 +245,14 @@ impl WorldModel {
 
     /// Rolls the prior forward `horizon` steps from `start` (`[N, ..]`, e.g. detached
     /// posterior states), taking in every state the action `policy` returns (`[N, A]`, with
-    /// gradient if the caller wants to backpropagate through the dynamics). `start_cont`
+    /// gradient if the caller wants to backpropagate through the dynamics); `policy` is
+    /// given the state and its `feat()`, built once per step and also stacked into the
+    /// trajectory. `start_cont`
     /// (`[N]`) is 1 - terminal of the start states; later continue flags are the continue
     /// head's mode, and the weights `cumprod(discount * cont) / discount`.
     pub fn imagine(
         &self,
-        policy: &mut dyn FnMut(&Latent) -> Tensor,
+        policy: &mut dyn FnMut(&Latent, &Tensor) -> Tensor,
         start: &Latent,
         start_cont: &Tensor,
         horizon: usize,
@@ -262,8 +264,9 @@ impl WorldModel {
             &[horizon as i64, n, self.config.rssm.stoch as i64],
             start.deter.device(),
         );
-        let mut feats = vec![start.feat()];
-        let mut actions = vec![policy(start)];
+        let start_feat = start.feat();
+        let mut actions = vec![policy(start, &start_feat)];
+        let mut feats = vec![start_feat];
         let mut state = Latent {
             deter: start.deter.shallow_clone(),
             stoch: start.stoch.shallow_clone(),
@@ -273,8 +276,9 @@ impl WorldModel {
             state = self
                 .rssm
                 .img_step(&state, &actions[h], &uniform.get(h as i64));
-            feats.push(state.feat());
-            actions.push(policy(&state));
+            let feat = state.feat();
+            actions.push(policy(&state, &feat));
+            feats.push(feat);
         }
         let feat = Tensor::stack(&feats, 0);
         let action = Tensor::stack(&actions, 0);
@@ -436,7 +440,7 @@ mod tests {
         let mut noise = Noise::for_update(0, 0);
         let post = wm.loss(&batch, &mut noise).post.flatten_batch().detach();
         let mut calls = 0;
-        let mut policy = |s: &Latent| {
+        let mut policy = |s: &Latent, _feat: &Tensor| {
             calls += 1;
             Tensor::zeros([s.deter.size()[0], 2], (Kind::Float, Device::Cpu))
         };

@@ -79,9 +79,9 @@ impl Imagine<'_> {
         let (mut goals, mut skills, mut stds) = (Vec::new(), Vec::new(), Vec::new());
         let mut goal = Tensor::zeros([n, self.wm.rssm.deter_size()], (Kind::Float, device));
         let mut held = None;
-        let mut policy = |s: &Latent| {
+        let mut policy = |s: &Latent, feat: &Tensor| {
             let t = stds.len() as i64;
-            let feat = s.feat().detach();
+            let feat = feat.detach();
             if manager_decides(t, self.goal_horizon) {
                 let uniform = skill_uniform.get(skills.len() as i64);
                 let skill = self.manager.act(&feat, &uniform, false);
