@@ -20,7 +20,16 @@
 //! max_envs = 16         # envs stepped together (one policy batch)
 //! torch_threads = 2
 //! layout = """..."""     # optional: a navigation suite's text grid (hrl_envs `layout`)
+//! diagnostics = "jobs/job-2/diagnostics.jsonl"  # optional: the agent's per-step values
+//! diagnostic_candidates = 64  # alternatives the agent scores its choice against
 //! ```
+//!
+//! `diagnostics` (Director's goals; the flat agent's only `reward_now`) writes
+//! one line per env step of every episode: `{"entry", "episode", "step", "values"}`, where
+//! `step` indexes the episode's `top_down.path` (0 = after reset) and `values` are
+//! `Agent::diagnostics` of the step (the goal's predicted reward, the best a random goal
+//! would get, ...). Diagnostics draw from their own noise stream: the episodes and their
+//! results are the same with or without them.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -68,6 +77,10 @@ pub struct EvalConfig {
     pub torch_threads: usize,
     /// A navigation suite's layout (a text grid); unset: the task's own.
     pub layout: Option<String>,
+    /// Where to write the agent's per-step diagnostic values; unset: none are computed.
+    pub diagnostics: Option<PathBuf>,
+    /// Random alternatives `Agent::diagnostics` compares each choice against.
+    pub diagnostic_candidates: usize,
 }
 
 impl Default for EvalConfig {
@@ -83,6 +96,8 @@ impl Default for EvalConfig {
             max_envs: 16,
             torch_threads: 2,
             layout: None,
+            diagnostics: None,
+            diagnostic_candidates: 64,
         }
     }
 }
@@ -110,6 +125,7 @@ impl EvalConfig {
             ("action_repeat", config.action_repeat as usize),
             ("max_envs", config.max_envs),
             ("torch_threads", config.torch_threads),
+            ("diagnostic_candidates", config.diagnostic_candidates),
         ] {
             if value == 0 {
                 return bad(field, "0".into(), "must be at least 1");
@@ -198,6 +214,16 @@ pub fn run(
     let slots: Vec<Slot> = (0..suite.len())
         .flat_map(|entry| (0..config.episodes).map(move |episode| Slot { entry, episode }))
         .collect();
+    let mut diagnostics = match &config.diagnostics {
+        Some(path) => Some(std::io::BufWriter::new(
+            std::fs::File::create(path).map_err(|source| ActorError::Io {
+                what: "creating",
+                path: path.clone(),
+                source,
+            })?,
+        )),
+        None => None,
+    };
     let started = Instant::now();
     let mut results = Vec::with_capacity(slots.len());
     let mut env_steps = 0u64;
@@ -296,6 +322,25 @@ pub fn run(
                 break;
             }
             let actions = agent.policy(&obs, &mut state, mode)?;
+            if let (Some(out), Some(path)) = (diagnostics.as_mut(), config.diagnostics.as_ref()) {
+                let rows = agent.diagnostics(&state, config.diagnostic_candidates)?;
+                for (row, values) in rows.into_iter().enumerate() {
+                    if finished[row] {
+                        continue;
+                    }
+                    let line = serde_json::json!({
+                        "entry": wave[row].entry,
+                        "episode": wave[row].episode,
+                        "step": step_in_episode[row],
+                        "values": values,
+                    });
+                    writeln!(out, "{line}").map_err(|source| ActorError::Io {
+                        what: "writing",
+                        path: path.clone(),
+                        source,
+                    })?;
+                }
+            }
             let mut offset = 0;
             for vec in envs.iter_mut() {
                 let k = vec.num_envs();
@@ -323,6 +368,13 @@ pub fn run(
             .unwrap_or(std::cmp::Ordering::Equal)
             .then(x.episode.cmp(&y.episode))
     });
+    if let (Some(mut out), Some(path)) = (diagnostics, config.diagnostics.as_ref()) {
+        out.flush().map_err(|source| ActorError::Io {
+            what: "writing",
+            path: path.clone(),
+            source,
+        })?;
+    }
     write_results(&config.output, &results)?;
     Ok(EvalSummary {
         entries: suite.len(),
@@ -422,6 +474,13 @@ mod tests {
         assert!(e.to_string().contains("episodes"), "{e}");
         let e = EvalConfig::from_toml_str("checkpoint = \"c\"\npolicy = \"best\"").unwrap_err();
         assert!(e.to_string().contains("policy"), "{e}");
+        assert_eq!(
+            (config.diagnostics.clone(), config.diagnostic_candidates),
+            (None, 64)
+        );
+        let e =
+            EvalConfig::from_toml_str("checkpoint = \"c\"\ndiagnostic_candidates = 0").unwrap_err();
+        assert!(e.to_string().contains("diagnostic_candidates"), "{e}");
     }
 
     #[test]

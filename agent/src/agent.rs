@@ -1,6 +1,7 @@
 //! The one interface the learner and actors use: `Agent`, held as `Box<dyn Agent>` and built
 //! by `build` from a config, so that no caller branches on the agent kind.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use tch::Tensor;
@@ -140,6 +141,19 @@ pub trait Agent: Send {
 
     /// Replaces the acting weights by a blob from `params` of a same-shaped agent.
     fn load_params(&mut self, blob: &[u8]) -> Result<(), AgentError>;
+
+    /// Values that explain each env's last `policy` step, for diagnosis (`hrl-eval`'s
+    /// `diagnostics` file): one map per env of `state`, computed from the state `policy`
+    /// left, with `candidates` random alternatives where the agent compares its choice
+    /// against some. Agents with nothing to explain return no maps (the default); both
+    /// agents here give at least `reward_now`, the reward head's prediction for the state.
+    fn diagnostics(
+        &self,
+        _state: &PolicyState,
+        _candidates: usize,
+    ) -> Result<Vec<BTreeMap<String, f64>>, AgentError> {
+        Ok(Vec::new())
+    }
 
     fn config(&self) -> &AgentConfig;
 

@@ -267,6 +267,23 @@ impl Agent for DreamerV3 {
         Ok(out)
     }
 
+    /// Per env: the reward head's prediction for the state `policy` left (`reward_now`),
+    /// the one value both agents share (Director adds its goals'; see its `diagnostics`).
+    fn diagnostics(
+        &self,
+        state: &PolicyState,
+        _candidates: usize,
+    ) -> Result<Vec<BTreeMap<String, f64>>, AgentError> {
+        let deter = state.expect("deter", &[self.wm.rssm.deter_size()])?;
+        let stoch = state.expect("stoch", &[self.wm.rssm.stoch_size()])?;
+        let reward = tch::no_grad(|| self.wm.reward(&Tensor::cat(&[deter, stoch], -1)));
+        let values = Vec::<f32>::try_from(reward.to_device(Device::Cpu).flatten(0, -1))?;
+        Ok(values
+            .into_iter()
+            .map(|r| BTreeMap::from([("reward_now".to_string(), f64::from(r))]))
+            .collect())
+    }
+
     fn save(&self, path: &Path) -> Result<(), AgentError> {
         checkpoint::save(self, path)
     }

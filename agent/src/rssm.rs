@@ -198,6 +198,13 @@ impl Rssm {
         self.log_probs(&self.img_stats.forward(&self.img_out.forward(deter)))
     }
 
+    /// Features `[.., F]` of states given by their `deter` alone (a Director goal): `deter`
+    /// with the prior's mode as `stoch`, for the heads that read features.
+    pub fn prior_mode_feat(&self, deter: &Tensor) -> Tensor {
+        let stoch = mode(&self.prior_log_probs(deter)).flatten(-2, -1);
+        Tensor::cat(&[deter, &stoch], -1)
+    }
+
     /// One prior step from `prev` under `action` (`[N, A]`), sampling with `uniform`
     /// (`noise_shape(N)`).
     pub fn img_step(&self, prev: &Latent, action: &Tensor, uniform: &Tensor) -> Latent {

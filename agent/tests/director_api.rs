@@ -494,3 +494,68 @@ fn goal_context_trains_and_acts_and_refuses_sequences_no_longer_than_the_goal_ho
     assert_eq!(action.len(), 6);
     assert!(action.iter().all(|a| a.is_finite()));
 }
+
+#[test]
+fn diagnostics_score_the_goal_and_leave_the_agents_actions_unchanged() {
+    let names = hrl_agent::director::DIAGNOSTIC_NAMES;
+    let mut plain = director(&["seed=9", "director.goal_horizon=3"]);
+    let mut probed = director(&["seed=9", "director.goal_horizon=3"]);
+    // A few identical updates, so that the reward head (zero at initialisation) tells
+    // states apart.
+    for salt in 0..3 {
+        plain.train(&batch(2, 8, salt)).unwrap();
+        probed.train(&batch(2, 8, salt)).unwrap();
+    }
+    let (mut a, mut b) = (plain.initial_state(3), probed.initial_state(3));
+    let mut rows = Vec::new();
+    for step in 0..7u8 {
+        let o = obs(3, step, (step == 0) as u8);
+        let x = plain.policy(&o, &mut a, PolicyMode::Sample).unwrap();
+        let y = probed.policy(&o, &mut b, PolicyMode::Sample).unwrap();
+        assert_eq!(x, y, "step {step}: diagnostics changed the acting draws");
+        let maps = probed.diagnostics(&b, 32).unwrap();
+        assert_eq!(maps.len(), 3);
+        rows.push(maps);
+    }
+    for (step, maps) in rows.iter().enumerate() {
+        for (env, m) in maps.iter().enumerate() {
+            let keys: Vec<&str> = m.keys().map(String::as_str).collect();
+            let mut want = names.to_vec();
+            want.sort();
+            assert_eq!(keys, want);
+            assert!(m.values().all(|v| v.is_finite()), "{step}/{env}: {m:?}");
+            let decided = if step % 3 == 0 { 1.0 } else { 0.0 };
+            assert_eq!(m["decided"], decided, "step {step}");
+            assert!(m["uniform_reward_max"] >= m["uniform_reward_mean"]);
+            assert!(m["manager_reward_max"] >= m["manager_reward_mean"]);
+            assert!(m["logp_reward_corr"].abs() <= 1.0 + 1e-6);
+            assert!((0.0..=1.0 + 1e-6).contains(&m["manager_entropy"]));
+            assert!(m["cosine_goal"].abs() <= 1.0 + 1e-6);
+            // The goal is held between decisions, and so is its predicted reward.
+            let block = step - step % 3;
+            assert_eq!(
+                m["reward_goal"], rows[block][env]["reward_goal"],
+                "step {step} env {env}"
+            );
+        }
+    }
+    // A new goal at each decision, and the predicted rewards tell states apart.
+    assert_ne!(rows[0][0]["reward_goal"], rows[3][0]["reward_goal"]);
+    assert_ne!(rows[0][0]["reward_now"], rows[1][0]["reward_now"]);
+    // The flat agent explains only the reward it predicts for the state.
+    let mut flat =
+        build(AgentConfig::preset("tiny", &["action_size=2", "proprio_size=3"]).unwrap()).unwrap();
+    flat.train(&batch(2, 8, 0)).unwrap();
+    let mut s = flat.initial_state(2);
+    flat.policy(&obs(2, 0, 1), &mut s, PolicyMode::Sample)
+        .unwrap();
+    let maps = flat.diagnostics(&s, 8).unwrap();
+    assert_eq!(maps.len(), 2);
+    for m in &maps {
+        assert_eq!(m.keys().collect::<Vec<_>>(), ["reward_now"]);
+        assert!(
+            m["reward_now"].is_finite() && m["reward_now"] != 0.0,
+            "{m:?}"
+        );
+    }
+}

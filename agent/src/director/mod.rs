@@ -46,6 +46,24 @@ use manager::{Manager, ManagerRewards};
 use value::ValueStream;
 use worker::Worker;
 
+/// Seeds `Director::diag_noise` apart from the acting stream.
+const DIAGNOSTICS_STREAM: u64 = 0xd1a6_0057_1c5e_ed00;
+
+/// The names of `diagnostics`' values, in the order of its stacked columns.
+pub const DIAGNOSTIC_NAMES: [&str; 11] = [
+    "decided",
+    "reward_now",
+    "reward_goal",
+    "cosine_goal",
+    "uniform_reward_mean",
+    "uniform_reward_max",
+    "manager_reward_mean",
+    "manager_reward_max",
+    "greedy_reward",
+    "logp_reward_corr",
+    "manager_entropy",
+];
+
 pub struct Director {
     config: AgentConfig,
     device: Device,
@@ -58,6 +76,8 @@ pub struct Director {
     worker: Worker,
     step: u64,
     act_noise: Mutex<Noise>,
+    /// `diagnostics`' own stream, so that asking for them leaves acting's draws unchanged.
+    diag_noise: Mutex<Noise>,
     /// The updates' scalars, read every `metrics_every` updates.
     metric_window: MetricWindow,
 }
@@ -118,6 +138,7 @@ impl Director {
             wm_opt: Adam::new(&config.model_opt, &wm.params),
             vae_opt: Adam::new(&config.director.vae_opt, &vae.params),
             act_noise: Mutex::new(Noise::for_acting(config.seed, 0)),
+            diag_noise: Mutex::new(Noise::for_acting(config.seed ^ DIAGNOSTICS_STREAM, 0)),
             config,
             device,
             freeze,
@@ -472,6 +493,114 @@ impl Agent for Director {
         state.set("goal", goal);
         state.set("goal_step", step + 1.0);
         Ok(out)
+    }
+
+    /// Per env, from the state `policy` left (the posterior of this step and the goal the
+    /// worker follows): `decided` (1 where the manager picked the goal at this step), the
+    /// reward head's prediction for the state (`reward_now`) and for the goal
+    /// (`reward_goal`; a goal is a `deter`, completed by the prior's mode), the worker's
+    /// reward `cosine_goal`; then, for the goals the manager could have picked here, the
+    /// predicted reward of `candidates` codes drawn uniformly (`uniform_reward_*`, the goal
+    /// space's reach), of `candidates` drawn from the manager (`manager_reward_*`), of the
+    /// manager's mode (`greedy_reward`), the correlation over the uniform codes between the
+    /// manager's log-probability and the predicted reward (`logp_reward_corr`: does it
+    /// prefer the goals the world model expects to pay?) and the manager's normalised
+    /// entropy.
+    fn diagnostics(
+        &self,
+        state: &PolicyState,
+        candidates: usize,
+    ) -> Result<Vec<BTreeMap<String, f64>>, AgentError> {
+        let n = state.n() as i64;
+        let d = self.wm.rssm.deter_size();
+        let deter = state.expect("deter", &[d])?;
+        let stoch = state.expect("stoch", &[self.wm.rssm.stoch_size()])?;
+        let goal = state.expect("goal", &[d])?;
+        let goal_step = state.expect("goal_step", &[])?;
+        let _guard = tch::no_grad_guard();
+        let dev = self.device;
+        let horizon = self.config.director.goal_horizon as f64;
+        let c = candidates.max(2) as i64;
+        let (latents, classes) = (
+            self.config.director.skill_latents as i64,
+            self.config.director.skill_classes as i64,
+        );
+        let (uniform_codes, manager_uniform) = {
+            let mut noise = self.diag_noise.lock().expect("diagnostics noise lock");
+            (
+                noise.uniform(&[n, c, latents], dev),
+                noise.uniform(&[n, c, latents], dev),
+            )
+        };
+        // `policy` advanced goal_step past this step.
+        let decided = (goal_step - 1.0).fmod(horizon).eq(0.0).to_kind(Kind::Float);
+        let feat = Tensor::cat(&[deter, stoch], -1);
+        let reward_of = |goals: &Tensor| self.wm.reward(&self.wm.rssm.prior_mode_feat(goals));
+        let reward_now = self.wm.reward(&feat);
+        let reward_goal = reward_of(goal);
+        let cosine_goal = cosine::cosine_max(goal, deter);
+        let context = deter.unsqueeze(1).expand([n, c, d], false);
+        // Uniform codes: one class per latent, each equally likely (the goal VAE's prior).
+        let index = (uniform_codes * classes as f64)
+            .floor()
+            .clamp(0.0, (classes - 1) as f64)
+            .to_kind(Kind::Int64);
+        let codes = index.one_hot(classes).to_kind(Kind::Float); // [N, c, L, C]
+        let uniform_reward = reward_of(&self.vae.decode(&codes.flatten(-2, -1), &context));
+        let log_probs = self.manager.policy.log_probs(&feat); // [N, L, C]
+        let sampled = crate::categorical::sample_straight_through(
+            &log_probs
+                .unsqueeze(1)
+                .expand([n, c, latents, classes], false),
+            &manager_uniform,
+        );
+        let manager_reward = reward_of(&self.vae.decode(&sampled.flatten(-2, -1), &context));
+        let greedy = crate::categorical::mode(&log_probs).flatten(-2, -1);
+        let greedy_reward = reward_of(&self.vae.decode(&greedy, deter));
+        let logp = (log_probs.unsqueeze(1) * &codes).sum_dim_intlist(
+            [-2, -1].as_slice(),
+            false,
+            Kind::Float,
+        );
+        let centred = |x: &Tensor| x - x.mean_dim(-1, true, Kind::Float);
+        let (lc, rc) = (centred(&logp), centred(&uniform_reward));
+        let corr = (&lc * &rc).sum_dim_intlist(-1, false, Kind::Float)
+            / ((lc.square().sum_dim_intlist(-1, false, Kind::Float)
+                * rc.square().sum_dim_intlist(-1, false, Kind::Float))
+            .sqrt()
+                + 1e-12);
+        let entropy =
+            self.manager
+                .policy
+                .normalised_entropy(&log_probs)
+                .mean_dim(-1, false, Kind::Float);
+        let columns = Tensor::stack(
+            &[
+                decided,
+                reward_now,
+                reward_goal,
+                cosine_goal,
+                uniform_reward.mean_dim(-1, false, Kind::Float),
+                uniform_reward.amax(-1, false),
+                manager_reward.mean_dim(-1, false, Kind::Float),
+                manager_reward.amax(-1, false),
+                greedy_reward,
+                corr,
+                entropy,
+            ],
+            -1,
+        );
+        let values = Vec::<f32>::try_from(columns.to_device(Device::Cpu).flatten(0, -1))?;
+        Ok(values
+            .chunks(DIAGNOSTIC_NAMES.len())
+            .map(|row| {
+                DIAGNOSTIC_NAMES
+                    .iter()
+                    .zip(row)
+                    .map(|(name, v)| (name.to_string(), f64::from(*v)))
+                    .collect()
+            })
+            .collect())
     }
 
     fn save(&self, path: &Path) -> Result<(), AgentError> {

@@ -1,0 +1,224 @@
+"""Which part of Director fails on a navigation task: the goal space, the manager or the worker.
+
+Reads `hrl-eval` runs made with `diagnostics = "..."` (Director only; `actor/src/eval.rs`):
+each run's `evaluation.jsonl` (the episodes' top-down paths and targets) and its
+`diagnostics.jsonl` (per agent step: the reward head's prediction for the state and for the
+worker's goal, and, at every step, for the goals the manager could pick: codes drawn
+uniformly, codes drawn from the manager, its mode). Prints one Markdown table (one row per
+run) and, with `--plot`, draws each run's first episode over time.
+
+What each column asks:
+- `probe r`: the correlation over steps of the predicted reward of the state with minus its
+  true distance to the target in view. Near 1: the reward head can score goals.
+- `goal - now`: predicted reward of the manager's goal minus that of the state it was picked
+  in, at decisions. Above 0: the manager asks for better states.
+- `uniform max - goal`: how much better the best of the uniform codes would be. Large: the
+  goal space holds rewarding goals the manager does not pick.
+- `manager - uniform`: mean predicted reward of the manager's samples minus that of uniform
+  codes. Near 0: the manager has no preference for rewarding goals.
+- `logp r`: correlation over uniform codes of the manager's log-probability with their
+  predicted reward (mean over decisions).
+- `approach`: the true distance to the target after the goal's horizon minus at the
+  decision (metres; negative: the agent got closer), and `cos end`: the worker's reward
+  (cosine_max of goal and state) at the step before the next decision.
+
+`python3 scripts/director_goal_probe.py [--plot FILE] NAME=RUN_DIR ...`, where each RUN_DIR
+holds `evaluation.jsonl` and `diagnostics.jsonl` (the action repeat is read off each
+episode's path length over its agent steps). A flat agent's run has only `reward_now`, so
+only its `probe r` and `reward now` columns are filled: the world model's half of the
+question, for comparison. Run it with the project's venv (`.venv/bin/python`) for
+`--plot` (Pillow).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+TARGET_EPSILON = 0.9  # hrl_envs.specs.TARGET_EPSILON: a touch re-spawns the target
+
+
+def target_per_step(path, targets):
+    """The index of the target in view at each path point (a touch re-spawns it)."""
+    k, out = 0, [0]
+    for x, y in path[1:]:
+        tx, ty = targets[k]
+        if math.hypot(x - tx, y - ty) < TARGET_EPSILON and k + 1 < len(targets):
+            k += 1
+        out.append(k)
+    return out
+
+
+def load_run(run_dir: Path):
+    episodes = {}
+    for line in (run_dir / "evaluation.jsonl").read_text().splitlines():
+        row = json.loads(line)
+        td = row.get("top_down")
+        if td is None:
+            raise SystemExit(f"{run_dir}: evaluation rows have no top_down (not a navigation task)")
+        path = td["path"]
+        targets = td["targets"]
+        ks = target_per_step(path, targets)
+        # The path has one point per env step; diagnostics one row per agent step.
+        repeat = max(1, round((len(path) - 1) / max(1.0, row["metrics"]["length"])))
+        dist = [math.hypot(p[0] - targets[k][0], p[1] - targets[k][1]) for p, k in zip(path, ks)]
+        dist = dist[::repeat]
+        if row["episode"] in episodes:
+            raise SystemExit(f"{run_dir}: episode {row['episode']} twice (a suite of several "
+                             "entries; this script reads one-entry navigation suites)")
+        episodes[row["episode"]] = dist
+    by_episode = {}
+    for line in (run_dir / "diagnostics.jsonl").read_text().splitlines():
+        row = json.loads(line)
+        by_episode.setdefault(row["episode"], {})[row["step"]] = row["values"]
+    if not by_episode:
+        raise SystemExit(f"{run_dir}: diagnostics.jsonl is empty (a flat agent has none)")
+    out = []
+    for episode, dist in sorted(episodes.items()):
+        out.append({"episode": episode, "dist": dist, "steps": by_episode.get(episode, {})})
+    return out
+
+
+def mean(xs):
+    xs = list(xs)
+    return sum(xs) / len(xs) if xs else float("nan")
+
+
+def corr(xs, ys):
+    mx, my = mean(xs), mean(ys)
+    sxy = sum((x - mx) * (y - my) for x, y in zip(xs, ys))
+    sxx = sum((x - mx) ** 2 for x in xs)
+    syy = sum((y - my) ** 2 for y in ys)
+    return sxy / math.sqrt(sxx * syy) if sxx > 0 and syy > 0 else float("nan")
+
+
+def summarise(episodes):
+    now, truth = [], []
+    gain, room, pref, logp, entropy, approach, cos_end = [], [], [], [], [], [], []
+    decisions = 0
+    for ep in episodes:
+        steps, dist = ep["steps"], ep["dist"]
+        order = sorted(steps)
+        for t in order:
+            v = steps[t]
+            if t < len(dist):
+                now.append(v["reward_now"])
+                truth.append(-dist[t])
+        decided = [t for t in order if steps[t].get("decided", 0.0) > 0.5]
+        for i, t in enumerate(decided):
+            v = steps[t]
+            decisions += 1
+            gain.append(v["reward_goal"] - v["reward_now"])
+            room.append(v["uniform_reward_max"] - v["reward_goal"])
+            pref.append(v["manager_reward_mean"] - v["uniform_reward_mean"])
+            logp.append(v["logp_reward_corr"])
+            entropy.append(v["manager_entropy"])
+            if i + 1 < len(decided):
+                nxt = decided[i + 1]
+                if nxt < len(dist):
+                    approach.append(dist[nxt] - dist[t])
+                if nxt - 1 in steps:
+                    cos_end.append(steps[nxt - 1]["cosine_goal"])
+    return {
+        "episodes": len(episodes),
+        "decisions": decisions,
+        "probe r": corr(now, truth),
+        "reward now": mean(now),
+        "goal - now": mean(gain),
+        "uniform max - goal": mean(room),
+        "manager - uniform": mean(pref),
+        "logp r": mean(logp),
+        "entropy": mean(entropy),
+        "approach (m)": mean(approach),
+        "cos end": mean(cos_end),
+    }
+
+
+def plot(runs, path: Path):
+    """Each run's first episode over time, one panel per run (Pillow: the venv has no
+    matplotlib)."""
+    from PIL import Image, ImageDraw
+
+    width, panel, left, right, top, bottom = 1100, 260, 60, 20, 28, 30
+    series = [  # (label, colour, kind)
+        ("- true distance to the target in view (m)", (0, 0, 0), "line"),
+        ("predicted reward of the state", (31, 119, 180), "line"),
+        ("predicted reward of the manager's goal", (214, 39, 40), "line"),
+        ("best of the uniform codes (at decisions)", (44, 160, 44), "dot"),
+        ("mean of the manager's samples (at decisions)", (255, 127, 14), "dot"),
+    ]
+    legend = 18 * len(series) + 10
+    image = Image.new("RGB", (width, legend + panel * len(runs)), "white")
+    draw = ImageDraw.Draw(image)
+    for k, (label, colour, _) in enumerate(series):
+        y = 6 + 18 * k
+        draw.rectangle([left, y + 4, left + 24, y + 8], fill=colour)
+        draw.text((left + 32, y), label, fill=(0, 0, 0))
+    for r, (name, episodes) in enumerate(runs):
+        ep = episodes[0]
+        steps = ep["steps"]
+        ts = sorted(t for t in steps if t < len(ep["dist"]))
+        lines = [
+            [-ep["dist"][t] for t in ts],
+            [steps[t]["reward_now"] for t in ts],
+            [steps[t].get("reward_goal") for t in ts],
+        ]
+        dec = [t for t in ts if steps[t].get("decided", 0.0) > 0.5]
+        dots = [
+            [(t, steps[t]["uniform_reward_max"]) for t in dec],
+            [(t, steps[t]["manager_reward_mean"]) for t in dec],
+        ]
+        values = [v for line in lines for v in line if v is not None]
+        values += [v for d in dots for _, v in d]
+        lo, hi = min(values), max(values)
+        hi = hi if hi > lo else lo + 1.0
+        y0 = legend + r * panel
+        x_of = lambda t: left + (width - left - right) * t / max(1, ts[-1])
+        y_of = lambda v: y0 + top + (panel - top - bottom) * (hi - v) / (hi - lo)
+        draw.rectangle([left, y0 + top, width - right, y0 + panel - bottom], outline=(160, 160, 160))
+        draw.text((left, y0 + 8), f"{name}: episode {ep['episode']}", fill=(0, 0, 0))
+        for v in (lo, (lo + hi) / 2, hi):
+            draw.text((4, y_of(v) - 6), f"{v:.1f}", fill=(0, 0, 0))
+            draw.line([left, y_of(v), width - right, y_of(v)], fill=(225, 225, 225))
+        for t in range(0, ts[-1] + 1, 100):
+            draw.text((x_of(t) - 8, y0 + panel - bottom + 4), str(t), fill=(0, 0, 0))
+        for line, (_, colour, _) in zip(lines, series):
+            pts = [(x_of(t), y_of(v)) for t, v in zip(ts, line) if v is not None]
+            if len(pts) > 1:
+                draw.line(pts, fill=colour, width=2 if colour == (0, 0, 0) else 1)
+        for d, (_, colour, _) in zip(dots, series[3:]):
+            for t, v in d:
+                draw.ellipse([x_of(t) - 2, y_of(v) - 2, x_of(t) + 2, y_of(v) + 2], fill=colour)
+    draw.text((width // 2 - 30, image.height - 14), "agent step", fill=(0, 0, 0))
+    image.save(path)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+", help="NAME=RUN_DIR")
+    ap.add_argument("--plot", type=Path, help="draw each run's first episode to this PNG")
+    args = ap.parse_args(argv)
+    runs = []
+    for spec in args.runs:
+        name, sep, d = spec.partition("=")
+        if not sep:
+            ap.error(f"{spec!r}: expected NAME=RUN_DIR")
+        runs.append((name, load_run(Path(d))))
+    cols = ["episodes", "decisions", "probe r", "reward now", "goal - now", "uniform max - goal",
+            "manager - uniform", "logp r", "entropy", "approach (m)", "cos end"]
+    print("| run | " + " | ".join(cols) + " |")
+    print("|---|" + "---|" * len(cols))
+    for name, episodes in runs:
+        s = summarise(episodes)
+        cells = [str(s[c]) if isinstance(s[c], int) else f"{s[c]:.2f}" for c in cols]
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    if args.plot:
+        plot(runs, args.plot)
+        print(f"wrote {args.plot}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
