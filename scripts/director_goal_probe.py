@@ -8,8 +8,12 @@ uniformly, codes drawn from the manager, its mode). Prints one Markdown table (o
 run) and, with `--plot`, draws each run's first episode over time.
 
 What each column asks:
-- `probe r`: the correlation over steps of the predicted reward of the state with minus its
-  true distance to the target in view. Near 1: the reward head can score goals.
+- `probe r`: the correlation over agent steps of the reward head's prediction for the state
+  with the true training reward of the step (recomputed from the path and the targets: the
+  `*_box5_touch` reward, minus the distance plus 50 per touch, summed over the action
+  repeat's env steps); `probe r, no touch` leaves out the steps that touched a target, so it
+  asks whether the head reads the distance. Near 1: the reward head can score goals.
+  `reward now` and `true reward` are the two means.
 - `goal - now`: predicted reward of the manager's goal minus that of the state it was picked
   in, at decisions. Above 0: the manager asks for better states.
 - `uniform max - goal`: how much better the best of the uniform codes would be. Large: the
@@ -39,16 +43,32 @@ import sys
 from pathlib import Path
 
 TARGET_EPSILON = 0.9  # hrl_envs.specs.TARGET_EPSILON: a touch re-spawns the target
+TOUCH_BONUS = 50.0  # hrl_envs.specs.NAV_TOUCH_BONUS: the box5_touch training reward's
 
 
 def target_per_step(path, targets):
-    """The index of the target in view at each path point (a touch re-spawns it)."""
-    k, out = 0, [0]
+    """The index of the target in view at each path point (a touch re-spawns it), and
+    whether the env step that arrived there touched the target."""
+    k, out, touched = 0, [0], [False]
     for x, y in path[1:]:
         tx, ty = targets[k]
-        if math.hypot(x - tx, y - ty) < TARGET_EPSILON and k + 1 < len(targets):
+        touch = math.hypot(x - tx, y - ty) < TARGET_EPSILON
+        if touch and k + 1 < len(targets):
             k += 1
         out.append(k)
+        touched.append(touch)
+    return out, touched
+
+
+def training_rewards(path, targets, ks, touched):
+    """The `*_box5_touch` training reward of each env step (hrl_envs.navtask: minus the
+    distance to the target it moved toward, plus TOUCH_BONUS on a touch); index 0 (the
+    reset) has none."""
+    out = [0.0]
+    for i in range(1, len(path)):
+        tx, ty = targets[ks[i - 1]]
+        dist = math.hypot(path[i][0] - tx, path[i][1] - ty)
+        out.append(-dist + (TOUCH_BONUS if touched[i] else 0.0))
     return out
 
 
@@ -61,15 +81,22 @@ def load_run(run_dir: Path):
             raise SystemExit(f"{run_dir}: evaluation rows have no top_down (not a navigation task)")
         path = td["path"]
         targets = td["targets"]
-        ks = target_per_step(path, targets)
-        # The path has one point per env step; diagnostics one row per agent step.
+        ks, touched = target_per_step(path, targets)
+        # The path has one point per env step; diagnostics one row per agent step, whose
+        # reward is the sum over its env steps (what the reward head learnt to predict).
         repeat = max(1, round((len(path) - 1) / max(1.0, row["metrics"]["length"])))
+        env_rewards = training_rewards(path, targets, ks, touched)
         dist = [math.hypot(p[0] - targets[k][0], p[1] - targets[k][1]) for p, k in zip(path, ks)]
-        dist = dist[::repeat]
+        steps = (len(path) - 1) // repeat
+        reward = [0.0] + [sum(env_rewards[(s - 1) * repeat + 1: s * repeat + 1])
+                          for s in range(1, steps + 1)]
+        touch = [False] + [any(touched[(s - 1) * repeat + 1: s * repeat + 1])
+                           for s in range(1, steps + 1)]
+        dist = dist[::repeat][: steps + 1]
         if row["episode"] in episodes:
             raise SystemExit(f"{run_dir}: episode {row['episode']} twice (a suite of several "
                              "entries; this script reads one-entry navigation suites)")
-        episodes[row["episode"]] = dist
+        episodes[row["episode"]] = (dist, reward, touch)
     by_episode = {}
     for line in (run_dir / "diagnostics.jsonl").read_text().splitlines():
         row = json.loads(line)
@@ -77,8 +104,9 @@ def load_run(run_dir: Path):
     if not by_episode:
         raise SystemExit(f"{run_dir}: diagnostics.jsonl is empty (a flat agent has none)")
     out = []
-    for episode, dist in sorted(episodes.items()):
-        out.append({"episode": episode, "dist": dist, "steps": by_episode.get(episode, {})})
+    for episode, (dist, reward, touch) in sorted(episodes.items()):
+        out.append({"episode": episode, "dist": dist, "reward": reward, "touch": touch,
+                    "steps": by_episode.get(episode, {})})
     return out
 
 
@@ -96,17 +124,21 @@ def corr(xs, ys):
 
 
 def summarise(episodes):
-    now, truth = [], []
+    now, truth, now_far, truth_far = [], [], [], []
     gain, room, pref, logp, entropy, approach, cos_end = [], [], [], [], [], [], []
-    decisions = 0
+    decisions, touches = 0, 0
     for ep in episodes:
         steps, dist = ep["steps"], ep["dist"]
         order = sorted(steps)
         for t in order:
             v = steps[t]
-            if t < len(dist):
+            if 1 <= t < len(ep["reward"]):
                 now.append(v["reward_now"])
-                truth.append(-dist[t])
+                truth.append(ep["reward"][t])
+                touches += ep["touch"][t]
+                if not ep["touch"][t]:
+                    now_far.append(v["reward_now"])
+                    truth_far.append(ep["reward"][t])
         decided = [t for t in order if steps[t].get("decided", 0.0) > 0.5]
         for i, t in enumerate(decided):
             v = steps[t]
@@ -125,8 +157,11 @@ def summarise(episodes):
     return {
         "episodes": len(episodes),
         "decisions": decisions,
+        "touches": touches,
         "probe r": corr(now, truth),
+        "probe r, no touch": corr(now_far, truth_far),
         "reward now": mean(now),
+        "true reward": mean(truth),
         "goal - now": mean(gain),
         "uniform max - goal": mean(room),
         "manager - uniform": mean(pref),
@@ -144,7 +179,7 @@ def plot(runs, path: Path):
 
     width, panel, left, right, top, bottom = 1100, 260, 60, 20, 28, 30
     series = [  # (label, colour, kind)
-        ("- true distance to the target in view (m)", (0, 0, 0), "line"),
+        ("true training reward of the step", (0, 0, 0), "line"),
         ("predicted reward of the state", (31, 119, 180), "line"),
         ("predicted reward of the manager's goal", (214, 39, 40), "line"),
         ("best of the uniform codes (at decisions)", (44, 160, 44), "dot"),
@@ -160,9 +195,9 @@ def plot(runs, path: Path):
     for r, (name, episodes) in enumerate(runs):
         ep = episodes[0]
         steps = ep["steps"]
-        ts = sorted(t for t in steps if t < len(ep["dist"]))
+        ts = sorted(t for t in steps if 1 <= t < len(ep["reward"]))
         lines = [
-            [-ep["dist"][t] for t in ts],
+            [ep["reward"][t] for t in ts],
             [steps[t]["reward_now"] for t in ts],
             [steps[t].get("reward_goal") for t in ts],
         ]
@@ -207,7 +242,8 @@ def main(argv=None):
         if not sep:
             ap.error(f"{spec!r}: expected NAME=RUN_DIR")
         runs.append((name, load_run(Path(d))))
-    cols = ["episodes", "decisions", "probe r", "reward now", "goal - now", "uniform max - goal",
+    cols = ["episodes", "touches", "decisions", "probe r", "probe r, no touch", "reward now",
+            "true reward", "goal - now", "uniform max - goal",
             "manager - uniform", "logp r", "entropy", "approach (m)", "cos end"]
     print("| run | " + " | ".join(cols) + " |")
     print("|---|" + "---|" * len(cols))
