@@ -20,6 +20,8 @@
 //! max_envs = 16         # envs stepped together (one policy batch)
 //! torch_threads = 2
 //! layout = """..."""     # optional: a navigation suite's text grid (hrl_envs `layout`)
+//! mode = "eval"           # the envs' mode: "eval" (the default; the evaluation reward), or
+//!                          # "train" (the training reward, as the agent learnt with it)
 //! diagnostics = "jobs/job-2/diagnostics.jsonl"  # optional: the agent's per-step values
 //! diagnostic_candidates = 64  # alternatives the agent scores its choice against
 //! ```
@@ -77,6 +79,10 @@ pub struct EvalConfig {
     pub torch_threads: usize,
     /// A navigation suite's layout (a text grid); unset: the task's own.
     pub layout: Option<String>,
+    /// The envs' mode: `eval` (the evaluation reward and rules) or `train` (the training
+    /// reward, which the world model sees as an input under task conditioning: what a
+    /// diagnosis of the trained agent's world model needs).
+    pub mode: String,
     /// Where to write the agent's per-step diagnostic values; unset: none are computed.
     pub diagnostics: Option<PathBuf>,
     /// Random alternatives `Agent::diagnostics` compares each choice against.
@@ -96,6 +102,7 @@ impl Default for EvalConfig {
             max_envs: 16,
             torch_threads: 2,
             layout: None,
+            mode: "eval".into(),
             diagnostics: None,
             diagnostic_candidates: 64,
         }
@@ -130,6 +137,9 @@ impl EvalConfig {
             if value == 0 {
                 return bad(field, "0".into(), "must be at least 1");
             }
+        }
+        if !["eval", "train"].contains(&config.mode.as_str()) {
+            return bad("mode", config.mode.clone(), "must be \"eval\" or \"train\"");
         }
         Ok(config)
     }
@@ -241,7 +251,7 @@ pub fn run(
         for &(entry, first, count) in &groups {
             let spec = EnvSpec {
                 name: config.suite.clone(),
-                mode: "eval".into(),
+                mode: config.mode.clone(),
                 seed: config.seed + u64::from(first),
                 action_repeat: config.action_repeat,
                 params: suite[entry].clone(),
@@ -306,7 +316,7 @@ pub fn run(
                         metrics.insert("length".into(), step_in_episode[row] as f64);
                         results.push(EpisodeResult {
                             task: config.suite.clone(),
-                            mode: "eval".into(),
+                            mode: config.mode.clone(),
                             // The suite entry's parameters, not the env's: a navigation
                             // task's sampled target would make every episode its own row.
                             params: suite[slot.entry].clone(),
@@ -481,6 +491,9 @@ mod tests {
         let e =
             EvalConfig::from_toml_str("checkpoint = \"c\"\ndiagnostic_candidates = 0").unwrap_err();
         assert!(e.to_string().contains("diagnostic_candidates"), "{e}");
+        assert_eq!(config.mode, "eval");
+        let e = EvalConfig::from_toml_str("checkpoint = \"c\"\nmode = \"test\"").unwrap_err();
+        assert!(e.to_string().contains("mode"), "{e}");
     }
 
     #[test]
