@@ -22,6 +22,11 @@ What each column asks:
   codes. Near 0: the manager has no preference for rewarding goals.
 - `logp r`: correlation over uniform codes of the manager's log-probability with their
   predicted reward (mean over decisions).
+- `--latent-probe` (runs written with `diagnostic_features = true`): a ridge regression from
+  the latent (`deter` then `stoch`) to the true reward and to the distance, held out by
+  episode (two folds), on the steps that touched no target, beside the reward head's own
+  r^2 there. Latent R^2 well above the head's: the world model holds the distance and the
+  head does not read it; both low: the latent does not hold it (linearly).
 - `approach`: the true distance to the target after the goal's horizon minus at the
   decision (metres; negative: the agent got closer), and `cos end`: the worker's reward
   (cosine_max of goal and state) at the step before the next decision.
@@ -100,7 +105,10 @@ def load_run(run_dir: Path):
     by_episode = {}
     for line in (run_dir / "diagnostics.jsonl").read_text().splitlines():
         row = json.loads(line)
-        by_episode.setdefault(row["episode"], {})[row["step"]] = row["values"]
+        values = dict(row["values"])
+        if "feat" in row:
+            values["feat"] = row["feat"]
+        by_episode.setdefault(row["episode"], {})[row["step"]] = values
     if not by_episode:
         raise SystemExit(f"{run_dir}: diagnostics.jsonl is empty (a flat agent has none)")
     out = []
@@ -172,6 +180,52 @@ def summarise(episodes):
     }
 
 
+def ridge_r2(x_train, y_train, x_test, y_test, alpha=1.0):
+    """Held-out R^2 of a ridge regression (features standardised on the training part)."""
+    import numpy as np
+
+    mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
+    a, b = (x_train - mu) / sd, (x_test - mu) / sd
+    ym = y_train.mean()
+    w = np.linalg.solve(a.T @ a + alpha * np.eye(a.shape[1]), a.T @ (y_train - ym))
+    pred = b @ w + ym
+    return 1.0 - ((y_test - pred) ** 2).sum() / ((y_test - y_test.mean()) ** 2).sum()
+
+
+def latent_probe(episodes):
+    """What the world model's latent holds, by a linear probe: held-out R^2 (two folds, by
+    episode) of the true reward and of the distance to the target in view, from the
+    diagnostics' `feat` at the steps that touched no target; beside it the reward head's
+    own r^2 on the same steps (its squared correlation: the best a linear recalibration of
+    the head would do)."""
+    import numpy as np
+
+    rows = {0: ([], [], [], []), 1: ([], [], [], [])}  # fold -> feat, reward, dist, head
+    for i, ep in enumerate(episodes):
+        feat, reward, dist, head = rows[i % 2]
+        for t, v in ep["steps"].items():
+            if 1 <= t < len(ep["reward"]) and not ep["touch"][t]:
+                if "feat" not in v:
+                    raise SystemExit("--latent-probe needs diagnostics written with "
+                                     "diagnostic_features = true")
+                feat.append(v["feat"])
+                reward.append(ep["reward"][t])
+                dist.append(ep["dist"][t])
+                head.append(v["reward_now"])
+    if not rows[0][0] or not rows[1][0]:
+        return {"latent R2 reward": float("nan"), "latent R2 dist": float("nan"),
+                "head r2": float("nan")}
+    arr = {f: [np.asarray(c, dtype=np.float64) for c in rows[f]] for f in rows}
+    r2_reward = np.mean([ridge_r2(arr[f][0], arr[f][1], arr[1 - f][0], arr[1 - f][1])
+                         for f in (0, 1)])
+    r2_dist = np.mean([ridge_r2(arr[f][0], arr[f][2], arr[1 - f][0], arr[1 - f][2])
+                       for f in (0, 1)])
+    head = np.concatenate([arr[0][3], arr[1][3]])
+    truth = np.concatenate([arr[0][1], arr[1][1]])
+    return {"latent R2 reward": float(r2_reward), "latent R2 dist": float(r2_dist),
+            "head r2": float(np.corrcoef(head, truth)[0, 1] ** 2)}
+
+
 def plot(runs, path: Path):
     """Each run's first episode over time, one panel per run (Pillow: the venv has no
     matplotlib)."""
@@ -235,6 +289,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", help="NAME=RUN_DIR")
     ap.add_argument("--plot", type=Path, help="draw each run's first episode to this PNG")
+    ap.add_argument("--latent-probe", action="store_true",
+                    help="also probe the latent (needs diagnostic_features = true; numpy)")
     args = ap.parse_args(argv)
     runs = []
     for spec in args.runs:
@@ -251,6 +307,14 @@ def main(argv=None):
         s = summarise(episodes)
         cells = [str(s[c]) if isinstance(s[c], int) else f"{s[c]:.2f}" for c in cols]
         print(f"| {name} | " + " | ".join(cells) + " |")
+    if args.latent_probe:
+        print()
+        print("| run | head r2 (no touch) | latent R2, reward (no touch) | latent R2, distance |")
+        print("|---|---|---|---|")
+        for name, episodes in runs:
+            p = latent_probe(episodes)
+            print(f"| {name} | {p['head r2']:.2f} | {p['latent R2 reward']:.2f} | "
+                  f"{p['latent R2 dist']:.2f} |")
     if args.plot:
         plot(runs, args.plot)
         print(f"wrote {args.plot}", file=sys.stderr)

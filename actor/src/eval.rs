@@ -24,6 +24,7 @@
 //!                          # "train" (the training reward, as the agent learnt with it)
 //! diagnostics = "jobs/job-2/diagnostics.jsonl"  # optional: the agent's per-step values
 //! diagnostic_candidates = 64  # alternatives the agent scores its choice against
+//! diagnostic_features = false # also write each step's latent (`deter` then `stoch`)
 //! ```
 //!
 //! `diagnostics` (Director's goals; the flat agent's only `reward_now`) writes
@@ -87,6 +88,9 @@ pub struct EvalConfig {
     pub diagnostics: Option<PathBuf>,
     /// Random alternatives `Agent::diagnostics` compares each choice against.
     pub diagnostic_candidates: usize,
+    /// Also write each step's latent (`feat`: the policy state's `deter` then `stoch`), for
+    /// probes of what the world model holds.
+    pub diagnostic_features: bool,
 }
 
 impl Default for EvalConfig {
@@ -105,6 +109,7 @@ impl Default for EvalConfig {
             mode: "eval".into(),
             diagnostics: None,
             diagnostic_candidates: 64,
+            diagnostic_features: false,
         }
     }
 }
@@ -192,6 +197,25 @@ pub struct EvalSummary {
 struct Slot {
     entry: usize,
     episode: u32,
+}
+
+/// Each env's latent after a `policy` step: its `deter` then its `stoch`, as the heads read
+/// them.
+fn latent_features(state: &hrl_agent::PolicyState) -> Result<Vec<Vec<f32>>, ActorError> {
+    let part = |name: &str| -> Result<tch::Tensor, ActorError> {
+        // Any width: `expect` checks only the env count here.
+        let width = state
+            .get(name)
+            .map_or(0, |t| t.size().get(1).copied().unwrap_or(0));
+        let t = state
+            .expect(name, &[width])
+            .map_err(hrl_agent::AgentError::from)?;
+        Ok(t.shallow_clone())
+    };
+    let feat = tch::Tensor::cat(&[part("deter")?, part("stoch")?], -1).to_device(tch::Device::Cpu);
+    let width = feat.size()[1] as usize;
+    let flat = Vec::<f32>::try_from(feat.flatten(0, -1)).map_err(hrl_agent::AgentError::from)?;
+    Ok(flat.chunks(width).map(<[f32]>::to_vec).collect())
 }
 
 /// Runs the whole suite; `ready` is called once the agent is loaded (before envs start).
@@ -334,16 +358,24 @@ pub fn run(
             let actions = agent.policy(&obs, &mut state, mode)?;
             if let (Some(out), Some(path)) = (diagnostics.as_mut(), config.diagnostics.as_ref()) {
                 let rows = agent.diagnostics(&state, config.diagnostic_candidates)?;
+                let features = if config.diagnostic_features {
+                    Some(latent_features(&state)?)
+                } else {
+                    None
+                };
                 for (row, values) in rows.into_iter().enumerate() {
                     if finished[row] {
                         continue;
                     }
-                    let line = serde_json::json!({
+                    let mut line = serde_json::json!({
                         "entry": wave[row].entry,
                         "episode": wave[row].episode,
                         "step": step_in_episode[row],
                         "values": values,
                     });
+                    if let Some(f) = &features {
+                        line["feat"] = serde_json::json!(f[row]);
+                    }
                     writeln!(out, "{line}").map_err(|source| ActorError::Io {
                         what: "writing",
                         path: path.clone(),
@@ -492,6 +524,7 @@ mod tests {
             EvalConfig::from_toml_str("checkpoint = \"c\"\ndiagnostic_candidates = 0").unwrap_err();
         assert!(e.to_string().contains("diagnostic_candidates"), "{e}");
         assert_eq!(config.mode, "eval");
+        assert!(!config.diagnostic_features);
         let e = EvalConfig::from_toml_str("checkpoint = \"c\"\nmode = \"test\"").unwrap_err();
         assert!(e.to_string().contains("mode"), "{e}");
     }
