@@ -223,7 +223,7 @@ def latent_probe(episodes):
     head = np.concatenate([arr[0][3], arr[1][3]])
     truth = np.concatenate([arr[0][1], arr[1][1]])
     return {"latent R2 reward": float(r2_reward), "latent R2 dist": float(r2_dist),
-            "head r2": float(np.corrcoef(head, truth)[0, 1] ** 2)}
+            "head r2": corr(head.tolist(), truth.tolist()) ** 2}
 
 
 def plot(runs, path: Path):

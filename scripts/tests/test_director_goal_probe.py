@@ -80,3 +80,44 @@ def test_a_run_without_diagnostics_is_a_clear_error(tmp_path):
     (d / "diagnostics.jsonl").write_text("")
     with pytest.raises(SystemExit, match="empty"):
         probe.load_run(d)
+
+
+def test_the_latent_probe_finds_a_distance_the_latent_holds(tmp_path):
+    import random
+
+    rng = random.Random(0)
+    d = tmp_path / "runs"
+    d.mkdir()
+    evaluation, diagnostics = [], []
+    for episode in range(6):
+        # A random walk toward and away from a fixed target; the latent's first number is
+        # the distance, the others noise; the head predicts a constant.
+        target = [(rng.uniform(-3, 3), rng.uniform(-3, 3)), (9.0, 9.0)]
+        # Steps of at most 0.05 m from 3 m away: never within the touch radius.
+        x, y = target[0][0] + 3.0, target[0][1]
+        path = [(x, y)]
+        for _ in range(60):
+            x += rng.uniform(-0.05, 0.05)
+            y += rng.uniform(-0.05, 0.05)
+            path.append((x, y))
+        evaluation.append({"task": "point_box5_touch", "mode": "train", "params": {},
+                           "episode": episode, "metrics": {"length": 60},
+                           "top_down": {"path": path, "targets": target, "walls": []}})
+        for s, (px, py) in enumerate(path):
+            dist = math.hypot(px - target[0][0], py - target[0][1])
+            feat = [dist] + [rng.gauss(0, 1) for _ in range(5)]
+            diagnostics.append({"entry": 0, "episode": episode, "step": s,
+                                "values": {"reward_now": -2.0}, "feat": feat})
+    (d / "evaluation.jsonl").write_text("\n".join(json.dumps(r) for r in evaluation) + "\n")
+    (d / "diagnostics.jsonl").write_text("\n".join(json.dumps(r) for r in diagnostics) + "\n")
+    p = probe.latent_probe(probe.load_run(d))
+    assert p["latent R2 dist"] > 0.95, p
+    assert p["latent R2 reward"] > 0.95, p  # the reward is minus the distance here
+    assert math.isnan(p["head r2"])  # a constant head has no correlation
+
+
+def test_the_latent_probe_needs_features(tmp_path):
+    d = write_run(tmp_path, [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0)], [(5.0, 5.0)], 1,
+                  [{"reward_now": -1.0}] * 3)
+    with pytest.raises(SystemExit, match="diagnostic_features"):
+        probe.latent_probe(probe.load_run(d))
