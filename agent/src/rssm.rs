@@ -218,6 +218,19 @@ impl Rssm {
         }
     }
 
+    /// One prior step from `prev` under `action` (`[N, A]`) taking the prior's mode as the
+    /// stochastic state: a deterministic open-loop prediction, which draws no noise.
+    pub fn img_step_mode(&self, prev: &Latent, action: &Tensor) -> Latent {
+        let deter = self.deter_step(&prev.stoch, &prev.deter, &self.action_part(action));
+        let log_probs = self.prior_log_probs(&deter);
+        let stoch = mode(&log_probs).flatten(-2, -1);
+        Latent {
+            deter,
+            stoch,
+            log_probs,
+        }
+    }
+
     /// Replaces the state of sequences where `is_first` (`[N]`, 0/1 floats) by the initial
     /// state, and zeroes their previous action.
     fn reset(

@@ -379,11 +379,93 @@ impl WorldModel {
         metrics.mean("prior_entropy", &entropy(&prior));
         metrics.mean("post_entropy", &entropy(&post.log_probs));
         metrics.mean("post_classes_used", &classes_used(&post.log_probs));
+        tch::no_grad(|| self.openloop_metrics(&post, batch, &mut metrics));
         WorldModelLoss {
             loss,
             metrics,
             post,
         }
+    }
+}
+
+/// The step of each batch sequence the open-loop prediction starts from: late enough that
+/// the posterior there has seen a few frames (the velocity of an inertial body is not in one
+/// frame), early enough to leave most of a 16-step sequence to predict.
+pub const OPENLOOP_START: i64 = 4;
+
+/// Weighted Pearson correlation of `x` and `y` (same shape) under 0/1 weights `w`; 0 where
+/// either has no spread.
+fn weighted_corr(x: &Tensor, y: &Tensor, w: &Tensor) -> Tensor {
+    let n = w.sum(Kind::Float).clamp_min(1.0);
+    let mx = (x * w).sum(Kind::Float) / &n;
+    let my = (y * w).sum(Kind::Float) / &n;
+    let (dx, dy) = ((x - mx) * w, (y - my) * w);
+    let cov = (&dx * &dy).sum(Kind::Float);
+    let var = (dx.square().sum(Kind::Float) * dy.square().sum(Kind::Float)).sqrt();
+    cov / (var + 1e-12)
+}
+
+impl WorldModel {
+    /// Open-loop reward prediction, the test of whether the model knows how the reward
+    /// changes under actions. Under task conditioning the posterior at step t has seen the
+    /// reward r_t as an input, so the reward head on posterior states can copy it; the prior
+    /// (what imagination runs on) cannot. From the posterior at `OPENLOOP_START` of each
+    /// sequence, the prior's mode is rolled forward under the batch's own actions to the end
+    /// of the sequence, and the reward head's prediction there is set against the true
+    /// reward (steps after an episode start inside the window are left out):
+    /// - `openloop_reward_corr`: correlation of prediction and truth;
+    /// - `openloop_change_corr`: correlation of the predicted and the true change of the
+    ///   reward since the start step (a model that only holds the last reward scores 0);
+    /// - `openloop_reward_mae` against `persist_reward_mae`, the error of predicting that
+    ///   the reward stays what it was at the start step.
+    ///
+    /// Nothing is logged for sequences shorter than `OPENLOOP_START + 3` steps.
+    fn openloop_metrics(&self, post: &Latent, batch: &BatchTensors, metrics: &mut ScalarLog) {
+        let t = batch.reward.size()[1];
+        let s0 = OPENLOOP_START;
+        let k = t - 1 - s0;
+        if k < 2 {
+            return;
+        }
+        let mut state = Latent {
+            deter: post.deter.select(1, s0),
+            stoch: post.stoch.select(1, s0),
+            log_probs: post.log_probs.select(1, s0),
+        };
+        let mut feats = Vec::with_capacity(k as usize);
+        for step in (s0 + 1)..t {
+            state = self
+                .rssm
+                .img_step_mode(&state, &batch.action.select(1, step));
+            feats.push(state.feat());
+        }
+        let pred = self.reward(&Tensor::stack(&feats, 1)); // [B, k]
+        let truth = batch.reward.narrow(1, s0 + 1, k);
+        let base = batch.reward.narrow(1, s0, 1);
+        // A step counts while no episode has started after the start step.
+        let valid = batch
+            .is_first
+            .narrow(1, s0 + 1, k)
+            .cumsum(1, Kind::Float)
+            .eq(0.0)
+            .to_kind(Kind::Float);
+        let n = valid.sum(Kind::Float).clamp_min(1.0);
+        metrics.mean(
+            "openloop_reward_corr",
+            &weighted_corr(&pred, &truth, &valid),
+        );
+        metrics.mean(
+            "openloop_change_corr",
+            &weighted_corr(&(&pred - &base), &(&truth - &base), &valid),
+        );
+        metrics.mean(
+            "openloop_reward_mae",
+            &(((&pred - &truth).abs() * &valid).sum(Kind::Float) / &n),
+        );
+        metrics.mean(
+            "persist_reward_mae",
+            &(((&truth - &base).abs() * &valid).sum(Kind::Float) / &n),
+        );
     }
 }
 
@@ -431,6 +513,45 @@ mod tests {
         assert!((metrics["reward_loss"] - (255f64).ln()).abs() < 1e-3);
         // Free nats: both KL terms are at least 1.
         assert!(metrics["dyn_loss"] >= 1.0 && metrics["rep_loss"] >= 1.0);
+    }
+
+    #[test]
+    fn openloop_metrics_score_the_prior_against_the_reward_and_skip_new_episodes() {
+        // T = 10: the prediction starts from the posterior at step 4 and covers steps 5-9.
+        // Sequence 0 has r_t = t; sequence 1 has r_t = -2t and a new episode at step 7, so
+        // only its steps 5 and 6 count.
+        let (_, wm) = model(&[]);
+        let mut batch = Batch::zeros(2, 10, 0, 2);
+        for t in 0..10 {
+            batch.reward[t] = t as f32;
+            batch.reward[10 + t] = -2.0 * t as f32;
+        }
+        batch.is_first[10 + 7] = 1;
+        let out = wm.loss(&batch.to_tensors(Device::Cpu), &mut Noise::for_update(0, 0));
+        let mut m = Default::default();
+        out.metrics.write_into(&mut m);
+        // Persistence: sequence 0 is off by 1..5, sequence 1 by 2 and 4: 21 over 7 steps.
+        assert!((m["persist_reward_mae"] - 3.0).abs() < 1e-5, "{m:?}");
+        // The untrained reward head predicts 0 everywhere: |truth| is 5+..+9 and 10+12.
+        assert!(
+            (m["openloop_reward_mae"] - 57.0 / 7.0).abs() < 1e-3,
+            "{m:?}"
+        );
+        // A constant prediction has no spread, so no correlation with anything.
+        assert!(m["openloop_reward_corr"].abs() < 1e-3, "{m:?}");
+        // Its predicted change (0 - r_4) is a constant within each sequence, -4 and +8: the
+        // true changes rise in sequence 0 and fall in sequence 1, so the correlation is
+        // negative but not -1.
+        let change = m["openloop_change_corr"];
+        assert!(change < 0.0 && change > -1.0, "{m:?}");
+        // Too short a sequence to predict anything: nothing logged.
+        let short = wm.loss(
+            &Batch::zeros(2, 6, 0, 2).to_tensors(Device::Cpu),
+            &mut Noise::for_update(0, 0),
+        );
+        let mut m = Default::default();
+        short.metrics.write_into(&mut m);
+        assert!(!m.contains_key("openloop_reward_corr") && m.contains_key("reward_loss"));
     }
 
     #[test]
