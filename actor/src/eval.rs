@@ -24,7 +24,8 @@
 //!                          # "train" (the training reward, as the agent learnt with it)
 //! diagnostics = "jobs/job-2/diagnostics.jsonl"  # optional: the agent's per-step values
 //! diagnostic_candidates = 64  # alternatives the agent scores its choice against
-//! diagnostic_features = false # also write each step's latent (`deter` then `stoch`)
+//! diagnostic_features = false # also write each step's latent (`deter` then `stoch`) into
+//!                             # `diagnostics`, which it needs
 //! ```
 //!
 //! `diagnostics` (Director's goals; the flat agent's only `reward_now`) writes
@@ -145,6 +146,13 @@ impl EvalConfig {
         }
         if !["eval", "train"].contains(&config.mode.as_str()) {
             return bad("mode", config.mode.clone(), "must be \"eval\" or \"train\"");
+        }
+        if config.diagnostic_features && config.diagnostics.is_none() {
+            return bad(
+                "diagnostic_features",
+                "true".into(),
+                "the latents go into the diagnostics file; set `diagnostics` too",
+            );
         }
         Ok(config)
     }
@@ -527,6 +535,15 @@ mod tests {
         assert!(!config.diagnostic_features);
         let e = EvalConfig::from_toml_str("checkpoint = \"c\"\nmode = \"test\"").unwrap_err();
         assert!(e.to_string().contains("mode"), "{e}");
+        // Latents without a file to write them to would be dropped without a word.
+        let e = EvalConfig::from_toml_str("checkpoint = \"c\"\ndiagnostic_features = true")
+            .unwrap_err();
+        assert!(e.to_string().contains("set `diagnostics` too"), "{e}");
+        let ok = EvalConfig::from_toml_str(
+            "checkpoint = \"c\"\ndiagnostic_features = true\ndiagnostics = \"d.jsonl\"",
+        )
+        .unwrap();
+        assert!(ok.diagnostic_features);
     }
 
     #[test]

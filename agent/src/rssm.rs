@@ -208,22 +208,27 @@ impl Rssm {
     /// One prior step from `prev` under `action` (`[N, A]`), sampling with `uniform`
     /// (`noise_shape(N)`).
     pub fn img_step(&self, prev: &Latent, action: &Tensor, uniform: &Tensor) -> Latent {
-        let deter = self.deter_step(&prev.stoch, &prev.deter, &self.action_part(action));
-        let log_probs = self.prior_log_probs(&deter);
-        let stoch = sample_straight_through(&log_probs, uniform).flatten(-2, -1);
-        Latent {
-            deter,
-            stoch,
-            log_probs,
-        }
+        self.img_step_with(prev, action, |log_probs| {
+            sample_straight_through(log_probs, uniform)
+        })
     }
 
     /// One prior step from `prev` under `action` (`[N, A]`) taking the prior's mode as the
     /// stochastic state: a deterministic open-loop prediction, which draws no noise.
     pub fn img_step_mode(&self, prev: &Latent, action: &Tensor) -> Latent {
+        self.img_step_with(prev, action, mode)
+    }
+
+    /// One prior step whose stochastic state `pick` chooses from the prior's log-probs.
+    fn img_step_with(
+        &self,
+        prev: &Latent,
+        action: &Tensor,
+        pick: impl FnOnce(&Tensor) -> Tensor,
+    ) -> Latent {
         let deter = self.deter_step(&prev.stoch, &prev.deter, &self.action_part(action));
         let log_probs = self.prior_log_probs(&deter);
-        let stoch = mode(&log_probs).flatten(-2, -1);
+        let stoch = pick(&log_probs).flatten(-2, -1);
         Latent {
             deter,
             stoch,

@@ -213,7 +213,8 @@ pub struct LearnerConfig {
     /// Intra-op threads of torch for training (the actors' and `hrl-eval`'s setting of the
     /// same name is theirs); 0: torch's default, one per core.
     pub torch_threads: usize,
-    /// Applied on start (also when resuming); empty: train every component.
+    /// Applied on start (also when resuming); empty: train every component. It replaces
+    /// the agent config's own `freeze` (an `[agent]` override of it has no effect).
     pub freeze: Vec<String>,
     /// Start from this checkpoint when `run_dir` holds none (fine-tuning).
     pub init_checkpoint: Option<PathBuf>,

@@ -288,6 +288,19 @@ fn checked_overrides(kind: &str, overrides: &[String]) -> Result<(), ValidationE
             ));
         }
         let name = text.split('=').next().unwrap_or_default().trim();
+        // The learner applies its job's freeze mask over the agent config's, so an override
+        // of it would be replaced without a word (a FineTune's overrides refuse it as a
+        // field that is not fine-tunable).
+        if name == "freeze" && kind == "train" {
+            return Err(ValidationError::invalid(
+                &field,
+                format!(
+                    "'{text}': a Train job trains every component; to train with parts frozen, \
+                     fine-tune its checkpoint with finetune.freeze (a Train job of 1 step saves \
+                     the initial networks)"
+                ),
+            ));
+        }
         if JOB_SET_FIELDS.contains(&name) {
             let fix = match kind {
                 "train" => "use train.agent, train.task or train.seed",
@@ -741,6 +754,14 @@ mod tests {
                     ..train()
                 },
             ),
+            // The learner's own (empty) mask would replace it.
+            (
+                "train.overrides",
+                pb::TrainJob {
+                    overrides: vec!["freeze=[\"actor\", \"critic\"]".into()],
+                    ..train()
+                },
+            ),
         ];
         for (field, job) in cases {
             let e = validate(Some(&spec(pb::job_spec::Kind::Train(job.clone())))).unwrap_err();
@@ -757,6 +778,12 @@ mod tests {
                 .contains("known: walker_speed, quadruped_speed"),
             "{e}"
         );
+        let e = validate(Some(&spec(pb::job_spec::Kind::Train(pb::TrainJob {
+            overrides: vec!["freeze=[\"wm\"]".into()],
+            ..train()
+        }))))
+        .unwrap_err();
+        assert!(e.to_string().contains("finetune.freeze"), "{e}");
         assert_eq!(field_of(validate(None).unwrap_err()), "spec");
     }
 
