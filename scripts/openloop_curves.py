@@ -175,13 +175,8 @@ def main(argv):
                 sys.exit(f"--window: '{value}' is not a whole number")
             if window <= 0:
                 sys.exit("--window must be positive")
-        elif "=" in arg:
-            name, job_dir = arg.split("=", 1)
-            if not os.path.isfile(os.path.join(job_dir, "learner", "metrics.jsonl")):
-                sys.exit(f"{name}: no learner/metrics.jsonl under {job_dir}")
-            named.append((name, job_dir))
         else:
-            sys.exit(f"expected GROUP/NAME=JOB_DIR, got {arg!r}\n{__doc__}")
+            named.append(openloop_table.named_job(arg, "GROUP/NAME=JOB_DIR", __doc__))
     if not named:
         sys.exit(__doc__)
     data = curves(named, window)

@@ -87,6 +87,16 @@ def table(named, from_step=0, window=None):
     return "\n".join(lines)
 
 
+def named_job(arg, form, doc):
+    """`(name, job_dir)` of a `NAME=JOB_DIR` argument; exits naming what is wrong."""
+    if "=" not in arg:
+        sys.exit(f"expected {form}, got {arg!r}\n{doc}")
+    name, job_dir = arg.split("=", 1)
+    if not os.path.isfile(os.path.join(job_dir, "learner", "metrics.jsonl")):
+        sys.exit(f"{name}: no learner/metrics.jsonl under {job_dir}")
+    return name, job_dir
+
+
 def main(argv):
     from_step, window, named = 0, None, []
     args = list(argv)
@@ -102,13 +112,8 @@ def main(argv):
                 from_step = value
             else:
                 window = value
-        elif "=" in arg:
-            name, job_dir = arg.split("=", 1)
-            if not os.path.isfile(os.path.join(job_dir, "learner", "metrics.jsonl")):
-                sys.exit(f"{name}: no learner/metrics.jsonl under {job_dir}")
-            named.append((name, job_dir))
         else:
-            sys.exit(f"expected NAME=JOB_DIR, got {arg!r}\n{__doc__}")
+            named.append(named_job(arg, "NAME=JOB_DIR", __doc__))
     if not named:
         sys.exit(__doc__)
     print(table(named, from_step, window))

@@ -1,6 +1,5 @@
 """scripts/openloop_curves.py: windows from each job's first record, means over seeds, files."""
 
-import json
 import os
 import sys
 
@@ -10,24 +9,8 @@ HERE = os.path.dirname(__file__)
 sys.path.insert(0, os.path.join(HERE, ".."))
 import openloop_curves as oc  # noqa: E402
 
-
-def job(tmp_path, name, rows):
-    learner = tmp_path / name / "learner"
-    learner.mkdir(parents=True)
-    with open(learner / "metrics.jsonl", "w") as f:
-        for row in rows:
-            f.write(json.dumps(row) + "\n")
-    return str(tmp_path / name)
-
-
-def row(step, change, mae, persist):
-    return {
-        "step": step,
-        "openloop_change_corr": change,
-        "openloop_reward_corr": 0.5,
-        "openloop_reward_mae": mae,
-        "persist_reward_mae": persist,
-    }
+sys.path.insert(0, HERE)
+from test_openloop_table import job, row  # noqa: E402  (the same job directories)
 
 
 def test_windows_count_from_the_first_record_and_average_over_seeds(tmp_path):
