@@ -79,6 +79,9 @@ pub struct PlannedJob {
     /// `task` as tables show it: `point_smaze@corridor` with a custom layout (an
     /// evaluation: the layout its checkpoint was trained with).
     pub task_label: String,
+    /// FineTune: the `[[train]]` entry whose checkpoint it starts from (one fine-tune entry
+    /// may start from several, and tables and plots keep them apart). `None` otherwise.
+    pub from: Option<String>,
 }
 
 impl PlannedJob {
@@ -171,6 +174,7 @@ pub fn plan(experiment: &Experiment, scale: Scale) -> Vec<PlannedJob> {
                     eval_seed: 0,
                     layout: train.layout.clone(),
                     task_label: task_label(train.task, train.layout.as_ref()),
+                    from: None,
                 });
             }
         }
@@ -227,6 +231,7 @@ pub fn plan(experiment: &Experiment, scale: Scale) -> Vec<PlannedJob> {
                         overrides: finetune.overrides_of(from.agent).to_vec(),
                         layout: finetune.layout.clone(),
                         task_label: task_label(finetune.task, finetune.layout.as_ref()),
+                        from: Some(name.clone()),
                         ..from.clone()
                     });
                 }

@@ -389,10 +389,13 @@ pub fn zero_shot_csv(rows: &[ZeroShotRow]) -> String {
     out
 }
 
-/// One line of the training table: the seeds of one entry, agent and freeze mask.
+/// One line of the training table: the seeds of one entry, agent and freeze mask (a
+/// fine-tuning's, also of one train entry it starts from).
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrainingRow {
     pub entry: String,
+    /// FineTune: the train entry whose checkpoints it starts from.
+    pub from: Option<String>,
     pub kind: JobKind,
     pub agent: AgentKind,
     pub task: &'static TaskInfo,
@@ -425,16 +428,17 @@ pub fn training(plan: &[PlannedJob], outcomes: &[Outcome], window: usize) -> Vec
             window,
             threshold,
         );
-        let key = (job.entry.clone(), job.kind, job.agent, job.freeze.clone());
+        let key = (&job.entry, &job.from, job.kind, job.agent, &job.freeze);
         let index = match rows
             .iter()
-            .position(|(r, _, _)| (r.entry.clone(), r.kind, r.agent, r.freeze.clone()) == key)
+            .position(|(r, _, _)| (&r.entry, &r.from, r.kind, r.agent, &r.freeze) == key)
         {
             Some(i) => i,
             None => {
                 rows.push((
                     TrainingRow {
                         entry: job.entry.clone(),
+                        from: job.from.clone(),
                         kind: job.kind,
                         agent: job.agent,
                         task: job.task,
@@ -496,6 +500,7 @@ pub fn training_markdown(rows: &[TrainingRow], window: usize) -> String {
     );
     let header = [
         "entry",
+        "from",
         "kind",
         "agent",
         "task",
@@ -518,6 +523,7 @@ pub fn training_markdown(rows: &[TrainingRow], window: usize) -> String {
         };
         out.push_str(&markdown_row(&[
             row.entry.clone(),
+            row.from.clone().unwrap_or_else(|| "-".into()),
             row.kind.name().into(),
             row.agent.name().into(),
             row.task_label.clone(),
@@ -537,7 +543,7 @@ pub fn training_markdown(rows: &[TrainingRow], window: usize) -> String {
 /// `training.csv`: one line per row, full precision; `env_steps_to_threshold` lists each
 /// solved seed's value, `;`-separated.
 pub fn training_csv(rows: &[TrainingRow], window: usize) -> String {
-    let mut out = "entry,kind,agent,task,freeze,threshold,window,seeds,solved,\
+    let mut out = "entry,from,kind,agent,task,freeze,threshold,window,seeds,solved,\
                    env_steps_to_threshold,mean_env_steps_to_threshold,return_moving_mean,\
                    sd_return_moving_mean,env_steps_run\n"
         .to_string();
@@ -545,6 +551,7 @@ pub fn training_csv(rows: &[TrainingRow], window: usize) -> String {
         let solved_mean = metrics::spread(row.solved.iter().copied()).map(|s| s.mean);
         let fields = [
             row.entry.clone(),
+            row.from.clone().unwrap_or_default(),
             row.kind.name().into(),
             row.agent.name().into(),
             row.task_label.clone(),
@@ -679,10 +686,7 @@ fn charts(
                     .job
                     .as_ref()
                     .map_or_else(|| j.key.clone(), |job| job.id.clone()),
-                agent: Some(match &j.freeze {
-                    Some(mask) => format!("{} freeze {mask}", j.agent.name()),
-                    None => j.agent.name().to_string(),
-                }),
+                agent: Some(curve_group(j)),
                 action_repeat: catalog::action_repeat(j.agent),
                 rows: o.metrics.clone(),
             })
@@ -713,6 +717,19 @@ fn charts(
     }
     charts.extend(trajectory_charts(dir, plan, outcomes));
     charts
+}
+
+/// The curve a Train or FineTune job is a seed of: its agent, and a fine-tuning's freeze
+/// mask and the train entry it starts from.
+fn curve_group(job: &PlannedJob) -> String {
+    let mut group = job.agent.name().to_string();
+    if let Some(mask) = &job.freeze {
+        group.push_str(&format!(" freeze {mask}"));
+    }
+    if let Some(from) = &job.from {
+        group.push_str(&format!(" from {from}"));
+    }
+    group
 }
 
 /// `trajectories-<suite>.png` for each navigation suite: one panel per Evaluate job (train
@@ -1128,13 +1145,68 @@ mod tests {
         let markdown = training_markdown(&rows, 3);
         assert!(
             markdown.contains(
-                "| smaze | finetune | director | ant_smaze | wm+manager | -10000 | 1/1 | 15000 |"
+                "| smaze | box5 | finetune | director | ant_smaze | wm+manager | -10000 | 1/1 | 15000 |"
             ),
             "{markdown}"
         );
         assert!(
-            markdown.contains("| box5 | train | director | ant_box5 | - | - | - | - | - | - |"),
+            markdown.contains("| box5 | - | train | director | ant_box5 | - | - | - | - | - | - |"),
             "{markdown}"
+        );
+    }
+
+    #[test]
+    fn fine_tunings_of_two_train_entries_are_kept_apart_in_the_table_and_the_curves() {
+        let text = GOOD
+            .replace(
+                "[[evaluate]]",
+                "[[train]]\nname = \"wide\"\nagents = [\"director\"]\nseeds = 1\n\
+                 task = \"ant_box5\"\nsteps = 40\npreset = \"tiny\"\n\n[[evaluate]]",
+            )
+            .replace(
+                "train = [\"box5\"]\nagents",
+                "train = [\"box5\", \"wide\"]\nagents",
+            );
+        let experiment = parse(Path::new("x.toml"), &text).unwrap();
+        let plan = plan(&experiment, Scale::Smoke);
+        let outcomes = outcomes(&plan);
+        let rows = training(&plan, &outcomes, 3);
+        let finetunes: Vec<(Option<&str>, String)> = rows
+            .iter()
+            .filter(|r| r.kind == JobKind::Finetune)
+            .map(|r| (r.from.as_deref(), r.freeze.as_ref().unwrap().to_string()))
+            .collect();
+        assert_eq!(
+            finetunes,
+            [
+                (Some("box5"), "wm+manager".to_string()),
+                (Some("box5"), "none".to_string()),
+                (Some("wide"), "wm+manager".to_string()),
+                (Some("wide"), "none".to_string()),
+            ]
+        );
+        assert!(rows
+            .iter()
+            .filter(|r| r.kind == JobKind::Train)
+            .all(|r| r.from.is_none()));
+        let markdown = training_markdown(&rows, 3);
+        assert!(
+            markdown.contains("| smaze | wide | finetune | director | ant_smaze | none |"),
+            "{markdown}"
+        );
+        let groups: Vec<String> = plan
+            .iter()
+            .filter(|j| j.kind == JobKind::Finetune && j.seed == 0)
+            .map(curve_group)
+            .collect();
+        assert_eq!(
+            groups,
+            [
+                "director freeze wm+manager from box5",
+                "director freeze none from box5",
+                "director freeze wm+manager from wide",
+                "director freeze none from wide",
+            ]
         );
     }
 

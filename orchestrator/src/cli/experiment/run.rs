@@ -585,7 +585,7 @@ mod tests {
         let training = std::fs::read_to_string(first.dir.join("training.md")).unwrap();
         assert!(
             training.contains(
-                "| smaze | finetune | director | ant_smaze | wm+manager | -10000 | 1/1 | 15000 |"
+                "| smaze | box5 | finetune | director | ant_smaze | wm+manager | -10000 | 1/1 | 15000 |"
             ),
             "{training}"
         );
