@@ -92,13 +92,31 @@ def table(data, window):
     return "\n".join(lines) + "\n"
 
 
+def legend_rows(labels, measure, start, end):
+    """The legend's entries placed in rows under the title: (row, x) of each label, a new
+    row wherever the next entry would pass `end`."""
+    places, row, x = [], 0, start
+    for label in labels:
+        entry = 34 + measure(label)
+        if x > start and x + entry > end:
+            row, x = row + 1, start
+        places.append((row, x))
+        x += entry + 24
+    return places
+
+
 def plot(data, path, title):
-    width, panel, left, right, top, gap, bottom = 900, 300, 80, 30, 90, 60, 60
+    width, panel, left, right, gap, bottom = 900, 300, 80, 30, 60, 60
+    font = ImageFont.truetype(FONT, 14)
+    small = ImageFont.truetype(FONT, 12)
+    labels = [f"{group}: mean of {ps[0][1] if ps else 0} jobs, ± 1 sd"
+              for group, ps in data.items()]
+    places = legend_rows(labels, lambda t: small.getlength(t), left, width - right)
+    rows = 1 + max((r for r, _ in places), default=0)
+    top = 72 + 18 * rows
     height = top + 2 * panel + gap + bottom
     img = Image.new("RGB", (width, height), "white")
     draw = ImageDraw.Draw(img)
-    font = ImageFont.truetype(FONT, 14)
-    small = ImageFont.truetype(FONT, 12)
     draw.text((left, 10), title, fill="black", font=font)
     points = [p for ps in data.values() for p in ps]
     x_max = max((p[0] for p in points), default=1)
@@ -145,15 +163,12 @@ def plot(data, path, title):
         draw.text((sx(u) - 12, bottom_y + 8), f"{u}", fill="black", font=small)
     draw.text((width / 2 - 120, bottom_y + 28), "learner updates (end of window)",
               fill="black", font=font)
-    # The legend in a row under the title, clear of the curves.
-    legend_x = left
-    for g, (group, ps) in enumerate(data.items()):
+    # The legend in rows under the title, clear of the curves.
+    for g, (label, (row, x)) in enumerate(zip(labels, places)):
         colour = COLOURS[g % len(COLOURS)]
-        n = ps[0][1] if ps else 0
-        label = f"{group}: mean of {n} jobs, ± 1 sd"
-        draw.line([legend_x, 42, legend_x + 28, 42], fill=colour, width=3)
-        draw.text((legend_x + 34, 34), label, fill="black", font=small)
-        legend_x += 34 + draw.textlength(label, font=small) + 24
+        y = 42 + 18 * row
+        draw.line([x, y, x + 28, y], fill=colour, width=3)
+        draw.text((x + 34, y - 8), label, fill="black", font=small)
     img.save(path)
 
 

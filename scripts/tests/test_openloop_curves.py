@@ -60,3 +60,13 @@ def test_main_writes_the_table_and_the_plot_and_refuses_bad_input(tmp_path):
     with pytest.raises(SystemExit) as e:
         oc.main(["--out", out, f"z/s0={empty}"])
     assert "every job of: z" in str(e.value)
+
+
+def test_the_legend_wraps_to_a_new_row_where_an_entry_would_pass_the_edge():
+    # Entries 100 wide (34 + 66) with a gap of 24, between x = 80 and 400: three fit in a
+    # row (80, 204, 328 would end at 428 > 400, so the third starts row 1).
+    places = oc.legend_rows(["a", "b", "c", "d"], lambda t: 66, 80, 400)
+    assert places == [(0, 80), (0, 204), (1, 80), (1, 204)]
+    # One entry wider than the row still gets a place of its own, never an empty row.
+    assert oc.legend_rows(["wide", "x"], lambda t: 1000 if t == "wide" else 10, 80, 400) == [
+        (0, 80), (1, 80)]
