@@ -111,7 +111,7 @@ def plot(data, path, title):
     small = ImageFont.truetype(FONT, 12)
     labels = [f"{group}: mean of {ps[0][1] if ps else 0} jobs, ± 1 sd"
               for group, ps in data.items()]
-    places = legend_rows(labels, lambda t: small.getlength(t), left, width - right)
+    places = legend_rows(labels, small.getlength, left, width - right)
     rows = 1 + max((r for r, _ in places), default=0)
     top = 72 + 18 * rows
     height = top + 2 * panel + gap + bottom
