@@ -29,6 +29,15 @@ impl AgentKind {
         }
     }
 
+    /// Env steps per agent step when a config leaves `action_repeat` at 0: DreamerV3 2,
+    /// Director 1, as in the references' DMC configs (DESIGN.md section 5).
+    pub fn default_action_repeat(self) -> u32 {
+        match self {
+            AgentKind::Dreamerv3 => 2,
+            AgentKind::Director => 1,
+        }
+    }
+
     /// The component names a freeze mask of this agent may hold.
     pub fn components(self) -> &'static [&'static str] {
         match self {
@@ -93,6 +102,13 @@ pub struct AgentConfig {
     #[serde(default)]
     pub noise_on_device: bool,
     pub seed: u64,
+    /// Env steps per agent step: the env applies each action this many times and sums the
+    /// rewards (the actors' and the evaluator's `action_repeat`). 0 (the default, and what a
+    /// checkpoint written before this field reads as): the agent's own,
+    /// [`AgentKind::default_action_repeat`]. At most [`MAX_ACTION_REPEAT`]. Not
+    /// fine-tunable: a checkpoint acts at the repeat it was trained with.
+    #[serde(default)]
+    pub action_repeat: u32,
     pub task_conditioning: TaskConditioning,
     /// Length of the proprio vector (0: images only).
     pub proprio_size: usize,
@@ -410,6 +426,7 @@ impl Default for AgentConfig {
             metrics_every: 1,
             noise_on_device: false,
             seed: 0,
+            action_repeat: 0,
             task_conditioning: TaskConditioning::Reward,
             proprio_size: 0,
             action_size: 0,
@@ -585,6 +602,16 @@ impl AgentConfig {
         Ok(tuned)
     }
 
+    /// Env steps per agent step of this config's agent: `action_repeat`, or the agent's
+    /// default where it is 0.
+    pub fn env_action_repeat(&self) -> u32 {
+        if self.action_repeat == 0 {
+            self.agent.default_action_repeat()
+        } else {
+            self.action_repeat
+        }
+    }
+
     /// The torch device this config names.
     pub fn tch_device(&self) -> Result<tch::Device, ConfigError> {
         let bad = |reason: &str| ConfigError::BadValue {
@@ -717,6 +744,15 @@ impl AgentConfig {
                 &format!("this machine has {count} CUDA device(s); use \"cpu\" or an index below {count}"),
             )?;
         }
+        check(
+            self.action_repeat <= MAX_ACTION_REPEAT,
+            "action_repeat",
+            self.action_repeat.to_string(),
+            &format!(
+                "must be between 1 and {MAX_ACTION_REPEAT} env steps per agent step, or 0 for \
+                 the agent's default (dreamerv3 2, director 1)"
+            ),
+        )?;
         check(
             self.action_size > 0,
             "action_size",
@@ -914,6 +950,9 @@ fn parse_table(text: &str) -> Result<toml::Table, ConfigError> {
         message: e.to_string(),
     })
 }
+
+/// The largest `action_repeat` a config may ask for.
+pub const MAX_ACTION_REPEAT: u32 = 100;
 
 /// The config fields (a name ending in `.`: every field under it) that a run going on from
 /// a checkpoint may change: none of them shapes a network or decides which state (norm
@@ -1364,6 +1403,41 @@ mod tests {
         table.remove("precision");
         let old: AgentConfig = toml::Value::Table(table).try_into().unwrap();
         assert_eq!(old.precision, Precision::Fp32);
+    }
+
+    #[test]
+    fn action_repeat_is_the_agents_default_unless_set_and_not_fine_tunable() {
+        let flat = AgentConfig::preset("tiny", &["action_size=2"]).unwrap();
+        let director =
+            AgentConfig::preset("tiny", &["action_size=2", "agent=\"director\""]).unwrap();
+        assert_eq!((flat.action_repeat, flat.env_action_repeat()), (0, 2));
+        assert_eq!(
+            (director.action_repeat, director.env_action_repeat()),
+            (0, 1)
+        );
+        let director2 = director.with_overrides(&["action_repeat=2"]).unwrap();
+        assert_eq!(director2.env_action_repeat(), 2);
+        director2.validate().unwrap();
+        let msg = director
+            .with_overrides(&["action_repeat=101"])
+            .unwrap()
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("action_repeat") && msg.contains("100"),
+            "{msg}"
+        );
+        // A checkpoint written before the field existed acts at its agent's default.
+        let mut table = to_table(&director2);
+        table.remove("action_repeat");
+        let old: AgentConfig = toml::Value::Table(table).try_into().unwrap();
+        assert_eq!(old.env_action_repeat(), 1);
+        // A fine-tuning acts at the repeat its checkpoint was trained with.
+        assert!(matches!(
+            director2.with_fine_tune_overrides(&["action_repeat=1"]),
+            Err(ConfigError::NotFineTunable { .. })
+        ));
     }
 
     #[test]

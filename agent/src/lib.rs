@@ -40,6 +40,7 @@ pub use agent::{
 pub use batch::{Batch, BatchTensors, Obs, IMAGE_CHANNELS, IMAGE_SIZE};
 pub use config::{
     AgentConfig, AgentKind, DirectorConfig, Precision, TaskConditioning, FINE_TUNABLE,
+    MAX_ACTION_REPEAT,
 };
 pub use director::Director;
 pub use dreamer::DreamerV3;

@@ -191,12 +191,14 @@ pub fn agent_kind(name: &str) -> Option<hrl_agent::AgentKind> {
     .find(|kind| kind.name() == name)
 }
 
-/// Env steps per agent step on DMC: DreamerV3 uses 2, Director 1 (DESIGN.md section 5).
-pub fn action_repeat(kind: hrl_agent::AgentKind) -> u32 {
-    match kind {
-        hrl_agent::AgentKind::Dreamerv3 => 2,
-        hrl_agent::AgentKind::Director => 1,
-    }
+/// Env steps per agent step of a Train job of `agent` with `preset` and `overrides`: its
+/// config's `action_repeat`, else the agent's default (DreamerV3 2, Director 1, DESIGN.md
+/// section 5); also the default where they make no config (submission reports that).
+pub fn action_repeat(agent: hrl_agent::AgentKind, preset: &str, overrides: &[String]) -> u32 {
+    let mut all = vec![format!("agent=\"{}\"", agent.name())];
+    all.extend(overrides.iter().cloned());
+    hrl_agent::AgentConfig::preset(preset, &all)
+        .map_or(agent.default_action_repeat(), |c| c.env_action_repeat())
 }
 
 #[cfg(test)]

@@ -267,7 +267,7 @@ action_repeat = {repeat}
         task = quoted(plan.task.name),
         count = shape.envs_per_actor,
         seed = plan.seed,
-        repeat = crate::catalog::action_repeat(plan.agent),
+        repeat = plan.action_repeat,
         layout = layout_line(plan.layout.as_deref()),
         agent = agent_section(plan),
         replay = replay_link(layout),
@@ -308,7 +308,7 @@ policy = {policy}
         suite = quoted(plan.task.name),
         episodes = plan.episodes,
         seed = plan.seed,
-        repeat = crate::catalog::action_repeat(plan.agent),
+        repeat = plan.action_repeat,
         policy = quoted(plan.policy),
         layout = layout_line(plan.layout.as_deref()),
     )
@@ -434,6 +434,25 @@ mod tests {
         let shape = RunShape::default();
         let actor: toml::Table = actor_toml(&layout, &shape, &custom, 1).parse().unwrap();
         assert_eq!(actor["envs"]["layout"].as_str(), Some(grid));
+        // Director's action repeat: its default (1), or the job's `action_repeat` override.
+        assert_eq!(actor["envs"]["action_repeat"].as_integer(), Some(1));
+        let mut repeat2 = spec.clone();
+        if let Some(pb::job_spec::Kind::Train(train)) = repeat2.kind.as_mut() {
+            train.overrides = vec!["action_repeat=2".into()];
+        }
+        let crate::validate::JobPlan::Train(repeat2) =
+            crate::validate::validate(Some(&repeat2)).unwrap()
+        else {
+            panic!("a train plan")
+        };
+        assert_eq!(repeat2.action_repeat, 2);
+        let actor: toml::Table = actor_toml(&layout, &shape, &repeat2, 1).parse().unwrap();
+        assert_eq!(actor["envs"]["action_repeat"].as_integer(), Some(2));
+        assert!(actor["agent"]["overrides"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|o| o.as_str() == Some("action_repeat=2")));
         // Without one, the key is absent (the task's own layout).
         let actor: toml::Table = actor_toml(&layout, &shape, &plan(), 1).parse().unwrap();
         assert!(!actor["envs"].as_table().unwrap().contains_key("layout"));
@@ -445,6 +464,7 @@ mod tests {
             seed: 1,
             policy: "sampled_goal_greedy_action",
             layout: Some(grid.into()),
+            action_repeat: 1,
         };
         let eval: toml::Table = eval_toml(&layout, &shape, &eval).parse().unwrap();
         assert_eq!(eval["policy"].as_str(), Some("sampled_goal_greedy_action"));

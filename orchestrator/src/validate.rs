@@ -115,6 +115,8 @@ pub struct EvalPlan {
     pub policy: &'static str,
     /// A custom layout of the (navigation) suite.
     pub layout: Option<String>,
+    /// Env steps per agent step: the checkpoint's (`AgentConfig::env_action_repeat`).
+    pub action_repeat: u32,
 }
 
 /// A training run to start: Train from scratch, or FineTune from `init_checkpoint`.
@@ -136,6 +138,9 @@ pub struct TrainPlan {
     pub solve_return: Option<f64>,
     /// A custom layout of the (navigation) task, for the actors' envs.
     pub layout: Option<String>,
+    /// Env steps per agent step of the actors' envs: the config's
+    /// (`AgentConfig::env_action_repeat`; a FineTune's checkpoint's).
+    pub action_repeat: u32,
 }
 
 /// Checks `spec` as a client can (no confinement of checkpoint paths, no device count);
@@ -263,6 +268,7 @@ fn validate_train(
         freeze: Vec::new(),
         solve_return: None,
         layout: checked_layout("train.layout", task, train.layout.as_deref())?,
+        action_repeat: config.env_action_repeat(),
     })
 }
 
@@ -398,6 +404,7 @@ fn validate_finetune(
         freeze: finetune.freeze.clone(),
         solve_return: finetune.solve_return.or(task.solve_return),
         layout: checked_layout("finetune.layout", task, finetune.layout.as_deref())?,
+        action_repeat: tuned.env_action_repeat(),
     })
 }
 
@@ -466,6 +473,7 @@ fn validate_evaluate(
         seed: evaluate.seed,
         policy,
         layout,
+        action_repeat: checkpoint.config.env_action_repeat(),
     })
 }
 
@@ -1146,6 +1154,42 @@ mod tests {
     }
 
     #[test]
+    fn evaluations_and_fine_tunings_act_at_their_checkpoints_action_repeat() {
+        let dir = tempfile::tempdir().unwrap();
+        for (overrides, repeat) in [
+            (vec!["agent=\"director\""], 1),
+            (vec!["agent=\"director\"", "action_repeat=3"], 3),
+            (vec![], 2),
+        ] {
+            let path = dir.path().join(format!("step-{repeat}.ckpt"));
+            let mut all = vec!["action_size=2", "proprio_size=4"];
+            all.extend(overrides);
+            let config = AgentConfig::preset("tiny", &all).unwrap();
+            hrl_agent::build(config).unwrap().save(&path).unwrap();
+            let checkpoint = path.display().to_string();
+            let evaluate = pb::EvaluateJob {
+                checkpoint: checkpoint.clone(),
+                suite: "point_box9".into(),
+                episodes: 1,
+                ..Default::default()
+            };
+            match validate(Some(&spec(pb::job_spec::Kind::Evaluate(evaluate)))).unwrap() {
+                JobPlan::Evaluate(plan) => assert_eq!(plan.action_repeat, repeat, "{all:?}"),
+                other => panic!("{other:?}"),
+            }
+            let finetune = pb::FineTuneJob {
+                checkpoint,
+                task: "point_box5".into(),
+                steps: 1,
+                ..Default::default()
+            };
+            let plan =
+                train_plan(validate(Some(&spec(pb::job_spec::Kind::Finetune(finetune)))).unwrap());
+            assert_eq!(plan.action_repeat, repeat, "{all:?}");
+        }
+    }
+
+    #[test]
     fn finetune_of_a_real_checkpoint_checks_task_and_freeze_and_keeps_its_config() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("step-0.ckpt");
@@ -1218,6 +1262,10 @@ mod tests {
             (
                 vec!["seed=4"],
                 "finetune.overrides: 'seed=4' sets a field the job sets itself",
+            ),
+            (
+                vec!["action_repeat=1"],
+                "finetune.overrides: config field 'action_repeat' cannot change",
             ),
             (
                 vec!["device=cuda:7"],

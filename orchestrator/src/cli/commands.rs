@@ -356,14 +356,25 @@ fn checkpoint_of(job: &pb::Job) -> Option<&str> {
     }
 }
 
-/// The agent a job trains or evaluates: a Train job's own; for a checkpoint, that of the job
-/// whose work dir holds it (followed back to a Train job), else the config stored in the
-/// checkpoint file when this machine can read it.
-pub fn agent_of(job: &pb::Job, jobs: &[pb::Job]) -> Option<String> {
+/// The agent a job trains or evaluates, and the env steps per agent step it acts with.
+pub struct AgentOf {
+    /// `dreamerv3` or `director`.
+    pub name: String,
+    pub action_repeat: u32,
+}
+
+/// The agent of a job: a Train job's own (its repeat from its preset and overrides); for a
+/// checkpoint, that of the job whose work dir holds it (followed back to a Train job), else
+/// the config stored in the checkpoint file when this machine can read it.
+pub fn agent_config_of(job: &pb::Job, jobs: &[pb::Job]) -> Option<AgentOf> {
     let mut current = job;
     for _ in 0..=jobs.len() {
         if let Some(Kind::Train(train)) = current.spec.as_ref()?.kind.as_ref() {
-            return Some(train.agent.clone());
+            let kind = crate::catalog::agent_kind(&train.agent)?;
+            return Some(AgentOf {
+                name: train.agent.clone(),
+                action_repeat: crate::catalog::action_repeat(kind, &train.preset, &train.overrides),
+            });
         }
         let checkpoint = checkpoint_of(current)?;
         match jobs
@@ -377,7 +388,15 @@ pub fn agent_of(job: &pb::Job, jobs: &[pb::Job]) -> Option<String> {
     let checkpoint = checkpoint_of(current)?;
     hrl_agent::read_checkpoint_config(Path::new(checkpoint))
         .ok()
-        .map(|config| config.agent.name().to_string())
+        .map(|config| AgentOf {
+            name: config.agent.name().to_string(),
+            action_repeat: config.env_action_repeat(),
+        })
+}
+
+/// The name of [`agent_config_of`].
+pub fn agent_of(job: &pb::Job, jobs: &[pb::Job]) -> Option<String> {
+    agent_config_of(job, jobs).map(|a| a.name)
 }
 
 /// What `hrl results` shows: the evaluation table of each Evaluate job and the training
@@ -451,19 +470,15 @@ pub fn training_results(
     window: usize,
 ) -> Result<TrainingResults, CliError> {
     let id = &job.id;
-    let agent = agent_of(job, all);
-    let kind = agent
-        .as_deref()
-        .and_then(crate::catalog::agent_kind)
-        .ok_or_else(|| {
-            CliError::Invalid(format!(
-                "{id}: cannot tell its agent (nor so its action repeat): its checkpoint's owner \
+    let of = agent_config_of(job, all).ok_or_else(|| {
+        CliError::Invalid(format!(
+            "{id}: cannot tell its agent (nor so its action repeat): its checkpoint's owner \
              is not in the job list and the checkpoint is not readable here"
-            ))
-        })?;
+        ))
+    })?;
+    let agent = Some(of.name);
     let threshold = threshold_of(job);
-    let summary =
-        metrics::solve_summary(rows, crate::catalog::action_repeat(kind), window, threshold);
+    let summary = metrics::solve_summary(rows, of.action_repeat, window, threshold);
     if summary.episodes == 0 {
         let when = if is_final(job.state) {
             format!(
@@ -626,16 +641,15 @@ pub async fn plot(
                     .push(format!("{id}: no metric rows yet; left out"));
             }
             trained_tasks.push((id.clone(), task_of(&job).to_string()));
-            let agent = agent_of(&job, &all);
             // An agent this client cannot tell (its checkpoint's owner unknown) is drawn at
             // one env step per agent step, and said so.
-            let action_repeat = match agent.as_deref().and_then(crate::catalog::agent_kind) {
-                Some(kind) => crate::catalog::action_repeat(kind),
+            let (agent, action_repeat) = match agent_config_of(&job, &all) {
+                Some(of) => (Some(of.name), of.action_repeat),
                 None => {
                     report.notes.push(format!(
                         "{id}: agent unknown here; its env steps are drawn as agent steps"
                     ));
-                    1
+                    (None, 1)
                 }
             };
             curves.push(plot::CurveJob {
@@ -1078,41 +1092,103 @@ mod tests {
         assert_eq!(e.to_string(), "NOT_FOUND: job_id: no job 'job-9'");
     }
 
+    /// A Train job and a FineTune of its step-100 checkpoint in `f`'s store: their ids.
+    fn insert_train_and_finetune(
+        f: &Fixture,
+        train: pb::TrainJob,
+        mut finetune: pb::FineTuneJob,
+    ) -> (String, String) {
+        let work_dir = |id: &str| format!("/data/jobs/{id}");
+        let trained = f
+            .store
+            .insert_job(&spec(Kind::Train(train)), work_dir)
+            .unwrap();
+        finetune.checkpoint = format!("/data/jobs/{trained}/learner/checkpoints/step-100.ckpt");
+        let tuned = f
+            .store
+            .insert_job(&spec(Kind::Finetune(finetune)), work_dir)
+            .unwrap();
+        (trained, tuned)
+    }
+
+    /// One episode per record, returns -20000 + 1200 k at 100 k agent steps (k = 1..=16):
+    /// the mean of the last 10 is -20000 + 1200 (k - 4.5), -11000 at k = 12 and -9800 at
+    /// k = 13, so -10000 is crossed at 1300 agent steps.
+    fn put_rising_returns(f: &Fixture, id: &str) {
+        for k in 1..=16 {
+            let row = metrics::tests::record(k, 100.0 * k as f64, 1, -20000.0 + 1200.0 * k as f64);
+            let values: std::collections::BTreeMap<String, f64> = row.values.into_iter().collect();
+            f.store.put_metric(id, "learner", k, k, &values).unwrap();
+        }
+    }
+
+    #[tokio::test]
+    async fn env_steps_count_the_action_repeat_a_job_overrides() {
+        let mut f = fixture().await;
+        // A Director Train job at action repeat 2, and a FineTune of its checkpoint.
+        let (trained, tuned) = insert_train_and_finetune(
+            &f,
+            pb::TrainJob {
+                agent: "director".into(),
+                task: "point_box5".into(),
+                preset: "tiny".into(),
+                overrides: vec!["action_repeat=2".into()],
+                steps: 100,
+                ..Default::default()
+            },
+            pb::FineTuneJob {
+                task: "point_box5".into(),
+                steps: 50,
+                solve_return: Some(-10000.0),
+                ..Default::default()
+            },
+        );
+        put_rising_returns(&f, &trained);
+        put_rising_returns(&f, &tuned);
+        let all = list_jobs(&mut f.client).await.unwrap();
+        let job = |id: &str| all.iter().find(|j| j.id == id).unwrap().clone();
+        for id in [&trained, &tuned] {
+            let of = agent_config_of(&job(id), &all).unwrap();
+            assert_eq!(
+                (of.name.as_str(), of.action_repeat),
+                ("director", 2),
+                "{id}"
+            );
+        }
+        let json = results(&mut f.client, &[tuned], ResultsFormat::Json, WINDOW)
+            .await
+            .unwrap();
+        let value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        assert_eq!(value[0]["env_steps_to_threshold"], 2600.0);
+        // Without the override, Director's default: one env step per agent step.
+        let mut plain = job(&trained);
+        if let Some(Kind::Train(t)) = plain.spec.as_mut().and_then(|s| s.kind.as_mut()) {
+            t.overrides.clear();
+        }
+        assert_eq!(agent_config_of(&plain, &all).unwrap().action_repeat, 1);
+    }
+
     #[tokio::test]
     async fn results_of_a_finetune_job_give_env_steps_to_the_threshold_and_a_bare_train_job_is_refused(
     ) {
         let mut f = fixture().await;
-        let train = spec(Kind::Train(pb::TrainJob {
-            agent: "director".into(),
-            task: "ant_box5".into(),
-            steps: 100,
-            ..Default::default()
-        }));
-        let trained = f
-            .store
-            .insert_job(&train, |id| format!("/data/jobs/{id}"))
-            .unwrap();
-        let finetune = spec(Kind::Finetune(pb::FineTuneJob {
-            checkpoint: "/data/jobs/job-1/learner/checkpoints/step-100.ckpt".into(),
-            task: "ant_smaze".into(),
-            freeze: vec!["wm".into()],
-            steps: 50,
-            ..Default::default()
-        }));
-        let tuned = f
-            .store
-            .insert_job(&finetune, |id| format!("/data/jobs/{id}"))
-            .unwrap();
-        // One episode per record, returns -20000 + 1200 k at 100 k agent steps: the mean
-        // of the last 10 is -20000 + 1200 (k - 4.5), -11000 at k = 12 and -9800 at k = 13,
-        // so the threshold falls at 1300 env steps (Director's action repeat is 1).
-        for k in 1..=16 {
-            let row = metrics::tests::record(k, 100.0 * k as f64, 1, -20000.0 + 1200.0 * k as f64);
-            let values: std::collections::BTreeMap<String, f64> = row.values.into_iter().collect();
-            f.store
-                .put_metric(&tuned, "learner", k, k, &values)
-                .unwrap();
-        }
+        let (trained, tuned) = insert_train_and_finetune(
+            &f,
+            pb::TrainJob {
+                agent: "director".into(),
+                task: "ant_box5".into(),
+                steps: 100,
+                ..Default::default()
+            },
+            pb::FineTuneJob {
+                task: "ant_smaze".into(),
+                freeze: vec!["wm".into()],
+                steps: 50,
+                ..Default::default()
+            },
+        );
+        // The threshold falls at 1300 env steps (Director's action repeat is 1).
+        put_rising_returns(&f, &tuned);
         let text = results(
             &mut f.client,
             std::slice::from_ref(&tuned),

@@ -929,6 +929,7 @@ mod tests {
                     seed: 3,
                     policy: "sample",
                     layout: None,
+                    action_repeat: 2,
                 },
             )
             .unwrap();

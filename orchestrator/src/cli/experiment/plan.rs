@@ -82,6 +82,10 @@ pub struct PlannedJob {
     /// FineTune: the `[[train]]` entry whose checkpoint it starts from (one fine-tune entry
     /// may start from several, and tables and plots keep them apart). `None` otherwise.
     pub from: Option<String>,
+    /// Env steps per agent step: its Train entry's agent config's (an `action_repeat`
+    /// override, else the agent's default); an evaluation or fine-tuning acts at its
+    /// checkpoint's.
+    pub action_repeat: u32,
 }
 
 impl PlannedJob {
@@ -175,6 +179,11 @@ pub fn plan(experiment: &Experiment, scale: Scale) -> Vec<PlannedJob> {
                     layout: train.layout.clone(),
                     task_label: task_label(train.task, train.layout.as_ref()),
                     from: None,
+                    action_repeat: crate::catalog::action_repeat(
+                        agent,
+                        train.preset_of(agent),
+                        train.overrides_of(agent),
+                    ),
                 });
             }
         }
@@ -348,6 +357,33 @@ mod tests {
         assert_eq!(jobs[12].steps, Some(10));
         assert_eq!(jobs[4].episodes, Some(3));
         assert_eq!(repeated_keys(&jobs), Vec::<String>::new());
+    }
+
+    #[test]
+    fn every_job_acts_at_its_train_entrys_action_repeat() {
+        let defaults = plan(&good(), Scale::Real);
+        let text = GOOD.replace(
+            "preset = \"tiny\"\n",
+            "preset = \"tiny\"\noverrides = { director = [\"action_repeat=4\"] }\n",
+        );
+        let repeat4 = plan(
+            &parse(std::path::Path::new("experiments/r.toml"), &text).unwrap(),
+            Scale::Real,
+        );
+        for (default, job) in defaults.iter().zip(&repeat4) {
+            assert_eq!(default.key, job.key);
+            let expected = match job.agent {
+                AgentKind::Director => (1, 4),
+                AgentKind::Dreamerv3 => (2, 2),
+            };
+            assert_eq!(
+                (default.action_repeat, job.action_repeat),
+                expected,
+                "{}",
+                job.key
+            );
+        }
+        assert!(repeat4.iter().any(|j| j.kind == JobKind::Finetune));
     }
 
     #[test]

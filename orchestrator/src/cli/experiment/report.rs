@@ -25,7 +25,7 @@ use hrl_proto::v1 as pb;
 
 use super::file::{task_label, Experiment, FreezeMask, Policy};
 use super::plan::{JobKind, PlannedJob, Scale};
-use crate::catalog::{self, TaskInfo, TaskKind};
+use crate::catalog::{TaskInfo, TaskKind};
 use crate::cli::client::CliError;
 use crate::cli::metrics::{self, Spread};
 use crate::cli::plot;
@@ -422,12 +422,8 @@ pub fn training(plan: &[PlannedJob], outcomes: &[Outcome], window: usize) -> Vec
             continue;
         }
         let threshold = job.task.solve_return;
-        let summary = metrics::solve_summary(
-            &outcome.metrics,
-            catalog::action_repeat(job.agent),
-            window,
-            threshold,
-        );
+        let summary =
+            metrics::solve_summary(&outcome.metrics, job.action_repeat, window, threshold);
         let key = (&job.entry, &job.from, job.kind, job.agent, &job.freeze);
         let index = match rows
             .iter()
@@ -687,7 +683,7 @@ fn charts(
                     .as_ref()
                     .map_or_else(|| j.key.clone(), |job| job.id.clone()),
                 agent: Some(curve_group(j)),
-                action_repeat: catalog::action_repeat(j.agent),
+                action_repeat: j.action_repeat,
                 rows: o.metrics.clone(),
             })
             .collect();

@@ -326,6 +326,7 @@ fn eval_plan(data_dir: &Path) -> JobPlan {
         seed: 3,
         policy: "sample",
         layout: None,
+        action_repeat: 2,
     })
 }
 
