@@ -65,7 +65,7 @@ pub struct CurveJob {
     pub id: String,
     /// Jobs of one agent are the seeds of one curve.
     pub agent: Option<String>,
-    /// Env steps per agent step (DreamerV3 2, Director 1): the rows' `env_steps` count the
+    /// Env steps per agent step (the job's `action_repeat`; by default DreamerV3 2, Director 1): the rows' `env_steps` count the
     /// actors' agent steps, and curves are drawn against environment steps.
     pub action_repeat: u32,
     pub rows: Vec<hrl_proto::v1::MetricRow>,

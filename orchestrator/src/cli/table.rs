@@ -380,7 +380,7 @@ pub fn training_table(jobs: &[TrainingResults]) -> String {
         .collect();
     let mut out = render(&[], &header, &rows, 5);
     out.push_str(&format!(
-        "env steps = agent steps of all actors x the agent's action repeat; the threshold is \
+        "env steps = agent steps of all actors x the job's action repeat; the threshold is \
          crossed when the mean return of the last {window} training episodes first exceeds it\n"
     ));
     out

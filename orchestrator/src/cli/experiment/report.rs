@@ -487,8 +487,8 @@ fn whole(value: f64) -> String {
 /// `training.md`.
 pub fn training_markdown(rows: &[TrainingRow], window: usize) -> String {
     let mut out = format!(
-        "# Training and fine-tuning\n\nEnv steps = agent steps of all actors x the agent's \
-         action repeat (DreamerV3 2, Director 1). The threshold is the task's solve return; a \
+        "# Training and fine-tuning\n\nEnv steps = agent steps of all actors x the job's \
+         action repeat (its agent's `action_repeat`; by default DreamerV3 2, Director 1). The threshold is the task's solve return; a \
          seed crosses it when the mean return of its last {window} training episodes first \
          exceeds it (a full window is needed). Solved: seeds that crossed / seeds with \
          episodes; env steps to threshold: mean ± sd over the seeds that crossed. Return: \
